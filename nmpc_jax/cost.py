@@ -1,0 +1,125 @@
+"""The horizon cost of paper §III (spec §7): quadratic stage and terminal costs plus the
+penalty F_S for state and input bounds.
+
+    J̄ = F̄_N + Σ_{i<N} L̄_i,   F̄_N = ½ x_Nᵀ P x_N + F_S(x_N, 0),
+    L̄_i = ½ (x_iᵀ Q x_i + u_iᵀ R u_i) + F_S(x_i, u_i),
+    F_S(x, u) = Σ_j f_s(x_j) + Σ_l f_s(u_l),   f_s(a) = ½ w_a h(|a − a_center| − a_range)²,
+
+with h(a) = max(a, 0). For finite bounds h(|a − a_center| − a_range) equals
+max(a − a_upper, 0) + max(a_lower − a, 0), the form used here: it also admits infinite bounds
+(an unbounded component) without NaN.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class Weights(NamedTuple):
+    """Q: (n_x, n_x) stage state weight, R: (2, 2) input weight, P: (n_x, n_x) terminal weight;
+    all symmetric positive definite."""
+
+    Q: jax.Array
+    R: jax.Array
+    P: jax.Array
+
+
+class Bounds(NamedTuple):
+    """Box bounds for the penalty F_S. state_*: (n_x,), input_*: (2,); weights w ≥ 0.
+
+    Use ±inf for an unbounded component (its penalty is then identically zero).
+    """
+
+    state_lower: jax.Array
+    state_upper: jax.Array
+    state_weight: jax.Array
+    input_lower: jax.Array
+    input_upper: jax.Array
+    input_weight: jax.Array
+
+
+def box_penalty(a, lower, upper, weight):
+    """Σ_j ½ w_j h(|a_j − c_j| − ρ_j)² for a: (n,), and its gradient (n,)."""
+    excess = jnp.maximum(a - upper, 0.0) - jnp.maximum(lower - a, 0.0)
+    return 0.5 * jnp.sum(weight * excess**2), weight * excess
+
+
+def stage_cost(weights: Weights, bounds: Bounds | None, x, u):
+    """L̄(x, u) = ½ (xᵀQx + uᵀRu) + F_S(x, u) and its gradients ((n_x,), (2,))."""
+    qx, ru = weights.Q @ x, weights.R @ u
+    value = 0.5 * (x @ qx + u @ ru)
+    if bounds is None:
+        return value, qx, ru
+    px, gx = box_penalty(x, bounds.state_lower, bounds.state_upper, bounds.state_weight)
+    pu, gu = box_penalty(u, bounds.input_lower, bounds.input_upper, bounds.input_weight)
+    return value + px + pu, qx + gx, ru + gu
+
+
+def terminal_cost(weights: Weights, bounds: Bounds | None, x):
+    """F̄(x) = ½ xᵀPx + F_S(x, 0) and its gradient (n_x,)."""
+    px = weights.P @ x
+    value = 0.5 * (x @ px)
+    if bounds is None:
+        return value, px
+    pen, grad = box_penalty(x, bounds.state_lower, bounds.state_upper, bounds.state_weight)
+    zero_u = jnp.zeros_like(bounds.input_lower)
+    pen_u, _ = box_penalty(zero_u, bounds.input_lower, bounds.input_upper, bounds.input_weight)
+    return value + pen + pen_u, px + grad
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def check_spd(name: str, matrix, size: int) -> np.ndarray:
+    """Validate that `matrix` is a finite symmetric positive definite (size, size) matrix."""
+    a = np.asarray(matrix, dtype=float)
+    if a.shape != (size, size):
+        raise ValueError(f"{name}: expected shape ({size}, {size}), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: must be finite")
+    scale = max(float(np.max(np.abs(a))), 1e-300)
+    if not np.allclose(a, a.T, rtol=0.0, atol=1e-10 * scale):
+        raise ValueError(
+            f"{name}: must be symmetric (max |A − Aᵀ| = {np.max(np.abs(a - a.T)):.3g})"
+        )
+    smallest = float(np.linalg.eigvalsh(a)[0])
+    if not smallest > 0.0:
+        raise ValueError(
+            f"{name}: must be positive definite (smallest eigenvalue {smallest:.3g} ≤ 0)"
+        )
+    return a
+
+
+def check_bounds(bounds: Bounds, state_dim: int) -> None:
+    """Validate shapes, order and weights of a Bounds with concrete values."""
+    for field, size in (("state", state_dim), ("input", 2)):
+        lower = np.asarray(getattr(bounds, f"{field}_lower"), dtype=float)
+        upper = np.asarray(getattr(bounds, f"{field}_upper"), dtype=float)
+        weight = np.asarray(getattr(bounds, f"{field}_weight"), dtype=float)
+        for name, arr in (("lower", lower), ("upper", upper), ("weight", weight)):
+            if arr.shape != (size,):
+                raise ValueError(
+                    f"bounds.{field}_{name}: expected shape ({size},), got {arr.shape}"
+                )
+            if np.any(np.isnan(arr)):
+                raise ValueError(f"bounds.{field}_{name}: must not contain NaN")
+        if np.any(lower > upper):
+            j = int(np.argmax(lower > upper))
+            raise ValueError(
+                f"bounds.{field}_lower[{j}] = {lower[j]} exceeds {field}_upper[{j}] = {upper[j]}"
+            )
+        if not np.all(np.isfinite(weight) & (weight >= 0)):
+            raise ValueError(f"bounds.{field}_weight: must be finite and ≥ 0, got {weight}")
+
+
+def unbounded(state_dim: int) -> Bounds:
+    """A Bounds with every component unbounded (F_S ≡ 0), a start for setting a few entries."""
+    inf = np.full(state_dim, np.inf)
+    return Bounds(
+        jnp.asarray(-inf), jnp.asarray(inf), jnp.zeros(state_dim),
+        jnp.asarray(-np.full(2, np.inf)), jnp.asarray(np.full(2, np.inf)), jnp.zeros(2),
+    )  # fmt: skip

@@ -1,0 +1,226 @@
+"""The catamaran: its parameters and its equations of motion (paper eqs. (1)-(2)).
+
+Frames are NED: {I} has x north, y east; {B} has x forward, y starboard, and a positive yaw
+rate turns to starboard. With η = [x, y, ψ], ν_r = [u, v, r] the velocity relative to the
+water in {B}, and ν_f = [V_fx, V_fy, 0] a constant current in {I}:
+
+    η̇ = J(ψ) ν_r + ν_f,        J(ψ) = [[cψ, −sψ, 0], [sψ, cψ, 0], [0, 0, 1]]
+    m11 u̇ =  m22 v r + X_u u + X_uu |u| u + T_p + T_s
+    m22 v̇ = −m11 u r + Y_v v + Y_vv |v| v
+    m33 ṙ = (m11 − m22) u v + N_r r + N_rr |r| r + l (T_p − T_s)
+
+with m11 = m − X_u̇, m22 = m − Y_v̇, m33 = I_z − N_ṙ and thrusts T_i = k_T |n_i| n_i of the port
+and starboard propellers n_p = n_c + n_d, n_s = n_c − n_d.
+
+The vector field here takes the propeller modes that actually turn. The predictor feeds it the
+smoothly saturated n̄(n) (`nmpc_jax.saturation`); the plant simulator feeds it the speeds the
+actuators deliver. Both share this one function.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+
+class Vehicle(NamedTuple):
+    """Physical parameters of the 3-DOF catamaran. Every field is a pytree leaf (SI units).
+
+    Changing a value never recompiles, and the model is differentiable in each of them.
+    """
+
+    m: float  # mass [kg]
+    I_z: float  # yaw moment of inertia [kg m²]
+    X_udot: float  # surge added mass [kg] (negative)
+    Y_vdot: float  # sway added mass [kg] (negative)
+    N_rdot: float  # yaw added inertia [kg m²] (negative)
+    X_u: float  # linear surge damping [N s/m]
+    X_uu: float  # quadratic surge damping [N s²/m²]
+    Y_v: float  # linear sway damping [N s/m]
+    Y_vv: float  # quadratic sway damping [N s²/m²]
+    N_r: float  # linear yaw damping [N m s]
+    N_rr: float  # quadratic yaw damping [N m s²]
+    l: float  # half distance between the propellers [m]
+    k_T: float  # thrust coefficient [N/(rad/s)²]
+    n_max: float  # maximum propeller speed [rad/s]; each propeller in [0, n_max]
+    n_c_min: float  # lower bound of the common mode [rad/s]
+    n_c_max: float  # upper bound of the common mode [rad/s]
+    eps: float  # smooth-saturation transition length [rad/s]
+
+    @property
+    def m11(self):
+        return self.m - self.X_udot
+
+    @property
+    def m22(self):
+        return self.m - self.Y_vdot
+
+    @property
+    def m33(self):
+        return self.I_z - self.N_rdot
+
+
+# The spec's surrogate DELFIMx (not identified data: see the README and conf/vehicle/delfimx.yaml).
+_DELFIMX = dict(
+    m=400.0,
+    I_z=326.0,
+    X_udot=-47.0,
+    Y_vdot=-160.0,
+    N_rdot=-163.0,
+    X_u=-0.5,
+    X_uu=-23.1,
+    Y_v=-926.0,
+    Y_vv=-900.0,
+    N_r=-420.0,
+    N_rr=-1200.0,
+    l=0.75,
+    k_T=4.6e-3,
+    n_max=120.0,
+    n_c_min=10.0,
+    n_c_max=120.0,
+    eps=1.2,
+)
+
+VEHICLES = {"delfimx": _DELFIMX}
+
+
+def delfimx() -> Vehicle:
+    """The documented surrogate of the DELFIMx catamaran (spec §3): m11 = 447, m22 = 560,
+    m33 = 489, top speed ≈ 2.38 m/s at n_c = n_max."""
+    return Vehicle(**_DELFIMX)
+
+
+def vehicle_from_mapping(values: Mapping[str, float]) -> Vehicle:
+    """Build and validate a Vehicle from a mapping of field names to numbers.
+
+    Raises ValueError naming any unknown or missing field and any value out of range.
+    """
+    fields = Vehicle._fields
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ValueError(f"vehicle: unknown field(s) {unknown}; allowed fields are {list(fields)}")
+    missing = [f for f in fields if f not in values]
+    if missing:
+        raise ValueError(f"vehicle: missing field(s) {missing}")
+    parsed = {}
+    for name in fields:
+        try:
+            parsed[name] = float(values[name])
+        except (TypeError, ValueError):
+            raise ValueError(f"vehicle.{name}: expected a number, got {values[name]!r}") from None
+        if not math.isfinite(parsed[name]):
+            raise ValueError(f"vehicle.{name}: must be finite, got {parsed[name]}")
+    vehicle = Vehicle(**parsed)
+    validate_vehicle(vehicle)
+    return vehicle
+
+
+def validate_vehicle(v: Vehicle) -> None:
+    """Check the physical ranges of a vehicle with concrete values; raise ValueError naming the
+    first field out of range."""
+
+    def need(cond: bool, field: str, rule: str, value: float) -> None:
+        if not cond:
+            raise ValueError(f"vehicle.{field}: must be {rule}, got {value}")
+
+    need(v.m > 0, "m", "> 0", v.m)
+    need(v.I_z > 0, "I_z", "> 0", v.I_z)
+    need(v.m11 > 0, "X_udot", "< m (so that m11 = m − X_udot > 0)", v.X_udot)
+    need(v.m22 > 0, "Y_vdot", "< m (so that m22 = m − Y_vdot > 0)", v.Y_vdot)
+    need(v.m33 > 0, "N_rdot", "< I_z (so that m33 = I_z − N_rdot > 0)", v.N_rdot)
+    for name in ("X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr"):
+        need(getattr(v, name) <= 0, name, "≤ 0 (a damping coefficient)", getattr(v, name))
+    need(v.l > 0, "l", "> 0", v.l)
+    need(v.k_T > 0, "k_T", "> 0", v.k_T)
+    need(v.n_max > 0, "n_max", "> 0", v.n_max)
+    need(0 <= v.n_c_min < v.n_c_max, "n_c_min", f"in [0, n_c_max = {v.n_c_max})", v.n_c_min)
+    need(v.n_c_max <= v.n_max, "n_c_max", f"≤ n_max = {v.n_max}", v.n_c_max)
+    span = v.n_c_max - v.n_c_min
+    need(0 < v.eps <= span / 2, "eps", f"in (0, (n_c_max − n_c_min)/2 = {span / 2}]", v.eps)
+
+
+def load_vehicle(name: str) -> Vehicle:
+    """A named vehicle from the built-in table (`delfimx`). Raises ValueError for other names."""
+    if name not in VEHICLES:
+        raise ValueError(
+            f"vehicle.name: unknown vehicle {name!r}; known vehicles are {list(VEHICLES)}"
+        )
+    return Vehicle(**VEHICLES[name])
+
+
+def rotation(psi):
+    """J(ψ): (3, 3), the rotation from {B} to {I} for the planar pose."""
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    zero, one = jnp.zeros_like(psi), jnp.ones_like(psi)
+    return jnp.stack(
+        [jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])]
+    )
+
+
+def propeller_speeds(n):
+    """[n_c, n_d] → [n_p, n_s] = [n_c + n_d, n_c − n_d]; n: (..., 2)."""
+    return jnp.stack([n[..., 0] + n[..., 1], n[..., 0] - n[..., 1]], axis=-1)
+
+
+def propeller_modes(n_ps):
+    """[n_p, n_s] → [n_c, n_d] = [(n_p + n_s)/2, (n_p − n_s)/2]; n_ps: (..., 2)."""
+    return jnp.stack(
+        [0.5 * (n_ps[..., 0] + n_ps[..., 1]), 0.5 * (n_ps[..., 0] - n_ps[..., 1])], axis=-1
+    )
+
+
+def body_acceleration(vehicle: Vehicle, nu_r, n):
+    """ν̇_r = M3⁻¹ τ2(ν_r, n): (3,), for ν_r: (3,) and propeller modes n = [n_c, n_d]: (2,)."""
+    u, v, r = nu_r[0], nu_r[1], nu_r[2]
+    n_p, n_s = n[0] + n[1], n[0] - n[1]
+    t_p = vehicle.k_T * jnp.abs(n_p) * n_p
+    t_s = vehicle.k_T * jnp.abs(n_s) * n_s
+    m11, m22, m33 = vehicle.m11, vehicle.m22, vehicle.m33
+    du = (m22 * v * r + vehicle.X_u * u + vehicle.X_uu * jnp.abs(u) * u + t_p + t_s) / m11
+    dv = (-m11 * u * r + vehicle.Y_v * v + vehicle.Y_vv * jnp.abs(v) * v) / m22
+    dr = (
+        (m11 - m22) * u * v
+        + vehicle.N_r * r
+        + vehicle.N_rr * jnp.abs(r) * r
+        + vehicle.l * (t_p - t_s)
+    ) / m33
+    return jnp.stack([du, dv, dr])
+
+
+def body_acceleration_jacobians(vehicle: Vehicle, nu_r, n):
+    """Hand-derived Jacobians of `body_acceleration`: (∂ν̇_r/∂ν_r: (3, 3), ∂ν̇_r/∂n: (3, 2)).
+
+    d|a|a/da = 2|a|, so every entry is explicit; used by the adjoint sweep and the LQR.
+    """
+    u, v, r = nu_r[0], nu_r[1], nu_r[2]
+    m11, m22, m33 = vehicle.m11, vehicle.m22, vehicle.m33
+    dm = m11 - m22
+    a_nu = jnp.stack(
+        [
+            jnp.stack([vehicle.X_u + 2 * vehicle.X_uu * jnp.abs(u), m22 * r, m22 * v]) / m11,
+            jnp.stack([-m11 * r, vehicle.Y_v + 2 * vehicle.Y_vv * jnp.abs(v), -m11 * u]) / m22,
+            jnp.stack([dm * v, dm * u, vehicle.N_r + 2 * vehicle.N_rr * jnp.abs(r)]) / m33,
+        ]
+    )
+    n_p, n_s = n[0] + n[1], n[0] - n[1]
+    dt_p = 2 * vehicle.k_T * jnp.abs(n_p)  # dT_p/dn_p
+    dt_s = 2 * vehicle.k_T * jnp.abs(n_s)
+    zero = jnp.zeros_like(dt_p)
+    # n_p = n_c + n_d, n_s = n_c − n_d
+    a_n = jnp.stack(
+        [
+            jnp.stack([(dt_p + dt_s) / m11, (dt_p - dt_s) / m11]),
+            jnp.stack([zero, zero]),
+            jnp.stack([vehicle.l * (dt_p - dt_s) / m33, vehicle.l * (dt_p + dt_s) / m33]),
+        ]
+    )
+    return a_nu, a_n
+
+
+def plant_vector_field(vehicle: Vehicle, state, n, current):
+    """d/dt [η, ν_r] for state = [x, y, ψ, u, v, r]: (6,), modes n: (2,), current ν_f: (3,)."""
+    eta_dot = rotation(state[2]) @ state[3:] + current
+    return jnp.concatenate([eta_dot, body_acceleration(vehicle, state[3:], n)])

@@ -1,0 +1,33 @@
+"""Shared test fixtures: random but reproducible states, controls and problems."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import nmpc_jax as nj
+
+# Typical magnitudes of each error-state entry, for drawing random states.
+STATE_SCALE = {True: [0.3, 0.1, 0.05, 2.0, 2.0, 0.5, 3.0, 3.0, 10.0, 10.0],
+               False: [0.3, 0.1, 0.05, 2.0, 2.0, 0.5, 10.0, 10.0]}  # fmt: skip
+
+
+def random_case(seed, horizon, integral, current=(0.0, 0.0, 0.0), bounds=None, weights=None):
+    """A problem, U: (N, 2), x0 and a reference spanning a change of trim mid-horizon."""
+    vehicle = nj.delfimx()
+    prob = nj.TrackingProblem(
+        vehicle=vehicle, horizon=horizon, sample_time=0.2, integral=integral,
+        weights=weights, bounds=bounds, current=jnp.asarray(current),
+    )  # fmt: skip
+    t1 = nj.trim(vehicle, 1.0, 0.0)
+    t2 = nj.trim(vehicle, 1.5, np.deg2rad(-3.0))
+    r1, r2 = nj.constant_reference(prob, t1), nj.constant_reference(prob, t2, psi0=0.0)
+    cut = (horizon + 1) // 2
+    ref = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[:cut], b[cut:]]), r1, r2)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
+    U = 8.0 * jax.random.normal(k1, (horizon, 2))
+    x0 = jax.random.normal(k2, (prob.state_dim,)) * jnp.asarray(STATE_SCALE[integral])
+    return prob, U, x0, ref
+
+
+def stage(ref, i):
+    return jax.tree_util.tree_map(lambda a: a[i], ref)
