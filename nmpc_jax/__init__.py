@@ -6,6 +6,9 @@ documented surrogate, not identified DELFIMx data.
 """
 
 from nmpc_jax.adjoint import adjoint_gradient, adjoint_value_and_gradient
+from nmpc_jax.baseline import LQRSwitching
+from nmpc_jax.bfgs import BFGSOptions, Result, Solution, result_name
+from nmpc_jax.closed_loop import Trajectory, closed_loop
 from nmpc_jax.cost import Bounds, Weights, box_penalty, stage_cost, terminal_cost, unbounded
 from nmpc_jax.error_model import (
     StageReference,
@@ -15,8 +18,22 @@ from nmpc_jax.error_model import (
     tracking_error,
     wrap_angle,
 )
-from nmpc_jax.problem import TrackingProblem, default_weights
-from nmpc_jax.reference import constant_reference
+from nmpc_jax.lqr import linearize, lqr_gain, solve_dare, trim_gain
+from nmpc_jax.metrics import tracking_metrics
+from nmpc_jax.nmpc import NMPC, ControlOutput, NMPCState, bfgs_solve
+from nmpc_jax.plant import Plant, plant_step
+from nmpc_jax.plant import initial_state as plant_initial_state
+from nmpc_jax.problem import TrackingProblem, bryson_weights, default_weights
+from nmpc_jax.realtime import run_realtime
+from nmpc_jax.reference import (
+    Reference,
+    Section,
+    constant_reference,
+    horizon_window,
+    paper_sections,
+    piecewise_reference,
+    section_trims,
+)
 from nmpc_jax.rollout import ad_gradient, ad_value_and_gradient, horizon_cost, rollout
 from nmpc_jax.saturation import saturate, saturate_with_jacobian, smooth_saturation
 from nmpc_jax.trim import InfeasibleTrimError, Trim, trim, trim_unchecked
@@ -25,6 +42,7 @@ from nmpc_jax.vehicle import (
     body_acceleration,
     delfimx,
     load_vehicle,
+    perturb_vehicle,
     plant_vector_field,
     propeller_modes,
     propeller_speeds,
@@ -33,10 +51,21 @@ from nmpc_jax.vehicle import (
 )
 
 __all__ = [
+    "NMPC",
+    "BFGSOptions",
     "Bounds",
+    "ControlOutput",
     "InfeasibleTrimError",
+    "LQRSwitching",
+    "NMPCState",
+    "Plant",
+    "Reference",
+    "Result",
+    "Section",
+    "Solution",
     "StageReference",
     "TrackingProblem",
+    "Trajectory",
     "Trim",
     "Vehicle",
     "Weights",
@@ -44,28 +73,45 @@ __all__ = [
     "ad_value_and_gradient",
     "adjoint_gradient",
     "adjoint_value_and_gradient",
+    "bfgs_solve",
     "body_acceleration",
     "box_penalty",
+    "bryson_weights",
+    "closed_loop",
     "constant_reference",
     "default_weights",
     "delfimx",
     "error_step",
     "error_step_jacobian",
     "horizon_cost",
+    "horizon_window",
+    "linearize",
     "load_vehicle",
+    "lqr_gain",
+    "paper_sections",
+    "perturb_vehicle",
+    "piecewise_reference",
+    "plant_initial_state",
+    "plant_step",
     "plant_vector_field",
     "propeller_modes",
     "propeller_speeds",
+    "result_name",
     "rollout",
     "rotation",
+    "run_realtime",
     "saturate",
     "saturate_with_jacobian",
+    "section_trims",
     "smooth_saturation",
+    "solve_dare",
     "stage_cost",
     "state_dim",
     "terminal_cost",
     "tracking_error",
+    "tracking_metrics",
     "trim",
+    "trim_gain",
     "trim_unchecked",
     "unbounded",
     "vehicle_from_mapping",

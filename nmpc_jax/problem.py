@@ -20,23 +20,64 @@ from nmpc_jax.vehicle import Vehicle, validate_vehicle
 
 INPUT_DIM = 2
 
-# Bryson-style scales (the largest acceptable excursion of each error), for the default Q, R.
+# Bryson-style scales (the largest acceptable excursion of each error; Q_jj = 1/scale²).
 # State order: ν_e [u, v, r], η_e [x, y, ψ], x_i [x, y] (integral only), x_n [n_c, n_d].
-_DEFAULT_SCALES = dict(nu=(0.5, 0.5, 0.2), eta=(1.0, 1.0, 0.5), integral=(10.0, 10.0),
-                       delay=(40.0, 40.0), input=(40.0, 40.0))  # fmt: skip
-_DEFAULT_TERMINAL_FACTOR = 10.0
+DEFAULT_SCALES = dict(nu=(0.5, 0.5, 0.2), eta=(1.0, 1.0, 0.5), integral_scale=(3.16, 3.16),
+                      delay=(40.0, 40.0), input_scale=(40.0, 40.0))  # fmt: skip
 
 
-def default_weights(integral: bool = True) -> Weights:
-    """Diagonal Q, R from Bryson's rule (Q_jj = 1/x_j,max²) with the scales above, and P = 10 Q.
+def bryson_weights(
+    integral: bool = True,
+    *,
+    nu=DEFAULT_SCALES["nu"],
+    eta=DEFAULT_SCALES["eta"],
+    integral_scale=DEFAULT_SCALES["integral_scale"],
+    delay=DEFAULT_SCALES["delay"],
+    input_scale=DEFAULT_SCALES["input_scale"],
+    terminal: str = "riccati",
+    terminal_factor: float = 10.0,
+    vehicle: Vehicle | None = None,
+    sample_time: float = 0.2,
+    trim=None,
+) -> Weights:
+    """Diagonal Q, R by Bryson's rule (Q_jj = 1/x_j,max², R_ll = 1/u_l,max²) and a terminal P.
 
-    These are a documented starting point, not the paper's (unpublished) weights.
+    terminal="riccati": P solves the discrete algebraic Riccati equation of the error model
+    linearised at `trim` (default: the 1 m/s straight line) for this Q and R, so that F̄(x_N)
+    approximates the cost-to-go of the infinite-horizon LQR beyond the horizon (needs the
+    vehicle). terminal="scaled": P = terminal_factor · Q.
     """
-    s = _DEFAULT_SCALES
-    scales = [*s["nu"], *s["eta"], *(s["integral"] if integral else ()), *s["delay"]]
-    Q = jnp.diag(1.0 / jnp.asarray(scales) ** 2)
-    R = jnp.diag(1.0 / jnp.asarray(s["input"]) ** 2)
-    return Weights(Q=Q, R=R, P=_DEFAULT_TERMINAL_FACTOR * Q)
+    scales = [*nu, *eta, *(integral_scale if integral else ()), *delay]
+    Q = jnp.diag(1.0 / jnp.asarray(scales, dtype=float) ** 2)
+    R = jnp.diag(1.0 / jnp.asarray(input_scale, dtype=float) ** 2)
+    if terminal == "scaled":
+        return Weights(Q=Q, R=R, P=terminal_factor * Q)
+    if terminal != "riccati":
+        raise ValueError(
+            f"weights.terminal: unknown option {terminal!r}; allowed: ['riccati', 'scaled']"
+        )
+    if vehicle is None:
+        raise ValueError("weights.terminal: 'riccati' needs the vehicle (pass vehicle=...)")
+    from nmpc_jax.lqr import trim_gain
+    from nmpc_jax.trim import trim as make_trim
+
+    trim = make_trim(vehicle, 1.0, 0.0) if trim is None else trim
+    prob = TrackingProblem(vehicle=vehicle, horizon=1, sample_time=sample_time,
+                           integral=integral, weights=Weights(Q, R, Q))  # fmt: skip
+    return Weights(Q=Q, R=R, P=trim_gain(prob, trim).P)
+
+
+def default_weights(
+    integral: bool = True, vehicle: Vehicle | None = None, sample_time=0.2
+) -> Weights:
+    """The project's defaults: `bryson_weights` with DEFAULT_SCALES and the Riccati terminal
+    weight at the 1 m/s straight-line trim (P = 10 Q if no vehicle is given).
+
+    A documented starting point, not the paper's (unpublished) weights; see the README.
+    """
+    if vehicle is None:
+        return bryson_weights(integral, terminal="scaled")
+    return bryson_weights(integral, vehicle=vehicle, sample_time=sample_time)
 
 
 def _is_concrete(tree) -> bool:
@@ -49,7 +90,8 @@ class TrackingProblem:
 
     vehicle: the predictor's model; horizon N ≥ 1 (static); sample_time T_s > 0 [s];
     integral: integral action on the position error (static; state_dim 10, else 8);
-    weights: Weights(Q, R, P) (default `default_weights`); bounds: Bounds or None (no F_S);
+    weights: Weights(Q, R, P) (default `default_weights`: Bryson Q, R and a Riccati P);
+    bounds: Bounds or None (no F_S);
     current: (3,) the current ν̂_f the predictor is told, zero for the paper's blind predictor.
     """
 
@@ -74,7 +116,9 @@ class TrackingProblem:
             raise ValueError(f"vehicle: expected a nmpc_jax.Vehicle, got {type(self.vehicle)}")
         nx = self.state_dim
         if self.weights is None:
-            object.__setattr__(self, "weights", default_weights(self.integral))
+            vehicle = self.vehicle if _is_concrete(self.vehicle) else None
+            weights = default_weights(self.integral, vehicle, float(self.sample_time))
+            object.__setattr__(self, "weights", weights)
         if self.current is None:
             object.__setattr__(self, "current", jnp.zeros(3))
         if not _is_concrete(self):

@@ -48,6 +48,7 @@ class TrimDiagnostics(NamedTuple):
     residual: jax.Array  # max |ν̇_r| at the trim, with the unsaturated modes
 
 
+@jax.jit
 def trim_unchecked(vehicle: Vehicle, speed, yaw_rate) -> tuple[Trim, TrimDiagnostics]:
     """The trim for ξ = [speed, yaw_rate], jittable and differentiable, without feasibility
     checks (a reversed propeller shows as a negative thrust in the diagnostics and a NaN in n)."""

@@ -151,6 +151,26 @@ def load_vehicle(name: str) -> Vehicle:
     return Vehicle(**VEHICLES[name])
 
 
+_HYDRODYNAMIC = ("X_udot", "Y_vdot", "N_rdot", "X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr")
+
+
+def perturb_vehicle(vehicle: Vehicle, mismatch: float, signs=None) -> Vehicle:
+    """A plant that differs from the model: every hydrodynamic coefficient (added masses and
+    damping) scaled by (1 + s_j · mismatch) and k_T by (1 + s_kT · mismatch).
+
+    signs: a mapping of field → ±1 (default: +1 for the coefficients, the craft heavier and
+    more damped than the model, and −1 for k_T, its propellers weaker: the pessimistic case).
+    """
+    signs = {} if signs is None else dict(signs)
+    unknown = sorted(set(signs) - {*_HYDRODYNAMIC, "k_T"})
+    if unknown:
+        raise ValueError(f"signs: unknown field(s) {unknown}")
+    changes = {name: getattr(vehicle, name) * (1.0 + signs.get(name, 1.0) * mismatch)
+               for name in _HYDRODYNAMIC}  # fmt: skip
+    changes["k_T"] = vehicle.k_T * (1.0 + signs.get("k_T", -1.0) * mismatch)
+    return vehicle._replace(**changes)
+
+
 def rotation(psi):
     """J(ψ): (3, 3), the rotation from {B} to {I} for the planar pose."""
     c, s = jnp.cos(psi), jnp.sin(psi)

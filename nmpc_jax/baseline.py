@@ -1,0 +1,66 @@
+"""The LQR gain-switching baseline of paper §IV.
+
+One discrete LQR gain K_s per section s, from the linearised delay-augmented error model at the
+section's trim (`nmpc_jax.lqr.trim_gain`, same Q and R as the NMPC). At sample k the error state
+x_k is formed exactly as the NMPC forms it (same delay and integral states), the gain of the
+sample's section is applied, u_k = −K_s(k) x_k, and the command n_k = n_c,k+1 + u_k is sent
+*without* the intrinsic saturation: the actuators clip each propeller to [0, n_max], so this
+controller can ask for |n_d| > n_c (a validity violation) where the NMPC cannot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+
+from nmpc_jax.lqr import trim_gain
+from nmpc_jax.nmpc import ControlOutput, NMPCState, integrate_position_error, measured_error_state
+from nmpc_jax.problem import TrackingProblem
+from nmpc_jax.reference import Reference
+from nmpc_jax.trim import Trim
+
+
+@dataclasses.dataclass(frozen=True)
+class LQRSwitching:
+    """problem: the error model and weights (its horizon is unused); gains: (S, 2, n_x), one per
+    section; integral_limit, integral_gate: the same anti-windup rules as `NMPC`."""
+
+    problem: TrackingProblem
+    gains: jax.Array
+    integral_limit: float = float("inf")
+    integral_gate: float = float("inf")
+
+    @classmethod
+    def from_trims(cls, problem: TrackingProblem, trims: Sequence[Trim], **kw) -> LQRSwitching:
+        """Gains for each section's trim (raises ValueError naming a trim with no LQR gain)."""
+        gains = jnp.stack([trim_gain(problem, t).K for t in trims])
+        return cls(problem, gains, **kw)
+
+    def init(self, ref: Reference, previous=None) -> NMPCState:
+        dtype = ref.n.dtype
+        previous = ref.n[0] if previous is None else jnp.asarray(previous)
+        return NMPCState(
+            jnp.zeros((1, 2), dtype), jnp.zeros((1, 1), dtype), jnp.zeros(2, dtype), previous
+        )
+
+    def step(self, state: NMPCState, y, ref: Reference, k):
+        prob = self.problem
+        x, eta_e = measured_error_state(prob.integral, state, y, ref, k)
+        u = -self.gains[ref.section[k]] @ x
+        decided = ref.n[k + 1] + u
+        integral = integrate_position_error(
+            state.integral, eta_e, prob.sample_time, self.integral_limit, self.integral_gate
+        )
+        zero = jnp.zeros((), jnp.int32)
+        out = ControlOutput(decided, decided, zero, zero, zero, 0.5 * x @ prob.weights.Q @ x)
+        return state._replace(integral=integral, previous=decided), out
+
+
+jax.tree_util.register_dataclass(
+    LQRSwitching,
+    data_fields=["problem", "gains", "integral_limit", "integral_gate"],
+    meta_fields=[],
+)

@@ -1,0 +1,69 @@
+"""Closed-loop metrics: tracking errors, actuation validity and effort, solver statistics.
+
+Definitions (per run of K samples, t_k = k T_s):
+- position error e_k = ‖p_k − p_c,k‖ [m] (inertial), over k = 0 … K;
+- heading error |wrap(ψ_k − ψ_c,k)| [rad];
+- validity violations: samples whose *commanded* modes break |n_d| ≤ n_c (a reversed
+  propeller asked for; the NMPC's saturated commands never do);
+- control effort: the RMS over samples of ‖n_cmd,k − n_c,k+1‖ [rad/s], the commanded modes'
+  distance from the trim input of the sample they act on (a steady trim costs nothing);
+- control variation: the mean of ‖n_cmd,k − n_cmd,k−1‖ [rad/s] (how much the actuators move);
+- solver statistics over the steps: iterations, budget hits (any result other than CONVERGED),
+  and the wall time per step where it was measured.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nmpc_jax.bfgs import Result
+
+
+def position_error(traj) -> np.ndarray:
+    """e_k: (K + 1,) [m]."""
+    d = np.asarray(traj.state)[:, :2] - np.asarray(traj.eta_ref)[:, :2]
+    return np.hypot(d[:, 0], d[:, 1])
+
+
+def heading_error(traj) -> np.ndarray:
+    """|wrap(ψ − ψ_c)|: (K + 1,) [rad]."""
+    d = np.asarray(traj.state)[:, 2] - np.asarray(traj.eta_ref)[:, 2]
+    return np.abs(np.pi - np.mod(np.pi - d, 2 * np.pi))
+
+
+def tracking_metrics(traj, sample_time: float, settle_time: float = 30.0, solver: bool = True):
+    """A flat dict of floats and ints (JSON-ready) for one run."""
+    e = position_error(traj)
+    h = heading_error(traj)
+    cmd = np.asarray(traj.command)
+    trim_next = np.asarray(traj.trim_n)[1:]
+    settle = min(int(round(settle_time / sample_time)), e.size - 1)
+    out = {
+        "position_error_mean_m": float(e.mean()),
+        "position_error_max_m": float(e.max()),
+        "position_error_rms_m": float(np.sqrt(np.mean(e**2))),
+        "position_error_mean_after_30s_m": float(e[settle:].mean()),
+        "position_error_max_after_30s_m": float(e[settle:].max()),
+        "heading_error_mean_rad": float(h.mean()),
+        "validity_violations": int(np.sum(np.abs(cmd[:, 1]) > cmd[:, 0])),
+        "control_effort": float(np.sqrt(np.mean(np.sum((cmd - trim_next) ** 2, axis=1)))),
+        "control_variation": float(np.mean(np.linalg.norm(np.diff(cmd, axis=0), axis=1))),
+        "finite": bool(np.all(np.isfinite(np.asarray(traj.state)))),
+    }
+    if solver:
+        it = np.asarray(traj.iterations)
+        res = np.asarray(traj.result)
+        out.update(
+            iterations_mean=float(it.mean()),
+            iterations_max=int(it.max()),
+            budget_hits=int(np.sum(res != Result.CONVERGED)),
+        )
+        times = np.asarray(traj.solve_time)
+        if np.all(np.isfinite(times)):
+            out.update(
+                solve_time_mean_s=float(times.mean()),
+                solve_time_median_s=float(np.median(times)),
+                solve_time_p99_s=float(np.percentile(times, 99)),
+                solve_time_max_s=float(times.max()),
+            )
+    return out

@@ -1,0 +1,233 @@
+"""The NMPC controller of paper §III as init/step (warm start, delay, integral state, budget).
+
+At sample k the controller measures y_k = [η, ν_r], forms the error state
+
+    x_k = [ν_r − ν_c,k, J(ψ)ᵀ(η − η_c,k), x_i,k, n_{k−1} − n_c,k]
+
+(x_n is the command decided at k − 1, which acts during [k, k+1): the one-step delay of §II-C),
+minimises J̄(U) over the horizon window of the reference with `bfgs_solve`, and decides
+n_k = n_c,k+1 + û_0, which acts during [k+1, k+2). It sends n̄(n_k), the intrinsically saturated
+command (spec §4), so its commands are always valid (|n̄_d| ≤ n̄_c, propellers in [0, n_max]).
+
+Warm start (paper Algorithm 1, step 7): Û⁽⁰⁾ = {û_1, …, û_{N−1}, û_{N−1}}, shifted in absolute
+terms (n_c + u) and re-referenced to the new window's trims, so a change of trim inside the
+horizon does not corrupt it. The last entry repeats the last absolute command (`tail="repeat"`)
+or is the trim input (`tail="trim"`). Optionally the BFGS inverse Hessian is kept, shifted by
+one stage with an identity block for the new stage (`keep_hessian=True`).
+
+Integral state: x_i,k+1 = x_i,k + T_s Π η_e,k (the predictor's Euler rule), with two
+anti-windup rules: it is clipped to ±`integral_limit` [m s], and it integrates only while the
+position error ‖Π η_e‖ is below `integral_gate` [m] (conditional integration; inf: always), so
+that a large transient (the paper's initial 45° heading error, a section the craft cannot
+fly) does not wind it up.
+
+Budget: inside jit, `options.max_iterations` / `max_evaluations` bound each solve (deterministic);
+a solve that hits them still uses its last iterate (counted as a budget hit). The wall-clock
+runner in `nmpc_jax.realtime` instead aborts, keeps the previous command and resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from nmpc_jax.adjoint import _adjoint
+from nmpc_jax.bfgs import BFGSOptions, BFGSState, Result, bfgs_init, bfgs_run, bfgs_solution
+from nmpc_jax.error_model import tracking_error
+from nmpc_jax.problem import TrackingProblem
+from nmpc_jax.reference import Reference, horizon_window
+from nmpc_jax.rollout import _cost, check_shapes
+from nmpc_jax.saturation import saturate
+
+GRADIENTS = ("adjoint", "ad")
+TAILS = ("repeat", "trim")
+
+
+def _adjoint_objective(U, args):
+    prob, x0, ref = args
+    return _adjoint(prob, U, x0, ref)
+
+
+def _ad_objective(U, args):
+    prob, x0, ref = args
+    return jax.value_and_grad(_cost, argnums=1)(prob, U, x0, ref)
+
+
+_OBJECTIVES = {"adjoint": _adjoint_objective, "ad": _ad_objective}
+
+
+def bfgs_solve(
+    prob: TrackingProblem, U0, x0, ref, options=BFGSOptions(), *, gradient="adjoint", H0=None
+):
+    """Minimise the horizon cost J̄(U) from U0: (N, 2) with BFGS and a strong-Wolfe line search.
+
+    gradient: "adjoint" (the Hamiltonian sweep, default) or "ad" (reverse-mode AD).
+    Returns `nmpc_jax.bfgs.Solution` with x = U*: (N, 2). Jittable (`gradient` is static).
+    """
+    if gradient not in _OBJECTIVES:
+        raise ValueError(f"gradient: unknown option {gradient!r}; allowed: {list(GRADIENTS)}")
+    check_shapes(prob, U0, x0, ref)
+    fun = _OBJECTIVES[gradient]
+    state = bfgs_init(fun, U0, (prob, x0, ref), H0)
+    return bfgs_solution(bfgs_run(fun, state, (prob, x0, ref), options))
+
+
+class NMPCState(NamedTuple):
+    """commands: (N, 2) absolute commands n_c + û of the last solution, stage by stage;
+    H: (2N, 2N) inverse Hessian to warm start with; integral: (2,) x_i; previous: (2,) the
+    command decided at the last step (unsaturated); steps: () int."""
+
+    commands: jax.Array
+    H: jax.Array
+    integral: jax.Array
+    previous: jax.Array
+
+
+class ControlOutput(NamedTuple):
+    """What a controller returns at one step. command: (2,) the modes sent to the actuators;
+    decided: (2,) the controller's own variable (before the intrinsic saturation); iterations,
+    result, evaluations: solver statistics (zero for the LQR); cost: () the horizon cost."""
+
+    command: jax.Array
+    decided: jax.Array
+    iterations: jax.Array
+    result: jax.Array
+    evaluations: jax.Array
+    cost: jax.Array
+
+
+class Prepared(NamedTuple):
+    """A solve set up at one step, before the iterations run (see `nmpc_jax.realtime`)."""
+
+    solver: BFGSState
+    args: tuple
+    eta_e: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class NMPC:
+    """The controller. problem: the predictor; options: the solver's stop rules and budget;
+    integral_limit: anti-windup clip of x_i [m s]; gradient, tail, keep_hessian, frozen
+    (the paper's frozen current trim instead of the preview) are static choices."""
+
+    problem: TrackingProblem
+    options: BFGSOptions = BFGSOptions()
+    integral_limit: float = float("inf")
+    integral_gate: float = float("inf")
+    gradient: str = "adjoint"
+    tail: str = "repeat"
+    keep_hessian: bool = False
+    frozen: bool = False
+
+    def __post_init__(self):
+        if self.gradient not in GRADIENTS:
+            raise ValueError(
+                f"controller.gradient: unknown option {self.gradient!r}; allowed: {list(GRADIENTS)}"
+            )
+        if self.tail not in TAILS:
+            raise ValueError(
+                f"controller.tail: unknown option {self.tail!r}; allowed: {list(TAILS)}"
+            )
+        if isinstance(self.options.max_iterations, int) and self.options.max_iterations < 1:
+            raise ValueError(
+                f"solver.max_iterations: the budget must allow at least one iteration, got "
+                f"{self.options.max_iterations}"
+            )
+        for name in ("integral_limit", "integral_gate"):
+            value = getattr(self, name)
+            if isinstance(value, (int, float)) and not value > 0:
+                raise ValueError(f"controller.{name}: must be > 0, got {value}")
+
+    def init(self, ref: Reference, previous=None) -> NMPCState:
+        """Start with every stage at its trim input; `previous` (default: the trim at k = 0) is
+        the command acting during the first sample."""
+        n = self.problem.horizon
+        window = horizon_window(ref, 0, n, self.problem.sample_time, self.frozen)
+        previous = window.n[0] if previous is None else jnp.asarray(previous)
+        dtype = window.n.dtype
+        return NMPCState(window.n[1:], jnp.eye(2 * n, dtype=dtype), jnp.zeros(2, dtype), previous)
+
+    def prepare(self, state: NMPCState, y, ref: Reference, k) -> Prepared:
+        """Error state, horizon window, warm start, and the solver's initial state."""
+        prob = self.problem
+        x0, eta_e = measured_error_state(prob.integral, state, y, ref, k)
+        window = horizon_window(ref, k, prob.horizon, prob.sample_time, self.frozen)
+        if self.tail == "repeat":
+            last = state.commands[-1:]
+        else:
+            last = window.n[-1:]
+        U0 = jnp.concatenate([state.commands[1:], last]) - window.n[1:]
+        H0 = _shift_inverse_hessian(state.H) if self.keep_hessian else None
+        args = (prob, x0, window)
+        return Prepared(bfgs_init(_OBJECTIVES[self.gradient], U0, args, H0), args, eta_e)
+
+    def iterate(self, prepared: Prepared, max_iterations=None) -> Prepared:
+        """Run up to max_iterations more iterations (all that the budget allows if None)."""
+        solver = bfgs_run(
+            _OBJECTIVES[self.gradient], prepared.solver, prepared.args, self.options, max_iterations
+        )
+        return prepared._replace(solver=solver)
+
+    def finish(self, state: NMPCState, prepared: Prepared, abort=False):
+        """Decide the command from the (possibly unfinished) solve; with abort=True keep the
+        previous command (the wall-clock runner's rule) but keep the iterate for the warm start."""
+        prob = self.problem
+        sol = bfgs_solution(prepared.solver)
+        _, _, window = prepared.args
+        commands = sol.x + window.n[1:]
+        decided = jnp.where(abort, state.previous, commands[0])
+        integral = integrate_position_error(
+            state.integral,
+            prepared.eta_e,
+            prob.sample_time,
+            self.integral_limit,
+            self.integral_gate,
+        )
+        new = NMPCState(commands, sol.inverse_hessian, integral, decided)
+        out = ControlOutput(
+            command=saturate(prob.vehicle, decided),
+            decided=decided,
+            iterations=sol.iterations,
+            result=jnp.where(abort, Result.MAX_ITERATIONS, sol.result),
+            evaluations=sol.stats.evaluations,
+            cost=sol.cost,
+        )
+        return new, out
+
+    def step(self, state: NMPCState, y, ref: Reference, k):
+        """One control step: (new state, ControlOutput)."""
+        return self.finish(state, self.iterate(self.prepare(state, y, ref, k)))
+
+
+def measured_error_state(integral: bool, state: NMPCState, y, ref: Reference, k):
+    """x_k: (n_x,) from the measurement y = [η, ν_r]: (6,) at sample k, and η_e: (3,)."""
+    nu_e, eta_e = tracking_error(y[:3], y[3:6], ref.eta[k], ref.nu[k])
+    parts = [nu_e, eta_e] + ([state.integral] if integral else [])
+    return jnp.concatenate([*parts, state.previous - ref.n[k]]), eta_e
+
+
+def integrate_position_error(x_i, eta_e, sample_time, limit, gate):
+    """x_i + T_s Π η_e while ‖Π η_e‖ < gate (else x_i), clipped to ±limit: (2,)."""
+    pos = eta_e[:2]
+    active = jnp.linalg.norm(pos) < jnp.asarray(gate, pos.dtype)
+    limit = jnp.asarray(limit, pos.dtype)
+    return jnp.clip(x_i + active * sample_time * pos, -limit, limit)
+
+
+def _shift_inverse_hessian(H):
+    """Drop the first stage's block, move the rest up, identity (scaled to the mean diagonal)
+    for the new last stage."""
+    n = H.shape[0]
+    scale = jnp.mean(jnp.diag(H))
+    shifted = jnp.zeros_like(H).at[: n - 2, : n - 2].set(H[2:, 2:])
+    return shifted.at[n - 2 :, n - 2 :].set(scale * jnp.eye(2, dtype=H.dtype))
+
+
+jax.tree_util.register_dataclass(
+    NMPC,
+    data_fields=["problem", "options", "integral_limit", "integral_gate"],
+    meta_fields=["gradient", "tail", "keep_hessian", "frozen"],
+)
