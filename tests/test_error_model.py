@@ -1,3 +1,5 @@
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,23 +9,30 @@ from helpers import random_case, stage
 import nmpc_jax as nj
 
 
+@functools.partial(jax.jit, static_argnames="integral")
+def _jacobians(vehicle, ts, current, integral, x, u, ref_i, ref_next):
+    """(hand A, AD A, AD B) at one stage, compiled once per `integral`."""
+    args = (vehicle, ts, current, integral)
+    A = nj.error_step_jacobian(*args, x, ref_i)
+    A_ad = jax.jacfwd(lambda z: nj.error_step(*args, z, u, ref_i, ref_next))(x)
+    B_ad = jax.jacfwd(lambda w: nj.error_step(*args, x, w, ref_i, ref_next))(u)
+    return A, A_ad, B_ad
+
+
 @pytest.mark.parametrize("integral", [True, False])
 @pytest.mark.parametrize("current", [(0.0, 0.0, 0.0), (-0.1, 0.2, 0.0)])
 def test_hand_jacobian_matches_autodiff(integral, current):
     prob, U, x0, ref = random_case(0, 6, integral, current)
     assert prob.state_dim == (10 if integral else 8)
+    B_want = jnp.zeros((prob.state_dim, 2)).at[-2:].set(jnp.eye(2))
     for i in range(6):
         x = x0 * (1.0 + 0.3 * i)
-        args = (prob.vehicle, prob.sample_time, prob.current, integral)
-        A = nj.error_step_jacobian(*args, x, stage(ref, i))
-        A_ad = jax.jacfwd(
-            lambda z: nj.error_step(*args, z, U[i], stage(ref, i), stage(ref, i + 1))
-        )(x)
+        A, A_ad, B_ad = _jacobians(
+            prob.vehicle, prob.sample_time, prob.current, integral, x, U[i],
+            stage(ref, i), stage(ref, i + 1),
+        )  # fmt: skip
         np.testing.assert_allclose(A, A_ad, rtol=1e-12, atol=1e-14)
-        B_ad = jax.jacfwd(lambda w: nj.error_step(*args, x, w, stage(ref, i), stage(ref, i + 1)))(
-            U[i]
-        )
-        np.testing.assert_array_equal(B_ad, jnp.zeros((prob.state_dim, 2)).at[-2:].set(jnp.eye(2)))
+        np.testing.assert_array_equal(B_ad, B_want)
 
 
 def test_zero_error_is_an_equilibrium_on_each_trim():
