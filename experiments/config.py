@@ -237,6 +237,7 @@ def validate(cfg: TrackConfig) -> None:
             getattr(p, key),
         )
     names = [sc.name for sc in cfg.scenario_list]
+    need(len(set(names)) == len(names), "scenario_list", "scenario names must be unique", names)
     for i, sc in enumerate(cfg.scenario_list):
         vector(f"scenario_list[{i}].current", sc.current, 3)
     need(

@@ -214,7 +214,7 @@ def integrate_position_error(x_i, eta_e, sample_time, limit, gate):
     pos = eta_e[:2]
     active = jnp.linalg.norm(pos) < jnp.asarray(gate, pos.dtype)
     limit = jnp.asarray(limit, pos.dtype)
-    return jnp.clip(x_i + active * sample_time * pos, -limit, limit)
+    return jnp.clip(x_i + jnp.where(active, sample_time * pos, jnp.zeros_like(pos)), -limit, limit)
 
 
 def _shift_inverse_hessian(H):
