@@ -1,20 +1,21 @@
 # The main job: the paper's §IV simulations, NMPC (N = 30) against LQR gain switching.
-#   python experiments/track.py [key=value ...]
-# Schema and ranges: experiments/config.py (TrackConfig); a wrong key fails at composition.
+#   python experiments/track.py [group=option ...] [key=value ...]
+# Groups (conf/<group>/<option>.yaml): vehicle, scenario, controller, solver, weights, current,
+# experiment (presets). Schema and ranges: experiments/config.py (TrackConfig); a wrong key
+# fails at composition, a value out of range at start, each naming the key.
 defaults:
   - track_schema
   - vehicle: delfimx
+  - scenario: paper
+  - controller: nmpc
+  - solver: bfgs
+  - weights: default
+  - current: paper_pair
   - _self_
+  - optional experiment: null
 
 sample_time: 0.2
-# no_current / current: the paper's two scenarios (the predictor blind to the current);
-# current_aware: trims recomputed for the known current; current_told: the predictor's error
-# model told the current, trims not recomputed (see the README, "Tracking under a current").
-scenarios: [no_current, current, current_aware, current_told]
-controller:
-  horizon: 30
-  integral: true
-seed: 0
+seed: 0          # explicit key of the measurement noise
 plots: true
 
 hydra:

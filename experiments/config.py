@@ -21,7 +21,8 @@ from nmpc_jax.problem import DEFAULT_SCALES
 
 GRADIENTS = ("adjoint", "ad")
 TAILS = ("repeat", "trim")
-SCENARIOS = ("no_current", "current", "current_aware", "current_told")
+KINDS = ("nmpc", "lqr")
+MODES = ("blind", "aware", "told")
 
 
 @dataclasses.dataclass
@@ -64,6 +65,7 @@ class SolverConfig:
 
 @dataclasses.dataclass
 class ControllerConfig:
+    kind: str = "nmpc"  # nmpc | lqr (the LQR gain-switching controller alone)
     horizon: int = 30  # N
     integral: bool = True  # integral action on the position error
     gradient: str = "adjoint"  # adjoint | ad
@@ -75,7 +77,7 @@ class ControllerConfig:
     realtime: bool = True  # wall-clock runner (real solve times) instead of the jitted scan
     budget: float | None = None  # wall-clock budget per step [s]; null: 1.25 T_s
     chunk: int = 2  # BFGS iterations per jitted call of the wall-clock runner
-    lqr: bool = True  # also run the LQR gain-switching baseline
+    baseline: bool = True  # with kind=nmpc: also run the LQR baseline (same Q, R)
 
 
 @dataclasses.dataclass
@@ -102,14 +104,6 @@ class InitialConfig:
 
 
 @dataclasses.dataclass
-class ScenarioConfig:
-    name: str = "no_current"
-    current: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    current_aware: bool = False  # recompute the trims for the known current
-    predictor_current: bool = False  # tell the predictor the current (error-model term)
-
-
-@dataclasses.dataclass
 class PlantConfig:
     substeps: int = 4  # RK4 sub-steps per T_s
     motor_time_constant: float = 0.0  # first-order propeller lag [s]
@@ -118,13 +112,36 @@ class PlantConfig:
     mismatch: float = 0.0  # relative error of every hydrodynamic coefficient and k_T
 
 
-def _default_scenarios() -> list[ScenarioConfig]:
-    return [
-        ScenarioConfig("no_current", [0.0, 0.0, 0.0]),
-        ScenarioConfig("current", [-0.1, 0.2, 0.0]),
-        ScenarioConfig("current_aware", [-0.1, 0.2, 0.0], current_aware=True),
-        ScenarioConfig("current_told", [-0.1, 0.2, 0.0], predictor_current=True),
-    ]
+@dataclasses.dataclass
+class SectionConfig:
+    speed: float = MISSING  # V [m/s]
+    yaw_rate_deg: float = MISSING  # r [deg/s], < 0 turns to port
+    duration: float = MISSING  # [s]
+    start: list[float] | None = None  # [x, y, ψ] the section must start at (checked)
+
+
+@dataclasses.dataclass
+class ScenarioConfig:
+    """The trajectory, the initial state and the plant (conf/scenario/)."""
+
+    name: str = MISSING
+    sections: list[SectionConfig] = MISSING
+    initial: InitialConfig = dataclasses.field(default_factory=InitialConfig)
+    plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
+    duration: float | None = None  # seconds to simulate; null: the whole reference
+
+
+@dataclasses.dataclass
+class CurrentConfig:
+    """Named current vectors ν_f [m/s] (conf/current/), optionally a speed × direction grid,
+    and how the controllers may use a nonzero current: blind (the paper: the predictor does
+    not know it), aware (trims recomputed for it), told (the error model is told it)."""
+
+    name: str = MISSING
+    cases: dict[str, list[float]] = dataclasses.field(default_factory=dict)
+    grid_speeds: list[float] = dataclasses.field(default_factory=list)  # [m/s]
+    grid_directions_deg: list[float] = dataclasses.field(default_factory=list)  # from north
+    modes: list[str] = dataclasses.field(default_factory=lambda: ["blind"])
 
 
 @dataclasses.dataclass
@@ -134,13 +151,19 @@ class TrackConfig:
     controller: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
     solver: SolverConfig = dataclasses.field(default_factory=SolverConfig)
     weights: WeightsConfig = dataclasses.field(default_factory=WeightsConfig)
-    initial: InitialConfig = dataclasses.field(default_factory=InitialConfig)
-    plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
-    scenario_list: list[ScenarioConfig] = dataclasses.field(default_factory=_default_scenarios)
-    scenarios: list[str] = dataclasses.field(default_factory=lambda: list(SCENARIOS))
-    duration: float | None = None  # seconds to simulate; null: the whole reference (327 s)
+    scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
+    current: CurrentConfig = dataclasses.field(default_factory=CurrentConfig)
     seed: int = 0  # explicit key of the measurement noise
     plots: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One closed-loop case of a run: a named current and the way it is used."""
+
+    name: str
+    current: tuple[float, float, float]
+    mode: str  # blind | aware | told
 
 
 ConfigStore.instance().store(name="track_schema", node=TrackConfig)
@@ -217,56 +240,97 @@ def validate(cfg: TrackConfig) -> None:
         w.terminal,
     )
     need(w.terminal_factor > 0, "weights.terminal_factor", "must be > 0", w.terminal_factor)
-    vector("initial.eta", cfg.initial.eta, 3)
-    vector("initial.nu", cfg.initial.nu, 3)
-    p = cfg.plant
-    need(p.substeps >= 1, "plant.substeps", "must be an integer ≥ 1", p.substeps)
+    sc = cfg.scenario
+    need(
+        len(sc.sections) >= 1,
+        "scenario.sections",
+        "the reference needs at least one section",
+        sc.sections,
+    )
+    for i, sec in enumerate(sc.sections):
+        need(sec.speed > 0, f"scenario.sections[{i}].speed", "must be > 0 m/s", sec.speed)
+        need(sec.duration > 0, f"scenario.sections[{i}].duration", "must be > 0 s", sec.duration)
+        if sec.start is not None:
+            vector(f"scenario.sections[{i}].start", sec.start, 3)
+    vector("scenario.initial.eta", sc.initial.eta, 3)
+    vector("scenario.initial.nu", sc.initial.nu, 3)
+    p = sc.plant
+    need(p.substeps >= 1, "scenario.plant.substeps", "must be an integer ≥ 1", p.substeps)
     need(
         p.motor_time_constant >= 0,
-        "plant.motor_time_constant",
+        "scenario.plant.motor_time_constant",
         "must be ≥ 0 s",
         p.motor_time_constant,
     )
-    need(0 <= p.mismatch < 1, "plant.mismatch", "must be in [0, 1)", p.mismatch)
+    need(0 <= p.mismatch < 1, "scenario.plant.mismatch", "must be in [0, 1)", p.mismatch)
     for key in ("pose_noise", "velocity_noise"):
-        vector(f"plant.{key}", getattr(p, key), 3)
+        vector(f"scenario.plant.{key}", getattr(p, key), 3)
         need(
             all(v >= 0 for v in getattr(p, key)),
-            f"plant.{key}",
+            f"scenario.plant.{key}",
             "standard deviations must be ≥ 0",
             getattr(p, key),
         )
-    names = [sc.name for sc in cfg.scenario_list]
-    need(len(set(names)) == len(names), "scenario_list", "scenario names must be unique", names)
-    for i, sc in enumerate(cfg.scenario_list):
-        vector(f"scenario_list[{i}].current", sc.current, 3)
     need(
-        cfg.duration is None or cfg.duration >= cfg.sample_time,
-        "duration",
+        sc.duration is None or sc.duration >= cfg.sample_time,
+        "scenario.duration",
         "must be ≥ sample_time or null",
-        cfg.duration,
+        sc.duration,
     )
-    need(len(cfg.scenarios) >= 1, "scenarios", "select at least one scenario", cfg.scenarios)
-    for name in cfg.scenarios:
-        need(
-            name in names,
-            "scenarios",
-            f"unknown scenario {name!r}, allowed: {names}",
-            cfg.scenarios,
-        )
+    cur = cfg.current
+    for name, vec in cur.cases.items():
+        vector(f"current.cases.{name}", vec, 3)
+    need(
+        all(v >= 0 for v in cur.grid_speeds),
+        "current.grid_speeds",
+        "must be ≥ 0 m/s",
+        cur.grid_speeds,
+    )
+    need(
+        bool(cur.grid_speeds) == bool(cur.grid_directions_deg),
+        "current.grid_directions_deg",
+        "a grid needs both speeds and directions",
+        cur.grid_directions_deg,
+    )
+    need(
+        len(cur.modes) >= 1 and all(m in MODES for m in cur.modes),
+        "current.modes",
+        f"a non-empty list of {list(MODES)}",
+        cur.modes,
+    )
+    need(len(cases(cfg)) >= 1, "current.cases", "select at least one current", cur.cases)
+    need(c.kind in KINDS, "controller.kind", f"unknown option, allowed: {list(KINDS)}", c.kind)
 
 
-def steps(cfg: TrackConfig, ref) -> int | None:
-    """Samples to simulate: all the reference has, or `duration` of them."""
+def cases(cfg: TrackConfig) -> list[Case]:
+    """The closed-loop cases: each named current (and grid point) in each mode; a zero current
+    only once (blind), since the modes coincide there."""
+    cur = cfg.current
+    vectors = {name: tuple(float(v) for v in vec) for name, vec in cur.cases.items()}
+    for speed in cur.grid_speeds:
+        for direction in cur.grid_directions_deg:
+            a = math.radians(direction)
+            vectors[f"v{speed:.2f}_d{direction:03.0f}"] = (
+                speed * math.cos(a),
+                speed * math.sin(a),
+                0.0,
+            )
+    out = []
+    for name, vec in vectors.items():
+        if not any(vec):
+            out.append(Case(name, vec, "blind"))
+            continue
+        for mode in cur.modes:
+            out.append(Case(name if mode == "blind" else f"{name}_{mode}", vec, mode))
+    return out
+
+
+def steps(cfg: TrackConfig, ref) -> int:
+    """Samples to simulate: all the reference has, or `scenario.duration` of them."""
     available = ref.time.shape[0] - 1 - cfg.controller.horizon
-    if cfg.duration is None:
+    if cfg.scenario.duration is None:
         return available
-    return min(available, int(round(cfg.duration / cfg.sample_time)))
-
-
-def selected_scenarios(cfg: TrackConfig) -> list[ScenarioConfig]:
-    by_name = {sc.name: sc for sc in cfg.scenario_list}
-    return [by_name[name] for name in cfg.scenarios]
+    return min(available, int(round(cfg.scenario.duration / cfg.sample_time)))
 
 
 # -------------------------------------------------------------------------------- builders
@@ -295,32 +359,47 @@ def build_weights(cfg: TrackConfig, vehicle, trim):
     )
 
 
-def build_reference(cfg: TrackConfig, vehicle, scenario: ScenarioConfig):
+def build_sections(cfg: TrackConfig) -> list:
+    return [
+        nj.Section(
+            sec.speed,
+            math.radians(sec.yaw_rate_deg),
+            sec.duration,
+            None if sec.start is None else tuple(sec.start),
+        )
+        for sec in cfg.scenario.sections
+    ]
+
+
+def build_reference(cfg: TrackConfig, vehicle, case: Case):
     return nj.piecewise_reference(
         vehicle,
-        nj.paper_sections(),
+        build_sections(cfg),
         cfg.sample_time,
         cfg.controller.horizon,
-        current=scenario.current,
-        current_aware=scenario.current_aware,
+        current=case.current,
+        current_aware=case.mode == "aware",
     )
 
 
-def build_controllers(cfg: TrackConfig, vehicle, scenario: ScenarioConfig):
-    """(NMPC, LQRSwitching or None) for a scenario, sharing Q and R."""
-    c, s = cfg.controller, cfg.solver
-    trims = nj.section_trims(vehicle, nj.paper_sections())
-    weights = build_weights(cfg, vehicle, trims[0])
-    predictor_current = scenario.current if scenario.predictor_current else [0.0, 0.0, 0.0]
-    prob = nj.TrackingProblem(
+def build_problem(cfg: TrackConfig, vehicle, case: Case, trims):
+    """The predictor: Bryson/Riccati weights at the first section's trim; told the current
+    only in mode `told`."""
+    c = cfg.controller
+    predictor_current = case.current if case.mode == "told" else (0.0, 0.0, 0.0)
+    return nj.TrackingProblem(
         vehicle=vehicle,
         horizon=c.horizon,
         sample_time=cfg.sample_time,
         integral=c.integral,
-        weights=weights,
+        weights=build_weights(cfg, vehicle, trims[0]),
         current=jnp.asarray(predictor_current, dtype=float),
     )
-    options = nj.BFGSOptions(
+
+
+def build_options(cfg: TrackConfig):
+    s = cfg.solver
+    return nj.BFGSOptions(
         cost_tol=s.cost_tol,
         grad_tol=s.grad_tol,
         max_iterations=s.max_iterations,
@@ -329,32 +408,44 @@ def build_controllers(cfg: TrackConfig, vehicle, scenario: ScenarioConfig):
         c2=s.c2,
         max_linesearch_steps=s.max_linesearch_steps,
     )
-    nmpc = nj.NMPC(
-        prob,
-        options,
-        integral_limit=c.integral_limit,
-        integral_gate=c.integral_gate,
-        gradient=c.gradient,
-        tail=c.tail,
-        keep_hessian=c.keep_hessian,
-        frozen=c.frozen,
-    )
-    lqr = None
-    if c.lqr:
-        lqr = nj.LQRSwitching.from_trims(
-            prob, trims, integral_limit=c.integral_limit, integral_gate=c.integral_gate
+
+
+def build_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
+    """{"nmpc": NMPC, "lqr": LQRSwitching} as selected (controller.kind, controller.baseline),
+    sharing the error model, Q and R."""
+    c = cfg.controller
+    trims = nj.section_trims(vehicle, build_sections(cfg))
+    prob = build_problem(cfg, vehicle, case, trims)
+    anti_windup = dict(integral_limit=c.integral_limit, integral_gate=c.integral_gate)
+    out = {}
+    if c.kind == "nmpc":
+        out["nmpc"] = nj.NMPC(
+            prob,
+            build_options(cfg),
+            gradient=c.gradient,
+            tail=c.tail,
+            keep_hessian=c.keep_hessian,
+            frozen=c.frozen,
+            **anti_windup,
         )
-    return nmpc, lqr
+    if c.kind == "lqr" or c.baseline:
+        out["lqr"] = nj.LQRSwitching.from_trims(prob, trims, **anti_windup)
+    return out
 
 
-def build_plant(cfg: TrackConfig, vehicle, scenario: ScenarioConfig):
-    p = cfg.plant
+def build_plant(cfg: TrackConfig, vehicle, case: Case):
+    p = cfg.scenario.plant
     true_vehicle = nj.perturb_vehicle(vehicle, p.mismatch) if p.mismatch > 0 else vehicle
     return nj.Plant(
         true_vehicle,
-        current=jnp.asarray(scenario.current, dtype=float),
+        current=jnp.asarray(case.current, dtype=float),
         motor_time_constant=p.motor_time_constant,
         pose_noise=jnp.asarray(p.pose_noise, dtype=float),
         velocity_noise=jnp.asarray(p.velocity_noise, dtype=float),
         substeps=p.substeps,
     )
+
+
+def build_initial_state(cfg: TrackConfig, plant, ref):
+    init = cfg.scenario.initial
+    return nj.plant_initial_state(plant, jnp.asarray(init.eta), jnp.asarray(init.nu), ref.n[0])

@@ -1,11 +1,11 @@
 """The paper's sea-trial comparison in simulation (§IV, Fig. 3): integral action on or off.
 
     python experiments/sea_trial.py                                # N = 50, the whole reference
-    python experiments/sea_trial.py duration=60 plant.mismatch=0.2
+    python experiments/sea_trial.py scenario.duration=60 scenario.plant.mismatch=0.2
     python experiments/sea_trial.py -m seed=0,1,2                  # a Hydra multirun
 
 On the paper's trajectory, under the paper's current ν_f = [−0.1, 0.2, 0] m/s (the predictor
-blind to it), a plant that differs from the model (`plant.mismatch`, via
+blind to it), a plant that differs from the model (`scenario.plant.mismatch`, via
 `nmpc_jax.perturb_vehicle`), a first-order motor lag and measurement noise (seeded by `seed`),
 it runs the NMPC twice from the same initial state and noise, with integral action
 (`integral`, error state of 10) and without (`no_integral`, 8), using the wall-clock runner
@@ -74,13 +74,15 @@ COLUMNS = [
 def check(cfg: config.TrackConfig) -> None:
     """`config.validate` plus this job's own rules; raises ValueError naming the key."""
     config.validate(cfg)
-    if cfg.controller.lqr:
+    if cfg.controller.baseline or cfg.controller.kind != "nmpc":
         raise ValueError(
-            "controller.lqr: the sea trial compares the NMPC with and without integral "
-            "action; must be false, got True"
+            "controller.baseline: the sea trial compares the NMPC with and without integral "
+            "action; needs controller.kind=nmpc and controller.baseline=false"
         )
-    if len(cfg.scenarios) != 1:
-        raise ValueError(f"scenarios: the sea trial runs exactly one scenario, got {cfg.scenarios}")
+    cases = config.cases(cfg)
+    if len(cases) != 1:
+        names = [c.name for c in cases]
+        raise ValueError(f"current: the sea trial runs exactly one current case, got {names}")
 
 
 def generalized_error(traj) -> np.ndarray:
@@ -142,11 +144,12 @@ def run(cfg: config.TrackConfig) -> dict:
     import nmpc_jax as nj
 
     outdir = common.output_dir()
-    (scenario,) = config.selected_scenarios(cfg)
+    (case,) = config.cases(cfg)
+    scenario = cfg.scenario
     metrics, rows, arrays, trajs, errors = {}, [], {}, {}, {}
     for name, integral in RUNS.items():
         t0 = time.perf_counter()
-        traj, m = track.simulate(with_integral(cfg, integral), scenario)["nmpc"]
+        traj, m = track.simulate(with_integral(cfg, integral), case)["nmpc"]
         wall = time.perf_counter() - t0
         eta_e = generalized_error(traj)
         m = {
@@ -179,7 +182,7 @@ def run(cfg: config.TrackConfig) -> dict:
 
 @hydra.main(version_base=None, config_path="../conf", config_name="sea_trial")
 def main(cfg: DictConfig) -> None:
-    run(config.to_object(cfg))
+    track.main_guarded(run, cfg)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EXPERIMENTS = ROOT / "experiments"
-TINY = ["duration=4", "controller.horizon=5"]  # 20 samples, N = 5 everywhere
+TINY = ["scenario.duration=4", "controller.horizon=5"]  # 20 samples, N = 5 everywhere
 
 METRIC_KEYS = (
     "position_error_mean_m",
@@ -66,7 +66,13 @@ def test_track_tiny_run(modules, monkeypatch, tmp_path):
     track = modules("track")
     cfg = typed_config(
         "track",
-        [*TINY, "scenarios=[no_current,current]", "controller.realtime=false", "plots=false"],
+        [
+            *TINY,
+            "current=paper_pair",
+            "current.modes=[blind]",
+            "controller.realtime=false",
+            "plots=false",
+        ],
     )
     monkeypatch.chdir(tmp_path)  # output_dir() is the current folder outside @hydra.main
     metrics = track.run(cfg)
@@ -89,8 +95,8 @@ def test_track_tiny_run(modules, monkeypatch, tmp_path):
 def test_sea_trial_tiny_run(modules, monkeypatch, tmp_path):
     sea_trial = modules("sea_trial")
     cfg = typed_config("sea_trial", [*TINY, "controller.realtime=true", "plots=true"])
-    assert cfg.controller.lqr is False and cfg.plant.mismatch == 0.1
-    assert cfg.plant.motor_time_constant == 0.3 and cfg.scenarios == ["sea_trial"]
+    assert cfg.controller.baseline is False and cfg.scenario.plant.mismatch == 0.1
+    assert cfg.scenario.plant.motor_time_constant == 0.3 and cfg.scenario.name == "sea_trial"
     monkeypatch.chdir(tmp_path)
     metrics = sea_trial.run(cfg)
 
@@ -122,7 +128,7 @@ def test_track_through_the_command_line(tmp_path):
     out = tmp_path / "run"
     # Strict promotion as in conftest.py, which a subprocess does not see.
     env = dict(os.environ, JAX_NUMPY_DTYPE_PROMOTION="strict", JAX_PLATFORMS="cpu")
-    args = ["duration=2", "controller.horizon=5", "plots=false", "scenarios=[no_current]"]
+    args = ["scenario.duration=2", "controller.horizon=5", "plots=false", "current=none"]
     proc = subprocess.run(
         [sys.executable, "experiments/track.py", *args, f"hydra.run.dir={out}"],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
@@ -145,7 +151,9 @@ def test_unknown_key_fails_at_composition(modules, name):
     "override, key",
     [
         ("controller.horizon=0", "controller.horizon"),
-        ("scenarios=[nowhere]", "scenarios"),
+        ("current.modes=[nowhere]", "current.modes"),
+        ("scenario.plant.mismatch=1.5", "scenario.plant.mismatch"),
+        ("scenario.sections=[]", "scenario.sections"),
         ("solver.max_iterations=0", "solver.max_iterations"),
         ("weights.eta=[1,1]", "weights.eta"),
     ],
@@ -159,7 +167,7 @@ def test_bad_value_is_named_by_validate(modules, name, override, key):
 
 def test_sea_trial_rules(modules):
     sea_trial = modules("sea_trial")
-    with pytest.raises(ValueError, match="^controller.lqr:"):
-        sea_trial.check(typed_config("sea_trial", ["controller.lqr=true"]))
-    with pytest.raises(ValueError, match="^scenarios:"):
-        sea_trial.check(typed_config("sea_trial", ["scenarios=[sea_trial,sea_trial]"]))
+    with pytest.raises(ValueError, match="^controller.baseline:"):
+        sea_trial.check(typed_config("sea_trial", ["controller.baseline=true"]))
+    with pytest.raises(ValueError, match="^current:"):
+        sea_trial.check(typed_config("sea_trial", ["current=paper_pair"]))

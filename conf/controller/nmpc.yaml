@@ -1,0 +1,14 @@
+# The NMPC of paper §III (with the LQR baseline alongside, same Q and R).
+kind: nmpc
+horizon: 30               # N
+integral: true            # integral action on the position error
+gradient: adjoint         # adjoint (the Hamiltonian sweep) | ad
+tail: repeat              # last warm-start entry: repeat | trim
+keep_hessian: false       # warm start the BFGS matrix too (shifted one stage)
+frozen: false             # the paper's frozen current trim instead of the preview
+integral_limit: 10.0      # anti-windup: clip of x_i [m s]
+integral_gate: 2.0        # anti-windup: integrate only while the position error is below [m]
+realtime: true            # wall-clock runner (real solve times); false: the jitted scan
+budget: null              # wall-clock budget per step [s]; null: 1.25 T_s
+chunk: 2                  # BFGS iterations per jitted call of the wall-clock runner
+baseline: true            # also run the LQR gain-switching baseline
