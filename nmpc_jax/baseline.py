@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 
+from nmpc_jax._pytree import register_frozen
 from nmpc_jax.lqr import trim_gain
 from nmpc_jax.nmpc import ControlOutput, NMPCState, integrate_position_error, measured_error_state
 from nmpc_jax.problem import TrackingProblem
@@ -59,8 +60,4 @@ class LQRSwitching:
         return state._replace(integral=integral, previous=decided), out
 
 
-jax.tree_util.register_dataclass(
-    LQRSwitching,
-    data_fields=["problem", "gains", "integral_limit", "integral_gate"],
-    meta_fields=[],
-)
+register_frozen(LQRSwitching, ("problem", "gains", "integral_limit", "integral_gate"))

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from nmpc_jax._pytree import register_frozen
 from nmpc_jax.integrators import rk4
 from nmpc_jax.vehicle import Vehicle, plant_vector_field, propeller_modes, propeller_speeds
 
@@ -61,10 +62,10 @@ class Plant:
             raise ValueError(f"plant.motor_time_constant: must be ≥ 0 s, got {tau}")
 
 
-jax.tree_util.register_dataclass(
+register_frozen(
     Plant,
-    data_fields=["vehicle", "current", "motor_time_constant", "pose_noise", "velocity_noise"],
-    meta_fields=["substeps"],
+    ("vehicle", "current", "motor_time_constant", "pose_noise", "velocity_noise"),
+    ("substeps",),
 )
 
 
