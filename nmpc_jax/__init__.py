@@ -7,6 +7,7 @@ documented surrogate, not identified DELFIMx data.
 
 from nmpc_jax.adjoint import adjoint_gradient, adjoint_value_and_gradient
 from nmpc_jax.baseline import LQRSwitching
+from nmpc_jax.batch import Batched, batched_closed_loop, broadcast, stack_pytrees
 from nmpc_jax.bfgs import BFGSOptions, Result, Solution, result_name
 from nmpc_jax.closed_loop import Trajectory, closed_loop
 from nmpc_jax.cost import Bounds, Weights, box_penalty, stage_cost, terminal_cost, unbounded
@@ -53,6 +54,7 @@ from nmpc_jax.vehicle import (
 __all__ = [
     "NMPC",
     "BFGSOptions",
+    "Batched",
     "Bounds",
     "ControlOutput",
     "InfeasibleTrimError",
@@ -73,9 +75,11 @@ __all__ = [
     "ad_value_and_gradient",
     "adjoint_gradient",
     "adjoint_value_and_gradient",
+    "batched_closed_loop",
     "bfgs_solve",
     "body_acceleration",
     "box_penalty",
+    "broadcast",
     "bryson_weights",
     "closed_loop",
     "constant_reference",
@@ -105,6 +109,7 @@ __all__ = [
     "section_trims",
     "smooth_saturation",
     "solve_dare",
+    "stack_pytrees",
     "stage_cost",
     "state_dim",
     "terminal_cost",

@@ -8,19 +8,33 @@ make ∂J̄/∂u_i = ∂H_i/∂u_i = ∂L̄_i/∂u_i + B_iᵀ λ_{i+1}. Here A_i
 hand-derived Jacobians of `error_model.error_step_jacobian`, and B_i = ∂f/∂u = [0; I₂] (u_i
 only enters the delay state), so ∂H_i/∂u_i = R u_i + ∂F_S/∂u_i + λ_{i+1}[x_n]. No automatic
 differentiation is involved: this is the independent check on `jax.grad` of the rollout.
+
+Padded horizon (`prob.active_horizon` = N_a): with the stage masks w_i = [i < N_a] and the
+terminal indicator t_i = [i = N_a] (i = 0 … N), J̄ = Σ_i w_i L̄_i + Σ_i t_i F̄(x_i) and
+
+    λ_N = t_N ∂F̄/∂x_N,   λ_i = w_i ∂L̄_i/∂x_i + t_i ∂F̄/∂x_i + A_iᵀ λ_{i+1},
+    ∂J̄/∂u_i = w_i ∂L̄_i/∂u_i + B_iᵀ λ_{i+1},
+
+so λ_i = 0 for i > N_a, λ_{N_a} = ∂F̄/∂x_{N_a}, and the rows i ≥ N_a of the gradient are zero:
+the first N_a rows are the gradient of the unpadded problem of length N_a. (The rollout holds
+the state past N_a, so ∂F̄/∂x at x_N = x_{N_a} is the one t_i selects, and every A_i is
+evaluated at a finite state.)
 """
 
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 
 from nmpc_jax.cost import stage_cost, terminal_cost
 from nmpc_jax.error_model import StageReference, error_step_jacobian
 from nmpc_jax.problem import TrackingProblem
-from nmpc_jax.rollout import _rollout, _stage_pairs, check_shapes
+from nmpc_jax.rollout import _rollout, _stage_pairs, check_shapes, stage_masks
 
 
 def _adjoint(prob: TrackingProblem, U, x0, ref: StageReference):
+    if prob.active_horizon is not None:
+        return _masked_adjoint(prob, U, x0, ref)
     X, cost = _rollout(prob, U, x0, ref)
     now, _ = _stage_pairs(ref)
     _, lam_n = terminal_cost(prob.weights, prob.bounds, X[-1])
@@ -37,9 +51,32 @@ def _adjoint(prob: TrackingProblem, U, x0, ref: StageReference):
     return cost, grads
 
 
+def _masked_adjoint(prob: TrackingProblem, U, x0, ref: StageReference):
+    X, cost = _rollout(prob, U, x0, ref)
+    now, _ = _stage_pairs(ref)
+    index, w, active = stage_masks(prob)
+    t = index == active  # t_i for i < N; t_N = [N_a = N]
+    # ∂F̄/∂x at x_{N_a} = x_N (the rollout holds the state past N_a)
+    _, dF = terminal_cost(prob.weights, prob.bounds, X[-1])
+    zero = jnp.zeros_like(dF)
+    lam_n = jnp.where(active == prob.horizon, dF, zero)
+
+    def body(lam_next, stage):
+        x, u, r_i, w_i, t_i = stage
+        _, dl_dx, dl_du = stage_cost(prob.weights, prob.bounds, x, u)
+        A = error_step_jacobian(prob.vehicle, prob.sample_time, prob.current, prob.integral, x, r_i)
+        grad_u = jnp.where(w_i, dl_du, jnp.zeros_like(dl_du)) + lam_next[-2:]
+        lam = jnp.where(w_i, dl_dx, zero) + jnp.where(t_i, dF, zero) + A.T @ lam_next
+        return lam, grad_u
+
+    _, grads = jax.lax.scan(body, lam_n, (X[:-1], U, now, w, t), reverse=True)
+    return cost, grads
+
+
 @jax.jit
 def adjoint_value_and_gradient(prob: TrackingProblem, U, x0, ref: StageReference):
-    """(J̄, ∂J̄/∂U: (N, 2)) from one forward rollout and the backward Hamiltonian sweep."""
+    """(J̄, ∂J̄/∂U: (N, 2)) from one forward rollout and the backward Hamiltonian sweep
+    (padded problem: the masked sweep, rows i ≥ N_a zero)."""
     check_shapes(prob, U, x0, ref)
     return _adjoint(prob, U, x0, ref)
 

@@ -14,6 +14,9 @@ terms (n_c + u) and re-referenced to the new window's trims, so a change of trim
 horizon does not corrupt it. The last entry repeats the last absolute command (`tail="repeat"`)
 or is the trim input (`tail="trim"`). Optionally the BFGS inverse Hessian is kept, shifted by
 one stage with an identity block for the new stage (`keep_hessian=True`).
+With a padded problem (`problem.active_horizon` = N_a < N) the shift works on the padded
+(N, 2) arrays but treats stage N_a − 1 as the last: the warm start, and the shifted inverse
+Hessian, equal those of the unpadded problem of length N_a on the first N_a stages.
 
 Integral state: x_i,k+1 = x_i,k + T_s Π η_e,k (the predictor's Euler rule), with two
 anti-windup rules: it is clipped to ±`integral_limit` [m s], and it integrates only while the
@@ -34,12 +37,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from nmpc_jax._pytree import register_frozen
 from nmpc_jax.adjoint import _adjoint
 from nmpc_jax.bfgs import BFGSOptions, BFGSState, Result, bfgs_init, bfgs_run, bfgs_solution
 from nmpc_jax.error_model import tracking_error
 from nmpc_jax.problem import TrackingProblem
 from nmpc_jax.reference import Reference, horizon_window
-from nmpc_jax.rollout import _cost, check_shapes
+from nmpc_jax.rollout import _cost, check_shapes, stage_masks
 from nmpc_jax.saturation import saturate
 
 GRADIENTS = ("adjoint", "ad")
@@ -78,7 +82,7 @@ def bfgs_solve(
 class NMPCState(NamedTuple):
     """commands: (N, 2) absolute commands n_c + û of the last solution, stage by stage;
     H: (2N, 2N) inverse Hessian to warm start with; integral: (2,) x_i; previous: (2,) the
-    command decided at the last step (unsaturated); steps: () int."""
+    command decided at the last step (unsaturated)."""
 
     commands: jax.Array
     H: jax.Array
@@ -155,6 +159,10 @@ class NMPC:
         prob = self.problem
         x0, eta_e = measured_error_state(prob.integral, state, y, ref, k)
         window = horizon_window(ref, k, prob.horizon, prob.sample_time, self.frozen)
+        if prob.active_horizon is not None:
+            U0, H0 = self._padded_warm_start(state, window)
+            args = (prob, x0, window)
+            return Prepared(bfgs_init(_OBJECTIVES[self.gradient], U0, args, H0), args, eta_e)
         if self.tail == "repeat":
             last = state.commands[-1:]
         else:
@@ -163,6 +171,22 @@ class NMPC:
         H0 = _shift_inverse_hessian(state.H) if self.keep_hessian else None
         args = (prob, x0, window)
         return Prepared(bfgs_init(_OBJECTIVES[self.gradient], U0, args, H0), args, eta_e)
+
+    def _padded_warm_start(self, state: NMPCState, window):
+        """The shift of a padded problem (N_a = active_horizon): the same as the unpadded
+        problem of length N_a on its first N_a stages, Û⁽⁰⁾ = {û_1 … û_{N_a−1}, tail}; every
+        padded stage i ≥ N_a − 1 gets the tail (absolute command n_{N_a−1}, or the trim)."""
+        _, w, active = stage_masks(self.problem)
+        index = jnp.arange(self.problem.horizon, dtype=active.dtype)
+        keep = (index + 1 < active)[:, None]  # stages i < N_a − 1 take the next command
+        shifted = jnp.concatenate([state.commands[1:], state.commands[-1:]])
+        if self.tail == "repeat":
+            last = jax.lax.dynamic_index_in_dim(state.commands, active - 1, keepdims=True)
+        else:
+            last = window.n[1:]
+        U0 = jnp.where(keep, shifted, last) - window.n[1:]
+        H0 = _shift_padded_inverse_hessian(state.H, w) if self.keep_hessian else None
+        return U0, H0
 
     def iterate(self, prepared: Prepared, max_iterations=None) -> Prepared:
         """Run up to max_iterations more iterations (all that the budget allows if None)."""
@@ -226,8 +250,26 @@ def _shift_inverse_hessian(H):
     return shifted.at[n - 2 :, n - 2 :].set(scale * jnp.eye(2, dtype=H.dtype))
 
 
-jax.tree_util.register_dataclass(
+def _shift_padded_inverse_hessian(H, w):
+    """`_shift_inverse_hessian` of the leading (2 N_a, 2 N_a) block, w: (N,) the stage mask
+    [i < N_a]: drop stage 0, move the rest up, the new last active stage N_a − 1 gets the
+    identity scaled to the mean diagonal of the active block; padded stages get that scaled
+    identity too and no coupling (H stays block-diagonal, so padded entries never move)."""
+    n = H.shape[0]
+    entry = jnp.repeat(w, 2)  # (2N,) entry j belongs to an active stage
+    diag = jnp.diag(H)
+    count = jnp.sum(jnp.where(entry, jnp.ones_like(diag), jnp.zeros_like(diag)))
+    scale = jnp.sum(jnp.where(entry, diag, jnp.zeros_like(diag))) / count
+    shifted = jnp.zeros_like(H).at[: n - 2, : n - 2].set(H[2:, 2:])
+    kept = entry[2:]  # entries of stages 1 … N_a − 1, now stages 0 … N_a − 2
+    kept = jnp.concatenate([kept, jnp.zeros(2, dtype=bool)])
+    both = kept[:, None] & kept[None, :]
+    eye = jnp.eye(n, dtype=H.dtype)
+    return jnp.where(both, shifted, scale * eye)
+
+
+register_frozen(
     NMPC,
-    data_fields=["problem", "options", "integral_limit", "integral_gate"],
-    meta_fields=["gradient", "tail", "keep_hessian", "frozen"],
+    ("problem", "options", "integral_limit", "integral_gate"),
+    ("gradient", "tail", "keep_hessian", "frozen"),
 )

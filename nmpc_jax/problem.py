@@ -1,8 +1,20 @@
 """TrackingProblem: everything the horizon cost needs except U, x0 and the reference.
 
 A frozen dataclass registered as a pytree. `horizon` and `integral` change the compiled
-program and are static; the vehicle, the sample time, the weights, the bounds and the
-predictor's current are leaves, so new values never recompile and can be differentiated.
+program and are static; the vehicle, the sample time, the weights, the bounds, the
+predictor's current and the optional `active_horizon` are leaves, so new values never
+recompile and can be differentiated (the weights) or vmapped over.
+
+Padded horizons: with `active_horizon` N_a (an integer scalar array, 1 ≤ N_a ≤ N) the arrays
+keep the static length N (U: (N, 2), the reference N + 1 stages) but the cost is that of the
+problem of length N_a,
+
+    J̄ = Σ_{i<N} w_i L̄_i + Σ_{i≤N} t_i F̄(x_i),   w_i = [i < N_a],  t_i = [i = N_a],
+
+so stages i ≥ N_a contribute nothing and their entries of U get a zero gradient. One
+compiled program then serves every N_a ≤ N (a new value, or a batch of them under `vmap`,
+does not recompile). `active_horizon=None` (default) is the plain problem of length N, with
+exactly the code it had before padding existed.
 """
 
 from __future__ import annotations
@@ -14,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nmpc_jax._pytree import register_frozen
 from nmpc_jax.cost import Bounds, Weights, check_bounds, check_spd
 from nmpc_jax.error_model import state_dim as _state_dim
 from nmpc_jax.vehicle import Vehicle, validate_vehicle
@@ -92,7 +105,10 @@ class TrackingProblem:
     integral: integral action on the position error (static; state_dim 10, else 8);
     weights: Weights(Q, R, P) (default `default_weights`: Bryson Q, R and a Riccati P);
     bounds: Bounds or None (no F_S);
-    current: (3,) the current ν̂_f the predictor is told, zero for the paper's blind predictor.
+    current: (3,) the current ν̂_f the predictor is told, zero for the paper's blind predictor;
+    active_horizon: None (the whole horizon) or a () integer array N_a, 1 ≤ N_a ≤ horizon: the
+    padded problem whose cost is that of the first N_a stages (see the module docstring).
+    Stored as an int32 array when concrete; it may be a tracer (e.g. under `vmap`).
     """
 
     vehicle: Vehicle
@@ -102,6 +118,7 @@ class TrackingProblem:
     weights: Weights | None = None
     bounds: Bounds | None = None
     current: jax.Array | None = None
+    active_horizon: jax.Array | None = None
 
     def __post_init__(self):
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)):
@@ -144,6 +161,10 @@ class TrackingProblem:
                 f"current: expected a finite (3,) vector [V_fx, V_fy, 0], got {current}"
             )
         object.__setattr__(self, "current", jnp.asarray(self.current))
+        if self.active_horizon is not None:
+            object.__setattr__(
+                self, "active_horizon", _check_active(self.active_horizon, self.horizon)
+            )
 
     @property
     def state_dim(self) -> int:
@@ -158,22 +179,23 @@ class TrackingProblem:
         return dataclasses.replace(self, **changes)
 
 
-_DATA = ("vehicle", "sample_time", "weights", "bounds", "current")
-_META = ("horizon", "integral")
+def _check_active(value, horizon: int) -> jax.Array:
+    """Validate a concrete active horizon: an integer scalar in [1, horizon] -> () int32."""
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"active_horizon: must be an integer in [1, {horizon}], got {value!r}")
+    a = np.asarray(value)
+    if a.ndim != 0 or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(
+            f"active_horizon: must be an integer scalar in [1, horizon = {horizon}], got "
+            f"{value!r} (dtype {a.dtype}, shape {a.shape}); vmap over a batch of them"
+        )
+    if not 1 <= int(a) <= horizon:
+        raise ValueError(f"active_horizon: must be in [1, horizon = {horizon}], got {int(a)}")
+    return jnp.asarray(a, dtype=jnp.int32)
 
 
-def _flatten(p: TrackingProblem):
-    return tuple(getattr(p, f) for f in _DATA), tuple(getattr(p, f) for f in _META)
-
-
-def _unflatten(meta, data) -> TrackingProblem:
-    # Bypass __init__: JAX rebuilds pytrees with tracers or placeholders as leaves.
-    p = object.__new__(TrackingProblem)
-    for name, value in zip(_DATA, data):
-        object.__setattr__(p, name, value)
-    for name, value in zip(_META, meta):
-        object.__setattr__(p, name, value)
-    return p
-
-
-jax.tree_util.register_pytree_node(TrackingProblem, _flatten, _unflatten)
+register_frozen(
+    TrackingProblem,
+    ("vehicle", "sample_time", "weights", "bounds", "current", "active_horizon"),
+    ("horizon", "integral"),
+)

@@ -5,6 +5,17 @@
 U: (N, 2), x0: (n_x,), ref: StageReference with leading axis N + 1. Differentiating
 `horizon_cost` with `jax.grad` gives the reverse-mode AD gradient that `adjoint_gradient`
 is checked against.
+
+Padded horizon (`prob.active_horizon` = N_a, 1 ≤ N_a ≤ N): with w_i = [i < N_a] and
+t_i = [i = N_a],
+
+    x_{i+1} = f(x_i, u_i) if i < N_a else x_i,   J̄(U) = Σ_{i<N} w_i L̄_i + Σ_{i≤N} t_i F̄(x_i),
+
+the cost of the unpadded problem of length N_a; stages i ≥ N_a contribute nothing and their
+u_i get a zero gradient. The state is held past N_a (x_i = x_{N_a} for i ≥ N_a) so that
+padded entries of U, whatever they hold, cannot make the rollout overflow and poison the
+masked gradients with inf · 0; hence Σ t_i F̄(x_i) = F̄(x_{N_a}) = F̄(x_N) and the cost is
+accumulated in the same order as the unpadded one. All shapes stay those of horizon N.
 """
 
 from __future__ import annotations
@@ -36,6 +47,9 @@ def step_fn(prob: TrackingProblem):
 
 
 def _rollout(prob: TrackingProblem, U, x0, ref: StageReference):
+    """(X: (N + 1, n_x), J̄: ()); with `prob.active_horizon` the padded rollout and cost."""
+    if prob.active_horizon is not None:
+        return _masked_rollout(prob, U, x0, ref)
     f = step_fn(prob)
     now, nxt = _stage_pairs(ref)
 
@@ -47,6 +61,31 @@ def _rollout(prob: TrackingProblem, U, x0, ref: StageReference):
         return (x_next, cost + value), x_next
 
     (x_n, cost), xs = jax.lax.scan(body, (x0, jnp.zeros((), x0.dtype)), (U, now, nxt))
+    final, _ = terminal_cost(prob.weights, prob.bounds, x_n)
+    return jnp.concatenate([x0[None], xs]), cost + final
+
+
+def stage_masks(prob: TrackingProblem):
+    """(index: (N,), w: (N,) bool, N_a: ()) for a padded problem: w_i = [i < N_a]."""
+    active = jnp.asarray(prob.active_horizon)
+    index = jnp.arange(prob.horizon, dtype=active.dtype)
+    return index, index < active, active
+
+
+def _masked_rollout(prob: TrackingProblem, U, x0, ref: StageReference):
+    f = step_fn(prob)
+    now, nxt = _stage_pairs(ref)
+    _, w, _ = stage_masks(prob)
+
+    def body(carry, stage):
+        x, cost = carry
+        u, r_i, r_next, w_i = stage
+        value, _, _ = stage_cost(prob.weights, prob.bounds, x, u)
+        x_next = jnp.where(w_i, f(x, u, r_i, r_next), x)
+        return (x_next, cost + jnp.where(w_i, value, jnp.zeros_like(value))), x_next
+
+    (x_n, cost), xs = jax.lax.scan(body, (x0, jnp.zeros((), x0.dtype)), (U, now, nxt, w))
+    # x_n = x_{N_a}: the state is held past the active horizon
     final, _ = terminal_cost(prob.weights, prob.bounds, x_n)
     return jnp.concatenate([x0[None], xs]), cost + final
 
@@ -67,14 +106,15 @@ def check_shapes(prob: TrackingProblem, U, x0, ref: StageReference) -> None:
 
 @jax.jit
 def rollout(prob: TrackingProblem, U, x0, ref: StageReference):
-    """X: (N + 1, n_x), the predicted error states x_0 … x_N."""
+    """X: (N + 1, n_x), the predicted error states x_0 … x_N (padded problem: x_0 … x_{N_a},
+    then x_{N_a} repeated)."""
     check_shapes(prob, U, x0, ref)
     return _rollout(prob, U, x0, ref)[0]
 
 
 @jax.jit
 def horizon_cost(prob: TrackingProblem, U, x0, ref: StageReference):
-    """J̄(U): the scalar horizon cost."""
+    """J̄(U): the scalar horizon cost (padded problem: that of the first N_a stages)."""
     check_shapes(prob, U, x0, ref)
     return _rollout(prob, U, x0, ref)[1]
 
@@ -85,7 +125,8 @@ def _cost(prob, U, x0, ref):
 
 @jax.jit
 def ad_value_and_gradient(prob: TrackingProblem, U, x0, ref: StageReference):
-    """(J̄, ∂J̄/∂U: (N, 2)) by reverse-mode AD through the rollout scan."""
+    """(J̄, ∂J̄/∂U: (N, 2)) by reverse-mode AD through the rollout scan (padded problem: rows
+    i ≥ N_a are zero)."""
     check_shapes(prob, U, x0, ref)
     return jax.value_and_grad(_cost, argnums=1)(prob, U, x0, ref)
 
