@@ -14,7 +14,7 @@ seed: 0                           # root of the explicit jax.random keys
 repeats: 50                       # timed calls per gradient function (median, p90)
 warmup: 3                         # untimed calls before timing
 sample_time: 0.2                  # T_s [s]
-current: [-0.1, 0.2, 0.0]         # the predictor's current ν̂_f [m/s] (the paper's); [0, 0, 0]: blind
+predictor_current: [-0.1, 0.2, 0.0]  # the predictor's current ν̂_f [m/s] (the paper's); [0, 0, 0]: blind
 control_scale: 8.0                # U ~ control_scale · N(0, 1) [rad/s]
 state_scale: 1.0                  # x0 ~ state_scale · typical magnitudes · N(0, 1)
 fd_relative_step: null            # c in h_j = c · max(|U_j|, 1); null: cbrt(machine eps) per dtype

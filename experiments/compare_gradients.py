@@ -17,9 +17,10 @@
 for every horizon N in `horizons`, dtype in `dtypes` and integral-action setting in `integral`,
 on `n_samples` random (U, x0) per case. A case is the surrogate DELFIMx vehicle, a reference
 that switches trim mid-horizon (`reference`, with a continuous heading) and the predictor's
-current `current` (the paper's [-0.1, 0.2, 0] m/s by default). For float32 every leaf of the
-problem, U, x0 and the reference is cast to float32; the truth is then the float64 adjoint
-gradient at those float32-rounded inputs, besides the pairwise comparisons. (In float32 the
+current `predictor_current` (the paper's [-0.1, 0.2, 0] m/s by default; not `current`, the
+name of the closed-loop experiments' config group). For float32 every leaf of the problem,
+U, x0 and the reference is cast to float32; the truth is then the float64 adjoint gradient at
+those float32-rounded inputs, besides the pairwise comparisons. (In float32 the
 FD quotient is dominated by the rounding of J̄, errors of order 1e-2 on these cases, so there
 the float64 truth, not FD, is the meaningful check of AD and the adjoint.)
 
@@ -125,7 +126,7 @@ class CompareGradientsConfig:
     repeats: int = 50  # timed calls per function
     warmup: int = 3  # untimed calls before timing
     sample_time: float = 0.2  # T_s [s]
-    current: list[float] = dataclasses.field(default_factory=lambda: [-0.1, 0.2, 0.0])
+    predictor_current: list[float] = dataclasses.field(default_factory=lambda: [-0.1, 0.2, 0.0])
     control_scale: float = 8.0  # U ~ control_scale · N(0, 1) [rad/s]
     state_scale: float = 1.0  # x0 ~ state_scale · STATE_SCALE · N(0, 1)
     fd_relative_step: float | None = None  # c in h_j = c max(|U_j|, 1); None: ε^(1/3)
@@ -188,10 +189,11 @@ def validate(cfg: CompareGradientsConfig) -> None:
     if cfg.fd_relative_step is not None:
         positive("fd_relative_step", cfg.fd_relative_step)
     need(
-        len(cfg.current) == 3 and all(_is_real(c) and math.isfinite(c) for c in cfg.current),
-        "current",
+        len(cfg.predictor_current) == 3
+        and all(_is_real(c) and math.isfinite(c) for c in cfg.predictor_current),
+        "predictor_current",
         "must be 3 finite numbers [V_fx, V_fy, 0] in m/s",
-        cfg.current,
+        cfg.predictor_current,
     )
     r = cfg.reference
     for key in ("speed_1", "speed_2"):
@@ -245,7 +247,7 @@ def base_problem(cfg: CompareGradientsConfig, integral: bool) -> nj.TrackingProb
     solve)."""
     return nj.TrackingProblem(
         vehicle=nj.delfimx(), horizon=1, sample_time=float(cfg.sample_time), integral=integral,
-        current=jnp.asarray(cfg.current, dtype=jnp.float64),
+        current=jnp.asarray(cfg.predictor_current, dtype=jnp.float64),
     )  # fmt: skip
 
 

@@ -113,7 +113,6 @@ def main_guarded(run_fn, cfg: DictConfig) -> None:
     try:
         run_fn(config.to_object(cfg))
     except ValueError as err:
-        log.error("%s", err)
         sys.exit(f"error: {err}")
 
 

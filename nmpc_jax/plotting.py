@@ -105,3 +105,27 @@ def _mark_joins(ax, traj) -> None:
     if joins.size <= 5:  # piecewise trims (a current-aware reference changes every sample)
         for j in joins:
             ax.axvline(t[j + 1], color="0.6", lw=0.8, ls=":")
+
+
+def heatmaps_figure(grids, speeds, directions_deg, title: str = ""):
+    """Side-by-side heatmaps of a metric against current speed (rows) and direction (columns),
+    one panel per label in `grids` (label → (len(speeds), len(directions)) array), on a
+    shared colour scale."""
+    values = np.concatenate([np.ravel(z) for z in grids.values()])
+    vmin, vmax = np.nanmin(values), np.nanmax(values)
+    fig, axes = plt.subplots(
+        1, len(grids), figsize=(4.8 * len(grids), 3.9), squeeze=False, layout="constrained"
+    )
+    for ax, (label, z) in zip(axes[0], grids.items()):
+        im = ax.imshow(z, origin="lower", aspect="auto", vmin=vmin, vmax=vmax, cmap="viridis")
+        ax.set_xticks(range(len(directions_deg)), [f"{d:g}" for d in directions_deg])
+        ax.set_yticks(range(len(speeds)), [f"{v:g}" for v in speeds])
+        ax.set_xlabel("current direction [deg from north]")
+        ax.set_ylabel("current speed [m/s]")
+        ax.set_title(label)
+        for (i, j), v in np.ndenumerate(z):
+            if np.isfinite(v):
+                ax.text(j, i, f"{v:.2g}", ha="center", va="center", fontsize=7, color="w")
+    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.85, label=title)
+    fig.suptitle(title)
+    return fig

@@ -85,7 +85,7 @@ def test_tiny_run_through_the_command_line(tmp_path):
         ("n_samples=0", r"n_samples: must be ≥ 1, got 0"),
         ("repeats=0", r"repeats: must be ≥ 1"),
         ("sample_time=-0.2", r"sample_time: must be a finite number > 0"),
-        ("current=[0.1,0.2]", r"current: must be 3 finite numbers"),
+        ("predictor_current=[0.1,0.2]", r"predictor_current: must be 3 finite numbers"),
         ("reference.speed_2=9.0", r"reference.speed_2, reference.yaw_rate_2_deg: trim"),
     ],
 )
