@@ -39,13 +39,13 @@ with --quick) and a .md with the table. float64.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import os
 import pathlib
-import platform
 import time
+
+from machine import machine_info  # benchmarks/machine.py
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 GRID_RADIUS = 0.2  # m/s
@@ -164,30 +164,6 @@ def bench_one(clock, controller, vehicle, ref, s0, size, steps, mode, chunk) -> 
     }
 
 
-def _machine() -> dict:
-    import jax
-
-    model = ""
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "processor": platform.processor(),
-        "cpu_model": model,
-        "cpu_count": os.cpu_count(),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "jax_backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
-        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-    }
-
-
 def _f(v, spec=".1f") -> str:
     return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
@@ -275,7 +251,7 @@ def main() -> None:
                 flush=True,
             )
     results = {
-        "machine": _machine(),
+        "machine": machine_info(),
         "horizon": args.horizon,
         "start": args.start,
         "steps": args.steps,

@@ -21,17 +21,17 @@ See benchmarks/README.md for what each figure means.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import os
 import pathlib
-import platform
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
+
+from machine import machine_info  # benchmarks/machine.py
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCENARIOS = ("no_current", "current")
@@ -357,30 +357,6 @@ def _run_worker(horizon, setting, prefix, env_extra, quick, loop_first_only) -> 
         return result
 
 
-def _machine() -> dict:
-    import jax
-
-    model = ""
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "processor": platform.processor(),
-        "cpu_model": model,
-        "cpu_count": os.cpu_count(),
-        "affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "jax_backend": jax.default_backend(),
-        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-    }
-
-
 def _f(v, spec=".2f") -> str:
     return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
@@ -629,7 +605,7 @@ def main() -> None:
         for name, prefix, env in _thread_settings():
             workers.append(_run_worker(thread_horizon, name, prefix, env, args.quick, True))
     results = {
-        "machine": _machine(),
+        "machine": machine_info(),
         "quick": args.quick,
         "horizons": horizons,
         "thread_horizon": thread_horizon,
