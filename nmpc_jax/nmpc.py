@@ -159,18 +159,19 @@ class NMPC:
         prob = self.problem
         x0, eta_e = measured_error_state(prob.integral, state, y, ref, k)
         window = horizon_window(ref, k, prob.horizon, prob.sample_time, self.frozen)
-        if prob.active_horizon is not None:
-            U0, H0 = self._padded_warm_start(state, window)
-            args = (prob, x0, window)
-            return Prepared(bfgs_init(_OBJECTIVES[self.gradient], U0, args, H0), args, eta_e)
-        if self.tail == "repeat":
-            last = state.commands[-1:]
+        if prob.active_horizon is None:
+            U0, H0 = self._warm_start(state, window)
         else:
-            last = window.n[-1:]
-        U0 = jnp.concatenate([state.commands[1:], last]) - window.n[1:]
-        H0 = _shift_inverse_hessian(state.H) if self.keep_hessian else None
+            U0, H0 = self._padded_warm_start(state, window)
         args = (prob, x0, window)
         return Prepared(bfgs_init(_OBJECTIVES[self.gradient], U0, args, H0), args, eta_e)
+
+    def _warm_start(self, state: NMPCState, window):
+        """Û⁽⁰⁾ = {û_1 … û_{N−1}, tail} in absolute commands, re-referenced to `window`."""
+        last = state.commands[-1:] if self.tail == "repeat" else window.n[-1:]
+        U0 = jnp.concatenate([state.commands[1:], last]) - window.n[1:]
+        H0 = _shift_inverse_hessian(state.H) if self.keep_hessian else None
+        return U0, H0
 
     def _padded_warm_start(self, state: NMPCState, window):
         """The shift of a padded problem (N_a = active_horizon): the same as the unpadded
