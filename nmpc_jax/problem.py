@@ -35,7 +35,7 @@ INPUT_DIM = 2
 
 # Bryson-style scales (the largest acceptable excursion of each error; Q_jj = 1/scale²).
 # State order: ν_e [u, v, r], η_e [x, y, ψ], x_i [x, y] (integral only), x_n [n_c, n_d].
-DEFAULT_SCALES = dict(nu=(0.5, 0.5, 0.2), eta=(1.0, 1.0, 0.5), integral_scale=(3.16, 3.16),
+DEFAULT_SCALES = dict(nu=(0.5, 0.5, 0.2), eta=(1.0, 1.0, 0.5), integral_scale=(10.0, 10.0),
                       delay=(40.0, 40.0), input_scale=(40.0, 40.0))  # fmt: skip
 
 

@@ -2,7 +2,7 @@
 # formulation without a terminal-cost analysis uses (the paper publishes neither).
 nu: [0.5, 0.5, 0.2]
 eta: [1.0, 1.0, 0.5]
-integral: [3.16, 3.16]
+integral: [10.0, 10.0]
 delay: [40.0, 40.0]
 input: [40.0, 40.0]
 terminal: scaled
