@@ -410,26 +410,40 @@ def build_options(cfg: TrackConfig):
     )
 
 
+def build_nmpc(cfg: TrackConfig, prob):
+    """The NMPC of `controller` and `solver` on the predictor `prob`."""
+    c = cfg.controller
+    return nj.NMPC(
+        prob,
+        build_options(cfg),
+        gradient=c.gradient,
+        tail=c.tail,
+        keep_hessian=c.keep_hessian,
+        frozen=c.frozen,
+        integral_limit=c.integral_limit,
+        integral_gate=c.integral_gate,
+    )
+
+
+def build_lqr(cfg: TrackConfig, prob, trims):
+    """The LQR gain-switching baseline on `prob`'s error model and weights, one gain per trim."""
+    c = cfg.controller
+    return nj.LQRSwitching.from_trims(
+        prob, trims, integral_limit=c.integral_limit, integral_gate=c.integral_gate
+    )
+
+
 def build_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
     """{"nmpc": NMPC, "lqr": LQRSwitching} as selected (controller.kind, controller.baseline),
     sharing the error model, Q and R."""
     c = cfg.controller
     trims = nj.section_trims(vehicle, build_sections(cfg))
     prob = build_problem(cfg, vehicle, case, trims)
-    anti_windup = dict(integral_limit=c.integral_limit, integral_gate=c.integral_gate)
     out = {}
     if c.kind == "nmpc":
-        out["nmpc"] = nj.NMPC(
-            prob,
-            build_options(cfg),
-            gradient=c.gradient,
-            tail=c.tail,
-            keep_hessian=c.keep_hessian,
-            frozen=c.frozen,
-            **anti_windup,
-        )
+        out["nmpc"] = build_nmpc(cfg, prob)
     if c.kind == "lqr" or c.baseline:
-        out["lqr"] = nj.LQRSwitching.from_trims(prob, trims, **anti_windup)
+        out["lqr"] = build_lqr(cfg, prob, trims)
     return out
 
 

@@ -118,26 +118,19 @@ def build_batch(cfg: SweepConfig, runs: list[Run], kind: str):
     base = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, horizon=n_max))
     ref = config.build_reference(base, vehicle, runs[0].case)
     trims = nj.section_trims(vehicle, config.build_sections(base))
+    padded = kind == "nmpc" and len({r.horizon for r in runs}) > 1
     cache, controllers, plants, states = {}, [], [], []
     for r in runs:
         key = (r.scale, r.horizon)
         if key not in cache:
             scaled = dataclasses.replace(base, weights=scaled_weights(cfg, r.scale))
             prob = config.build_problem(scaled, vehicle, r.case, trims)
-            if kind == "nmpc" and r.horizon < n_max:
+            if padded:  # every run masked, so that all share one pytree structure
                 prob = prob.replace(active_horizon=jnp.asarray(r.horizon, jnp.int32))
-            elif kind == "nmpc" and len({q.horizon for q in runs}) > 1:
-                prob = prob.replace(active_horizon=jnp.asarray(n_max, jnp.int32))
-            c = cfg.controller
             if kind == "nmpc":
-                cache[key] = nj.NMPC(
-                    prob, config.build_options(cfg), integral_limit=c.integral_limit,
-                    integral_gate=c.integral_gate, gradient=c.gradient, tail=c.tail,
-                )  # fmt: skip
+                cache[key] = config.build_nmpc(cfg, prob)
             else:
-                cache[key] = nj.LQRSwitching.from_trims(
-                    prob, trims, integral_limit=c.integral_limit, integral_gate=c.integral_gate
-                )
+                cache[key] = config.build_lqr(cfg, prob, trims)
         controllers.append(cache[key])
         plant = config.build_plant(cfg, vehicle, r.case)
         plants.append(plant)
