@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.closed_loop import Trajectory, _closed_loop
+from nmpc_jax.closed_loop import Trajectory, _closed_loop, resolve_steps
 
 BATCH_AXIS = "batch"
 
@@ -286,11 +286,7 @@ def batched_closed_loop(
                 )
 
     example_ctrl, example_ref = args[0].example, args[2].example
-    horizon = example_ctrl.problem.horizon if hasattr(example_ctrl, "problem") else 0
-    available = np.shape(example_ref.time)[0] - 1 - horizon
-    steps = available if steps is None else int(steps)
-    if not 1 <= steps <= available:
-        raise ValueError(f"steps: must be in [1, {available}] for this reference, got {steps}")
+    steps = resolve_steps(example_ctrl, example_ref, steps)
     if vectorize is not None and (
         isinstance(vectorize, bool) or not isinstance(vectorize, (int, np.integer)) or vectorize < 1
     ):

@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from nmpc_jax.plant import Plant, measure, plant_step
 
@@ -73,6 +74,17 @@ def _closed_loop(controller, plant: Plant, ref, s0, key, steps: int, sample_time
     )
 
 
+def resolve_steps(controller, ref, steps: int | None) -> int:
+    """The number of samples to simulate: all the reference allows (its samples less the
+    controller's preview horizon) when None, else `steps`, checked to lie in that range."""
+    horizon = controller.problem.horizon if hasattr(controller, "problem") else 0
+    available = np.shape(ref.time)[0] - 1 - horizon
+    steps = available if steps is None else int(steps)
+    if not 1 <= steps <= available:
+        raise ValueError(f"steps: must be in [1, {available}] for this reference, got {steps}")
+    return steps
+
+
 _closed_loop_jit = jax.jit(_closed_loop, static_argnames="steps")
 
 
@@ -85,11 +97,7 @@ def closed_loop(
     defaults to the controller problem's. Jitted (compiled once per controller structure and
     `steps`); `jax.vmap` it over plants, controllers' leaves, initial states or keys.
     """
-    horizon = controller.problem.horizon if hasattr(controller, "problem") else 0
-    available = ref.time.shape[0] - 1 - horizon
-    steps = available if steps is None else int(steps)
-    if not 1 <= steps <= available:
-        raise ValueError(f"steps: must be in [1, {available}] for this reference, got {steps}")
+    steps = resolve_steps(controller, ref, steps)
     if sample_time is None:
         sample_time = controller.problem.sample_time
     key = jax.random.PRNGKey(0) if key is None else key

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.closed_loop import Trajectory
+from nmpc_jax.closed_loop import Trajectory, resolve_steps
 from nmpc_jax.nmpc import NMPC
 from nmpc_jax.plant import Plant, measure, plant_step
 
@@ -56,10 +56,7 @@ def run_realtime(
         raise ValueError(f"budget: must be ≥ 0 s, got {budget}")
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise ValueError(f"chunk: must be an integer ≥ 1, got {chunk!r}")
-    available = ref.time.shape[0] - 1 - prob.horizon
-    steps = available if steps is None else int(steps)
-    if not 1 <= steps <= available:
-        raise ValueError(f"steps: must be in [1, {available}] for this reference, got {steps}")
+    steps = resolve_steps(controller, ref, steps)
     key = jax.random.PRNGKey(0) if key is None else key
     chunk_arr = jnp.asarray(chunk, jnp.int32)
 
