@@ -6,6 +6,9 @@ x_k is formed exactly as the NMPC forms it (same delay and integral states), the
 sample's section is applied, u_k = −K_s(k) x_k, and the command n_k = n_c,k+1 + u_k is sent
 *without* the intrinsic saturation: the actuators clip each propeller to [0, n_max], so this
 controller can ask for |n_d| > n_c (a validity violation) where the NMPC cannot.
+
+Fallback: where u_k is not finite (a NaN or infinite measurement), the trim input n_c,k+1 is
+sent instead (`Fallback.TRIM`), so the delay state and the next steps stay finite.
 """
 
 from __future__ import annotations
@@ -18,7 +21,13 @@ import jax.numpy as jnp
 
 from nmpc_jax._pytree import register_frozen
 from nmpc_jax.lqr import trim_gain
-from nmpc_jax.nmpc import ControlOutput, NMPCState, integrate_position_error, measured_error_state
+from nmpc_jax.nmpc import (
+    ControlOutput,
+    Fallback,
+    NMPCState,
+    integrate_position_error,
+    measured_error_state,
+)
 from nmpc_jax.problem import TrackingProblem
 from nmpc_jax.reference import Reference
 from nmpc_jax.trim import Trim
@@ -51,12 +60,16 @@ class LQRSwitching:
         prob = self.problem
         x, eta_e = measured_error_state(prob.integral, state, y, ref, k)
         u = -self.gains[ref.section[k]] @ x
-        decided = ref.n[k + 1] + u
+        finite = jnp.all(jnp.isfinite(u))
+        decided = ref.n[k + 1] + jnp.where(finite, u, jnp.zeros_like(u))
         integral = integrate_position_error(
             state.integral, eta_e, prob.sample_time, self.integral_limit, self.integral_gate
         )
+        integral = jnp.where(jnp.all(jnp.isfinite(integral)), integral, state.integral)
         zero = jnp.zeros((), jnp.int32)
-        out = ControlOutput(decided, decided, zero, zero, zero, 0.5 * x @ prob.weights.Q @ x)
+        fallback = jnp.where(finite, Fallback.NONE, Fallback.TRIM).astype(jnp.int32)
+        cost = 0.5 * x @ prob.weights.Q @ x
+        out = ControlOutput(decided, decided, zero, zero, zero, cost, fallback)
         return state._replace(integral=integral, previous=decided), out
 
 

@@ -25,7 +25,9 @@ class Trajectory(NamedTuple):
     sent at step k (they act during [k+1, k+2)); decided: (K, 2) before saturation; applied:
     (K, 2) the modes the propellers turned at during [k, k+1); iterations, result, evaluations:
     (K,) int; cost: (K,) the horizon cost at the solution; solve_time: (K,) wall time [s]
-    (NaN where the run was a jitted scan, which cannot time its steps).
+    (NaN where the run was a jitted scan, which cannot time its steps); fallback: (K,) int
+    the controller's `nmpc_jax.nmpc.Fallback` code (0: its own solution, 1: the shifted
+    previous solution, 2: the trim input), nonzero where a solve failed.
     """
 
     time: jax.Array
@@ -41,6 +43,7 @@ class Trajectory(NamedTuple):
     evaluations: jax.Array
     cost: jax.Array
     solve_time: jax.Array
+    fallback: jax.Array
 
 
 def _closed_loop(controller, plant: Plant, ref, s0, key, steps: int, sample_time):
@@ -71,6 +74,7 @@ def _closed_loop(controller, plant: Plant, ref, s0, key, steps: int, sample_time
         evaluations=outs.evaluations,
         cost=outs.cost,
         solve_time=jnp.full(steps, jnp.nan, dtype=s0.dtype),
+        fallback=outs.fallback,
     )
 
 

@@ -9,7 +9,9 @@ Definitions (per run of K samples, t_k = k T_s):
   distance from the trim input of the sample they act on (a steady trim costs nothing);
 - control variation: the mean of ‖n_cmd,k − n_cmd,k−1‖ [rad/s] (how much the actuators move);
 - solver statistics over the steps: iterations, budget hits (any result other than CONVERGED),
-  and the wall time per step where it was measured.
+  and the wall time per step where it was measured;
+- fallbacks: steps where the controller did not use its own solution (`Trajectory.fallback`
+  ≠ 0: a failed solve, see `nmpc_jax.nmpc.Fallback`).
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ def tracking_metrics(traj, sample_time: float, settle_time: float = 30.0, solver
         "control_effort": float(np.sqrt(np.mean(np.sum((cmd - trim_next) ** 2, axis=1)))),
         "control_variation": float(np.mean(np.linalg.norm(np.diff(cmd, axis=0), axis=1))),
         "finite": bool(np.all(np.isfinite(np.asarray(traj.state)))),
+        "fallbacks": int(np.sum(np.asarray(traj.fallback) != 0)),
     }
     if solver:
         it = np.asarray(traj.iterations)

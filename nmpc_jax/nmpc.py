@@ -27,6 +27,19 @@ fly) does not wind it up.
 Budget: inside jit, `options.max_iterations` / `max_evaluations` bound each solve (deterministic);
 a solve that hits them still uses its last iterate (counted as a budget hit). The wall-clock
 runner in `nmpc_jax.realtime` instead aborts, keeps the previous command and resumes.
+
+Fallbacks (`Fallback`, the `fallback` code of every step). The solution is rejected when the
+solve *failed*: its result is NONFINITE (the cost or gradient at the warm start, or the error
+state x_k, is NaN/inf, e.g. a NaN measurement or a predictor that is NaN in part of its
+domain), or its cost J̄(U*) is not finite, or a command n_c + U* is not finite. The
+controller then uses the previous solution shifted one stage (Û⁽⁰⁾, the warm start above, in
+absolute commands; code SHIFTED), and if that is not finite either, the trim inputs of the
+window (code TRIM). Not failures: a budget hit (MAX_ITERATIONS / MAX_EVALUATIONS; the last
+iterate is used, and with a zero budget that iterate *is* the shifted solution) and
+LINE_SEARCH_FAILED (the solver's iterate is the last accepted one, finite and, by the line
+search's sufficient-decrease rule, never costlier than the warm start). Whatever the
+solver does, the stored commands, the decided command, the inverse Hessian (reset to I when
+not finite) and the integral state stay finite, so one bad step never poisons the next.
 """
 
 from __future__ import annotations
@@ -90,10 +103,20 @@ class NMPCState(NamedTuple):
     previous: jax.Array
 
 
+class Fallback:
+    """Integer codes of `ControlOutput.fallback` / `Trajectory.fallback` (see the module
+    docstring for when each is used)."""
+
+    NONE = 0  #: the solver's solution is used
+    SHIFTED = 1  #: the solve failed: the previous solution shifted one stage (the warm start)
+    TRIM = 2  #: the shifted solution is not finite either: the window's trim inputs
+
+
 class ControlOutput(NamedTuple):
     """What a controller returns at one step. command: (2,) the modes sent to the actuators;
     decided: (2,) the controller's own variable (before the intrinsic saturation); iterations,
-    result, evaluations: solver statistics (zero for the LQR); cost: () the horizon cost."""
+    result, evaluations: solver statistics (zero for the LQR); cost: () the horizon cost the
+    solver reports (NaN/inf where it failed); fallback: () int32 `Fallback` code."""
 
     command: jax.Array
     decided: jax.Array
@@ -101,6 +124,7 @@ class ControlOutput(NamedTuple):
     result: jax.Array
     evaluations: jax.Array
     cost: jax.Array
+    fallback: jax.Array
 
 
 class Prepared(NamedTuple):
@@ -198,12 +222,32 @@ class NMPC:
 
     def finish(self, state: NMPCState, prepared: Prepared, abort=False):
         """Decide the command from the (possibly unfinished) solve; with abort=True keep the
-        previous command (the wall-clock runner's rule) but keep the iterate for the warm start."""
+        previous command (the wall-clock runner's rule) but keep the iterate for the warm start.
+
+        A failed solve falls back to the shifted previous solution, then to the trims (the
+        module docstring gives the rule); the code is returned in `ControlOutput.fallback`.
+        """
         prob = self.problem
         sol = bfgs_solution(prepared.solver)
         _, _, window = prepared.args
-        commands = sol.x + window.n[1:]
-        decided = jnp.where(abort, state.previous, commands[0])
+        trims = window.n[1:]
+        solved = sol.x + trims
+        failed = (
+            (sol.result == Result.NONFINITE)
+            | ~jnp.isfinite(sol.cost)
+            | ~jnp.all(jnp.isfinite(solved))
+        )
+        shifted = self._shifted_commands(state, window)
+        fallback = jnp.where(
+            failed,
+            jnp.where(jnp.all(jnp.isfinite(shifted)), Fallback.SHIFTED, Fallback.TRIM),
+            Fallback.NONE,
+        ).astype(jnp.int32)
+        commands = jnp.select(
+            [fallback == Fallback.NONE, fallback == Fallback.SHIFTED], [solved, shifted], trims
+        )
+        keep = abort & jnp.all(jnp.isfinite(state.previous))
+        decided = jnp.where(keep, state.previous, commands[0])
         integral = integrate_position_error(
             state.integral,
             prepared.eta_e,
@@ -211,7 +255,10 @@ class NMPC:
             self.integral_limit,
             self.integral_gate,
         )
-        new = NMPCState(commands, sol.inverse_hessian, integral, decided)
+        integral = jnp.where(jnp.all(jnp.isfinite(integral)), integral, state.integral)
+        H = sol.inverse_hessian
+        H = jnp.where(~failed & jnp.all(jnp.isfinite(H)), H, jnp.eye(H.shape[0], dtype=H.dtype))
+        new = NMPCState(commands, H, integral, decided)
         out = ControlOutput(
             command=saturate(prob.vehicle, decided),
             decided=decided,
@@ -219,8 +266,17 @@ class NMPC:
             result=jnp.where(abort, Result.MAX_ITERATIONS, sol.result),
             evaluations=sol.stats.evaluations,
             cost=sol.cost,
+            fallback=fallback,
         )
         return new, out
+
+    def _shifted_commands(self, state: NMPCState, window):
+        """The previous solution shifted one stage, Û⁽⁰⁾ + n_c: (N, 2) absolute commands."""
+        if self.problem.active_horizon is None:
+            U0, _ = self._warm_start(state, window)
+        else:
+            U0, _ = self._padded_warm_start(state, window)
+        return U0 + window.n[1:]
 
     def step(self, state: NMPCState, y, ref: Reference, k):
         """One control step: (new state, ControlOutput)."""

@@ -65,6 +65,7 @@ def run_realtime(
     s = jnp.asarray(s0)
     rows = {name: [] for name in ("state", "y", "command", "decided", "applied", "iterations",
                                   "result", "evaluations", "cost", "solve_time")}  # fmt: skip
+    rows["fallback"] = []
     for k in range(steps):
         key, sub = jax.random.split(key)
         y = _measure(plant, s, sub)
@@ -87,6 +88,7 @@ def run_realtime(
                             ("iterations", out.iterations), ("result", out.result),
                             ("evaluations", out.evaluations), ("cost", out.cost)):  # fmt: skip
             rows[name].append(value)
+        rows["fallback"].append(out.fallback)
     stack = {name: np.stack([np.asarray(v) for v in vals]) for name, vals in rows.items()}
     return Trajectory(
         time=ref.time[: steps + 1],
@@ -102,4 +104,5 @@ def run_realtime(
         evaluations=jnp.asarray(stack["evaluations"]),
         cost=jnp.asarray(stack["cost"]),
         solve_time=jnp.asarray(stack["solve_time"]),
+        fallback=jnp.asarray(stack["fallback"]),
     )

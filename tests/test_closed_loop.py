@@ -39,6 +39,7 @@ METRIC_KEYS = {
     "control_effort",
     "control_variation",
     "finite",
+    "fallbacks",
     "iterations_mean",
     "iterations_max",
     "budget_hits",
