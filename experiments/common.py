@@ -10,6 +10,8 @@ are created as needed. Only `experiments/` imports Hydra; the library `nmpc_jax`
     write_text(path, text)                a UTF-8 text file
     write_json(path, obj)                 JSON (numpy values converted, NaN/inf written as null)
     write_figure(path, fig)               a matplotlib figure, format from the file suffix
+    write_npz(path, **arrays)             numpy arrays (np.savez_compressed)
+    run_folder(outdir)                    a context: complete.json written last, at a clean exit
     markdown_table(rows, columns)         a Markdown table of a list of dicts, as a string
     write_table(rows, csv_path, md_path)  the same rows as CSV and as a Markdown table
 """
@@ -119,6 +121,42 @@ def write_figure(path: PathLike, fig, **savefig_kwargs) -> pathlib.Path:
     with _atomic_open(path, binary=True) as f:
         fig.savefig(f, format=fmt, **savefig_kwargs)
     return pathlib.Path(path)
+
+
+def write_npz(path: PathLike, **arrays) -> pathlib.Path:
+    """Save numpy arrays to `path` (compressed .npz) atomically; return the path."""
+    with _atomic_open(path, binary=True) as f:
+        np.savez_compressed(f, **arrays)
+    return pathlib.Path(path)
+
+
+COMPLETE = "complete.json"
+
+
+def is_complete(outdir: PathLike) -> bool:
+    """Whether `outdir` holds a finished run (its `complete.json` marker, written last)."""
+    return (pathlib.Path(outdir) / COMPLETE).is_file()
+
+
+@contextlib.contextmanager
+def run_folder(outdir: PathLike) -> Iterator[pathlib.Path]:
+    """A run's folder, consistent as a whole: on entry a stale `complete.json` is removed (a
+    rerun into the same folder is unfinished until it ends); on a clean exit `complete.json`
+    is written last, listing every file of the folder with its size. On an exception nothing
+    is written, so a folder without the marker is an interrupted run (every file in it is still
+    whole: each writer here is atomic) and a folder with it is finished."""
+    outdir = pathlib.Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(outdir / COMPLETE)
+    yield outdir
+    files = sorted(
+        str(p.relative_to(outdir))
+        for p in outdir.rglob("*")
+        if p.is_file() and p.name != COMPLETE and not p.name.endswith(".tmp")
+    )
+    sizes = {name: (outdir / name).stat().st_size for name in files}
+    write_json(outdir / COMPLETE, {"complete": True, "files": sizes})
 
 
 def _columns(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None) -> list[str]:

@@ -177,115 +177,152 @@ def to_object(cfg) -> TrackConfig:
 # ------------------------------------------------------------------------------ validation
 
 
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def validate(cfg: TrackConfig) -> None:
-    """Raise ValueError naming the first key whose value is out of range."""
+    """Raise ValueError naming the first key whose value has the wrong type or is out of range
+    (one line: "<key>: <rule>, got <value>"). Checks every number, list, name and flag, the
+    vehicle's physical ranges and that every section's trim can be flown (a config built
+    without Hydra, whose types nobody checked, is caught here too)."""
 
     def need(ok: bool, key: str, rule: str, got: Any) -> None:
         if not ok:
             raise ValueError(f"{key}: {rule}, got {got!r}")
 
-    def vector(key: str, value, size: int) -> None:
+    def integer(key: str, value, low: int) -> None:
+        need(_is_int(value) and value >= low, key, f"must be an integer ≥ {low}", value)
+
+    def number(key: str, value, rule: str, ok=lambda v: True) -> None:
+        need(_is_number(value) and ok(value), key, f"must be a finite number {rule}", value)
+
+    def flag(key: str, value) -> None:
+        need(isinstance(value, bool), key, "must be true or false", value)
+
+    def choice(key: str, value, allowed) -> None:
         need(
-            len(value) == size and all(math.isfinite(float(v)) for v in value),
+            isinstance(value, str) and value in allowed,
+            key,
+            f"unknown option, allowed: {list(allowed)}",
+            value,
+        )
+
+    def vector(key: str, value, size: int, ok=lambda v: True, rule: str = "") -> None:
+        need(
+            isinstance(value, (list, tuple))
+            and len(value) == size
+            and all(_is_number(v) for v in value),
             key,
             f"must be a list of {size} finite numbers",
             value,
         )
+        need(all(ok(v) for v in value), key, rule, value)
 
-    need(
-        cfg.sample_time > 0 and math.isfinite(cfg.sample_time),
-        "sample_time",
-        "must be > 0 s",
-        cfg.sample_time,
-    )
+    def numbers(key: str, value) -> None:
+        need(
+            isinstance(value, (list, tuple)) and all(_is_number(v) for v in value),
+            key,
+            "must be a list of finite numbers",
+            value,
+        )
+
+    number("sample_time", cfg.sample_time, "> 0 s", lambda v: v > 0)
+    integer("seed", cfg.seed, 0)
+    flag("plots", cfg.plots)
+    vehicle = _validate_vehicle(cfg.vehicle)
     c = cfg.controller
-    need(c.horizon >= 1, "controller.horizon", "must be an integer ≥ 1", c.horizon)
+    choice("controller.kind", c.kind, KINDS)
+    integer("controller.horizon", c.horizon, 1)
+    for key in ("integral", "keep_hessian", "frozen", "realtime", "baseline"):
+        flag(f"controller.{key}", getattr(c, key))
+    choice("controller.gradient", c.gradient, GRADIENTS)
+    choice("controller.tail", c.tail, TAILS)
+    number("controller.integral_limit", c.integral_limit, "> 0 m s", lambda v: v > 0)
     need(
-        c.gradient in GRADIENTS,
-        "controller.gradient",
-        f"unknown option, allowed: {list(GRADIENTS)}",
-        c.gradient,
+        isinstance(c.integral_gate, (int, float))
+        and not isinstance(c.integral_gate, bool)
+        and c.integral_gate > 0,
+        "controller.integral_gate",
+        "must be > 0 m (inf: always integrate)",
+        c.integral_gate,
     )
-    need(c.tail in TAILS, "controller.tail", f"unknown option, allowed: {list(TAILS)}", c.tail)
-    need(c.integral_limit > 0, "controller.integral_limit", "must be > 0 m s", c.integral_limit)
-    need(c.integral_gate > 0, "controller.integral_gate", "must be > 0 m", c.integral_gate)
-    need(c.budget is None or c.budget >= 0, "controller.budget", "must be ≥ 0 s or null", c.budget)
-    need(c.chunk >= 1, "controller.chunk", "must be an integer ≥ 1", c.chunk)
+    need(
+        c.budget is None or (_is_number(c.budget) and c.budget >= 0),
+        "controller.budget",
+        "must be ≥ 0 s or null",
+        c.budget,
+    )
+    integer("controller.chunk", c.chunk, 1)
     s = cfg.solver
-    need(
-        s.max_iterations >= 1,
-        "solver.max_iterations",
-        "the budget must allow at least one iteration (≥ 1)",
-        s.max_iterations,
-    )
-    need(s.max_evaluations >= 2, "solver.max_evaluations", "must be ≥ 2", s.max_evaluations)
-    need(s.cost_tol >= 0, "solver.cost_tol", "must be ≥ 0", s.cost_tol)
-    need(s.grad_tol >= 0, "solver.grad_tol", "must be ≥ 0", s.grad_tol)
-    need(0 < s.c1 < s.c2 < 1, "solver.c1", "the Wolfe constants need 0 < c1 < c2 < 1", (s.c1, s.c2))
-    need(
-        s.max_linesearch_steps >= 1,
-        "solver.max_linesearch_steps",
-        "must be ≥ 1",
-        s.max_linesearch_steps,
-    )
+    integer("solver.max_iterations", s.max_iterations, 1)
+    integer("solver.max_evaluations", s.max_evaluations, 2)
+    number("solver.cost_tol", s.cost_tol, "≥ 0", lambda v: v >= 0)
+    number("solver.grad_tol", s.grad_tol, "≥ 0", lambda v: v >= 0)
+    number("solver.c1", s.c1, "in (0, 1) (strong Wolfe: 0 < c1 < c2 < 1)", lambda v: 0 < v < 1)
+    number("solver.c2", s.c2, f"in (c1 = {s.c1}, 1) (strong Wolfe)", lambda v: s.c1 < v < 1)
+    integer("solver.max_linesearch_steps", s.max_linesearch_steps, 1)
     w = cfg.weights
     for key, size in (("nu", 3), ("eta", 3), ("integral", 2), ("delay", 2), ("input", 2)):
-        value = getattr(w, key)
-        vector(f"weights.{key}", value, size)
-        need(all(v > 0 for v in value), f"weights.{key}", "scales must be > 0", value)
-    need(
-        w.terminal in ("riccati", "scaled"),
-        "weights.terminal",
-        "unknown option, allowed: ['riccati', 'scaled']",
-        w.terminal,
-    )
-    need(w.terminal_factor > 0, "weights.terminal_factor", "must be > 0", w.terminal_factor)
+        vector(f"weights.{key}", getattr(w, key), size, lambda v: v > 0, "scales must be > 0")
+    choice("weights.terminal", w.terminal, ("riccati", "scaled"))
+    number("weights.terminal_factor", w.terminal_factor, "> 0", lambda v: v > 0)
     sc = cfg.scenario
     need(
-        len(sc.sections) >= 1,
+        isinstance(sc.sections, (list, tuple)) and len(sc.sections) >= 1,
         "scenario.sections",
         "the reference needs at least one section",
         sc.sections,
     )
     for i, sec in enumerate(sc.sections):
-        need(sec.speed > 0, f"scenario.sections[{i}].speed", "must be > 0 m/s", sec.speed)
-        need(sec.duration > 0, f"scenario.sections[{i}].duration", "must be > 0 s", sec.duration)
+        key = f"scenario.sections[{i}]"
+        number(f"{key}.speed", sec.speed, "> 0 m/s", lambda v: v > 0)
+        number(f"{key}.yaw_rate_deg", sec.yaw_rate_deg, "[deg/s]")
+        number(f"{key}.duration", sec.duration, "> 0 s", lambda v: v > 0)
         if sec.start is not None:
-            vector(f"scenario.sections[{i}].start", sec.start, 3)
+            vector(f"{key}.start", sec.start, 3)
+        if vehicle is not None:
+            try:
+                nj.trim(vehicle, sec.speed, math.radians(sec.yaw_rate_deg))
+            except nj.InfeasibleTrimError as err:
+                raise ValueError(f"{key}: infeasible for this vehicle: {err}") from None
     vector("scenario.initial.eta", sc.initial.eta, 3)
     vector("scenario.initial.nu", sc.initial.nu, 3)
     p = sc.plant
-    need(p.substeps >= 1, "scenario.plant.substeps", "must be an integer ≥ 1", p.substeps)
-    need(
-        p.motor_time_constant >= 0,
-        "scenario.plant.motor_time_constant",
-        "must be ≥ 0 s",
-        p.motor_time_constant,
-    )
-    need(0 <= p.mismatch < 1, "scenario.plant.mismatch", "must be in [0, 1)", p.mismatch)
+    integer("scenario.plant.substeps", p.substeps, 1)
+    number("scenario.plant.motor_time_constant", p.motor_time_constant, "≥ 0 s", lambda v: v >= 0)
+    number("scenario.plant.mismatch", p.mismatch, "in [0, 1)", lambda v: 0 <= v < 1)
     for key in ("pose_noise", "velocity_noise"):
-        vector(f"scenario.plant.{key}", getattr(p, key), 3)
-        need(
-            all(v >= 0 for v in getattr(p, key)),
+        vector(
             f"scenario.plant.{key}",
-            "standard deviations must be ≥ 0",
             getattr(p, key),
+            3,
+            lambda v: v >= 0,
+            "standard deviations must be ≥ 0",
         )
     need(
-        sc.duration is None or sc.duration >= cfg.sample_time,
+        sc.duration is None or (_is_number(sc.duration) and sc.duration >= cfg.sample_time),
         "scenario.duration",
         "must be ≥ sample_time or null",
         sc.duration,
     )
     cur = cfg.current
+    need(isinstance(cur.cases, dict), "current.cases", "must be a mapping name → [V_x, V_y, 0]",
+         cur.cases)  # fmt: skip
     for name, vec in cur.cases.items():
         vector(f"current.cases.{name}", vec, 3)
+    numbers("current.grid_speeds", cur.grid_speeds)
     need(
         all(v >= 0 for v in cur.grid_speeds),
         "current.grid_speeds",
         "must be ≥ 0 m/s",
         cur.grid_speeds,
     )
+    numbers("current.grid_directions_deg", cur.grid_directions_deg)
     need(
         bool(cur.grid_speeds) == bool(cur.grid_directions_deg),
         "current.grid_directions_deg",
@@ -293,13 +330,24 @@ def validate(cfg: TrackConfig) -> None:
         cur.grid_directions_deg,
     )
     need(
-        len(cur.modes) >= 1 and all(m in MODES for m in cur.modes),
+        isinstance(cur.modes, (list, tuple))
+        and len(cur.modes) >= 1
+        and all(isinstance(m, str) and m in MODES for m in cur.modes),
         "current.modes",
         f"a non-empty list of {list(MODES)}",
         cur.modes,
     )
     need(len(cases(cfg)) >= 1, "current.cases", "select at least one current", cur.cases)
-    need(c.kind in KINDS, "controller.kind", f"unknown option, allowed: {list(KINDS)}", c.kind)
+
+
+def _validate_vehicle(vcfg: VehicleConfig):
+    """The vehicle of the config (ValueError naming `vehicle.<field>`), or None if it is
+    incomplete (MISSING fields: a structured config built by hand for a partial check)."""
+    fields = {k: v for k, v in dataclasses.asdict(vcfg).items() if k != "name"}
+    for name, value in fields.items():
+        if not _is_number(value):
+            raise ValueError(f"vehicle.{name}: must be a finite number, got {value!r}")
+    return build_vehicle(vcfg)
 
 
 def cases(cfg: TrackConfig) -> list[Case]:

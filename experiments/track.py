@@ -109,9 +109,12 @@ def write_figures(cfg: config.TrackConfig, case: config.Case, results: dict, out
 
 
 def main_guarded(run_fn, cfg: DictConfig) -> None:
-    """Run, turning a ValueError (a bad config value) into a one-line error and exit code 1."""
+    """Run, turning a ValueError (a bad config value) into a one-line error and exit code 1.
+    The run folder gets its `complete.json` marker last, only when the run ends cleanly
+    (`common.run_folder`)."""
     try:
-        run_fn(config.to_object(cfg))
+        with common.run_folder(common.output_dir()):
+            run_fn(config.to_object(cfg))
     except ValueError as err:
         sys.exit(f"error: {err}")
 

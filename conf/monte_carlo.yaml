@@ -1,0 +1,49 @@
+# A Monte Carlo campaign (experiments/monte_carlo.py): the paper's trajectory under random
+# currents, ±20 % model mismatch, motor lag, sensor noise and initial errors, for the NMPC
+# without / with integral action and the LQR; batched in chunks, resumable, replayable.
+#   python experiments/monte_carlo.py [key=value ...]
+#   python experiments/monte_carlo.py hydra.run.dir=<folder>                 # resume / extend
+#   python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.replay=<run>
+# The plant is drawn from monte_carlo.* (scenario.plant: only substeps is used); the current
+# group is unused (the current is drawn); the predictor is nominal and blind to the current.
+defaults:
+  - monte_carlo_schema
+  - vehicle: delfimx
+  - scenario: paper
+  - controller: nmpc
+  - solver: bfgs
+  - weights: default
+  - current: none
+  - _self_
+
+sample_time: 0.2
+controller:
+  realtime: false          # the jitted scan (deterministic iteration budget, no clock)
+monte_carlo:
+  runs: 10000              # runs per controller
+  chunk_size: 64           # runs per jitted call and per chunk file
+  vectorize: 4             # runs vmapped together inside a chunk (1: one at a time)
+  controllers: [nmpc, nmpc_integral, lqr]   # NMPC w/o and with integral action, LQR (integral)
+  current_speed: [0.0, 0.6]                 # uniform [m/s]
+  current_direction_deg: [0.0, 360.0]       # uniform, from north
+  mismatch: 0.2            # each hydrodynamic coefficient and k_T × (1 + U(−0.2, 0.2))
+  motor_time_constant: [0.1, 0.5]           # uniform [s]
+  pose_noise: [0.05, 0.05, 0.01]            # std of x, y [m], ψ [rad]
+  velocity_noise: [0.02, 0.02, 0.005]       # std of u, v [m/s], r [rad/s]
+  initial_position_error_m: 2.0             # offset uniform in a disc of this radius
+  initial_heading_error_deg: 45.0           # uniform in ± this
+  divergence_m: 10.0       # diverged: max position error above this (or a non-finite value)
+  worst: 10
+  histogram_bins: 60
+  replay: null             # a run index: simulate it alone (same numbers as in the campaign)
+seed: 0
+plots: true
+
+hydra:
+  run:
+    dir: outputs/monte_carlo/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: outputs/multirun/monte_carlo/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

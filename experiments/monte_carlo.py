@@ -1,0 +1,653 @@
+"""A Monte Carlo campaign: the paper's trajectory under random currents, model mismatch, motor
+lag, sensor noise and initial errors, for the NMPC without and with integral action and the LQR.
+
+    python experiments/monte_carlo.py                               # 10,000 runs per controller
+    python experiments/monte_carlo.py monte_carlo.runs=200          # a pilot
+    python experiments/monte_carlo.py hydra.run.dir=<folder>        # resume: skips chunks done
+    python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.replay=1234
+
+Run i (0 ≤ i < runs) draws everything from its own key, k_i = fold_in(PRNGKey(seed), i),
+split into a draw key and a noise key: u = uniform(k_draw, (16,)) gives
+- the current ν_f = V [cos χ, sin χ, 0], V = V_lo + (V_hi − V_lo) u_0 [m/s] (default 0–0.6),
+  χ = χ_lo + (χ_hi − χ_lo) u_1 (default 0–360°, any direction);
+- the plant's mismatch: each hydrodynamic coefficient (added masses, linear and quadratic
+  damping) and k_T scaled by 1 + m (2 u_j − 1), j = 2 … 11 (default m = 0.2: ±20 %, each
+  independently; the predictor keeps the nominal model, blind to the current as in the paper);
+- the motor time constant τ = τ_lo + (τ_hi − τ_lo) u_12 [s] (first-order propeller lag);
+- the initial pose: the reference's start plus an offset of radius ρ_max √u_13 (uniform in
+  the disc) in the direction 2π u_14, and a heading error ψ_max (2 u_15 − 1);
+and the noise key seeds the Gaussian measurement noise of the whole run (fixed stds
+`monte_carlo.pose_noise`, `velocity_noise`). The draws are the same for every controller (common
+random numbers), so the controllers are compared run by run.
+
+Batching: the runs go in chunks of `chunk_size` through `nmpc_jax.batched_closed_loop` (the
+last chunk padded to the same length, one compiled program per controller); inside a chunk,
+groups of `vectorize` runs are vmapped (`lax.map` over the groups; 1: one run at a time).
+Each chunk's per-run results go, atomically, to chunks/<controller>_<first>-<last>.npz with
+the campaign's fingerprint (a hash of every config value that changes the numbers); a rerun
+in the same folder skips every chunk file already there (and refuses a folder written with a
+different config), so an interrupted campaign resumes, and a larger `runs` extends one. One
+log line per chunk: runs done / total, seconds. The summary is built from the chunk files.
+
+Replay: `monte_carlo.replay=i` simulates run i alone from its key, with exactly the numbers of
+the campaign: with vectorize = 1 through `closed_loop` (the same unbatched program as each run
+of the campaign's `lax.map`), otherwise through `batched_closed_loop` on copies of run i filling
+one vmapped group (a vmapped run does not depend on the other runs of its group, but vmapped
+and unbatched kernels round differently, and the closed loop amplifies rounding). It writes
+replay/run_<i>.json (its metrics and draws; compared with the chunk file where the folder has
+one) and a trajectory figure.
+
+Metrics per run (definitions in `nmpc_jax.metrics`): the mean, max and final position error,
+the mean after 30 s, `nonfinite` (any NaN/inf in the states, measurements, commands, applied
+modes or costs: must never happen for the NMPC), `diverged` (max position error above
+`divergence_m`, default 10 m, or non-finite), the count of each solver result code over the
+steps, budget hits (MAX_ITERATIONS + MAX_EVALUATIONS steps), fallbacks (`nmpc_jax.Fallback`:
+steps where the controller used the shifted previous solution or the trims), validity
+violations and control effort. The summary (metrics.json, written last with complete.json,
+summary.md, histograms.png) has per controller the quantiles of the mean and max error, the
+divergence and non-finite fractions, the result-code and fallback totals and the worst runs
+(largest max error) with their keys and replay commands.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import pathlib
+import time
+
+import common  # experiments/common.py
+import config  # experiments/config.py
+import hydra
+import jax
+import jax.numpy as jnp
+import numpy as np
+import track  # experiments/track.py: main_guarded
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
+
+import nmpc_jax as nj
+from nmpc_jax import plotting
+from nmpc_jax.batch import Batched
+
+log = logging.getLogger(__name__)
+
+CONTROLLERS = ("nmpc", "nmpc_integral", "lqr")  # NMPC without / with integral action, LQR
+MISMATCH_FIELDS = ("X_udot", "Y_vdot", "N_rdot", "X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr", "k_T")
+N_UNIFORMS = 16
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
+N_CODES = 5  # nmpc_jax.Result codes 0 … 4
+N_FALLBACKS = 3  # nmpc_jax.Fallback codes 0 … 2
+
+
+@dataclasses.dataclass
+class MonteCarloOptions:
+    runs: int = 10_000  # runs per controller
+    chunk_size: int = 64  # runs per jitted call (one chunk file each)
+    vectorize: int = 4  # runs vmapped together inside a chunk (1: one at a time)
+    controllers: list[str] = dataclasses.field(default_factory=lambda: list(CONTROLLERS))
+    current_speed: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.6])  # m/s
+    current_direction_deg: list[float] = dataclasses.field(default_factory=lambda: [0.0, 360.0])
+    mismatch: float = 0.2  # each coefficient and k_T × (1 ± mismatch), uniform
+    motor_time_constant: list[float] = dataclasses.field(default_factory=lambda: [0.1, 0.5])  # s
+    pose_noise: list[float] = dataclasses.field(default_factory=lambda: [0.05, 0.05, 0.01])
+    velocity_noise: list[float] = dataclasses.field(default_factory=lambda: [0.02, 0.02, 0.005])
+    initial_position_error_m: float = 2.0  # radius of the disc of initial offsets
+    initial_heading_error_deg: float = 45.0  # ± this
+    divergence_m: float = 10.0  # a run diverges when its max position error exceeds this
+    worst: int = 10  # worst runs listed per controller
+    histogram_bins: int = 60
+    replay: int | None = None  # a run index: simulate that run alone (see the module docstring)
+
+
+@dataclasses.dataclass
+class MonteCarloConfig(config.TrackConfig):
+    monte_carlo: MonteCarloOptions = dataclasses.field(default_factory=MonteCarloOptions)
+
+
+ConfigStore.instance().store(name="monte_carlo_schema", node=MonteCarloConfig)
+
+
+def validate(cfg: MonteCarloConfig) -> None:
+    """config.validate, then the campaign's own keys (ValueError naming the first bad one)."""
+    config.validate(cfg)
+    o = cfg.monte_carlo
+
+    def need(ok, key, rule, got):
+        if not ok:
+            raise ValueError(f"monte_carlo.{key}: {rule}, got {got!r}")
+
+    def integer(value):
+        return isinstance(value, int) and not isinstance(value, bool)
+
+    def interval(key, value, lo, hi=math.inf):
+        ok = (
+            isinstance(value, (list, tuple))
+            and len(value) == 2
+            and all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
+            and lo <= value[0] <= value[1] <= hi
+        )
+        need(ok, key, f"a range [low, high] with {lo} ≤ low ≤ high ≤ {hi}", value)
+
+    need(integer(o.runs) and o.runs >= 1, "runs", "must be an integer ≥ 1", o.runs)
+    need(integer(o.chunk_size) and o.chunk_size >= 1, "chunk_size", "an integer ≥ 1", o.chunk_size)
+    need(
+        integer(o.vectorize) and o.vectorize >= 1 and o.chunk_size % o.vectorize == 0,
+        "vectorize",
+        "an integer ≥ 1 dividing chunk_size (every vmapped group the same size)",
+        o.vectorize,
+    )
+    need(
+        len(o.controllers) >= 1
+        and len(set(o.controllers)) == len(o.controllers)
+        and all(c in CONTROLLERS for c in o.controllers),
+        "controllers",
+        f"a non-empty list of distinct names from {list(CONTROLLERS)}",
+        o.controllers,
+    )
+    interval("current_speed", o.current_speed, 0.0)
+    interval("current_direction_deg", o.current_direction_deg, -360.0, 720.0)
+    need(0 <= o.mismatch < 1, "mismatch", "must be in [0, 1)", o.mismatch)
+    interval("motor_time_constant", o.motor_time_constant, 0.0)
+    for key in ("pose_noise", "velocity_noise"):
+        value = getattr(o, key)
+        need(
+            len(value) == 3 and all(math.isfinite(v) and v >= 0 for v in value),
+            key,
+            "a list of 3 standard deviations ≥ 0",
+            value,
+        )
+    need(
+        math.isfinite(o.initial_position_error_m) and o.initial_position_error_m >= 0,
+        "initial_position_error_m",
+        "must be ≥ 0 m",
+        o.initial_position_error_m,
+    )
+    need(
+        0 <= o.initial_heading_error_deg <= 180,
+        "initial_heading_error_deg",
+        "must be in [0, 180] deg",
+        o.initial_heading_error_deg,
+    )
+    need(o.divergence_m > 0, "divergence_m", "must be > 0 m", o.divergence_m)
+    need(integer(o.worst) and o.worst >= 0, "worst", "must be an integer ≥ 0", o.worst)
+    need(
+        integer(o.histogram_bins) and o.histogram_bins >= 1,
+        "histogram_bins",
+        "must be an integer ≥ 1",
+        o.histogram_bins,
+    )
+    need(
+        o.replay is None or (integer(o.replay) and 0 <= o.replay < o.runs),
+        "replay",
+        f"null or a run index in [0, runs = {o.runs})",
+        o.replay,
+    )
+
+
+# ------------------------------------------------------------------------------ the draws
+
+
+def run_keys(seed: int, indices) -> jax.Array:
+    """k_i = fold_in(PRNGKey(seed), i) for each run index: (B, 2) uint32."""
+    base = jax.random.PRNGKey(seed)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(indices, jnp.uint32))
+
+
+@jax.jit
+def _uniforms_and_noise_keys(keys):
+    """Per run: u: (16,) uniforms in [0, 1) and the noise key (integer arithmetic only, so a
+    run's numbers do not depend on the batch it is drawn in)."""
+
+    def one(key):
+        k_draw, k_noise = jax.random.split(key)
+        return jax.random.uniform(k_draw, (N_UNIFORMS,), dtype=jnp.float64), k_noise
+
+    return jax.vmap(one)(keys)
+
+
+def draw(o: MonteCarloOptions, indices, seed: int) -> dict:
+    """The physical draws of the runs `indices` (see the module docstring), as numpy arrays:
+    current (B, 3), factors (B, 10) the mismatch scale of each MISMATCH_FIELDS entry,
+    motor_time_constant (B,), offset (B, 3) [x, y, ψ] added to the reference's start pose,
+    noise_key (B, 2). The transforms run in Python floats, run by run."""
+    u, noise_keys = _uniforms_and_noise_keys(run_keys(seed, indices))
+    u = np.asarray(u)
+    current, factors, tau, offset = [], [], [], []
+    v_lo, v_hi = o.current_speed
+    d_lo, d_hi = (math.radians(d) for d in o.current_direction_deg)
+    t_lo, t_hi = o.motor_time_constant
+    for row in u.tolist():
+        speed = v_lo + (v_hi - v_lo) * row[0]
+        chi = d_lo + (d_hi - d_lo) * row[1]
+        current.append([speed * math.cos(chi), speed * math.sin(chi), 0.0])
+        factors.append([1.0 + o.mismatch * (2.0 * a - 1.0) for a in row[2:12]])
+        tau.append(t_lo + (t_hi - t_lo) * row[12])
+        rho = o.initial_position_error_m * math.sqrt(row[13])
+        theta = 2.0 * math.pi * row[14]
+        psi = math.radians(o.initial_heading_error_deg) * (2.0 * row[15] - 1.0)
+        offset.append([rho * math.cos(theta), rho * math.sin(theta), psi])
+    return {
+        "current": np.asarray(current),
+        "factors": np.asarray(factors),
+        "motor_time_constant": np.asarray(tau),
+        "offset": np.asarray(offset),
+        "noise_key": np.asarray(noise_keys),
+    }
+
+
+# ------------------------------------------------------------------------- the batch
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """What every run shares: the nominal vehicle, the reference, the controllers."""
+
+    vehicle: nj.Vehicle
+    ref: nj.Reference
+    controllers: dict
+    steps: int
+
+
+def setup(cfg: MonteCarloConfig) -> Setup:
+    vehicle = config.build_vehicle(cfg.vehicle)
+    case = config.Case("monte_carlo", (0.0, 0.0, 0.0), "blind")
+    ref = config.build_reference(cfg, vehicle, case)
+    trims = nj.section_trims(vehicle, config.build_sections(cfg))
+    controllers = {}
+    for name in cfg.monte_carlo.controllers:
+        integral = name != "nmpc"
+        c = dataclasses.replace(cfg.controller, integral=integral)
+        one = dataclasses.replace(cfg, controller=c)
+        prob = config.build_problem(one, vehicle, case, trims)
+        if name == "lqr":
+            controllers[name] = config.build_lqr(one, prob, trims)
+        else:
+            controllers[name] = config.build_nmpc(one, prob)
+    return Setup(vehicle, ref, controllers, config.steps(cfg, ref))
+
+
+def plants_and_states(cfg: MonteCarloConfig, s: Setup, d: dict):
+    """One Plant and one initial state per run of the draws d; every plant leaf batched."""
+    o = cfg.monte_carlo
+    plants, states = [], []
+    eta_start = np.asarray(s.ref.eta[0])
+    nu0 = jnp.asarray(cfg.scenario.initial.nu, dtype=jnp.float64)
+    for b in range(d["current"].shape[0]):
+        true = s.vehicle._replace(
+            **{
+                name: getattr(s.vehicle, name) * float(f)
+                for name, f in zip(MISMATCH_FIELDS, d["factors"][b])
+            }
+        )
+        plant = nj.Plant(
+            true,
+            current=jnp.asarray(d["current"][b]),
+            motor_time_constant=float(d["motor_time_constant"][b]),
+            pose_noise=jnp.asarray(o.pose_noise, dtype=jnp.float64),
+            velocity_noise=jnp.asarray(o.velocity_noise, dtype=jnp.float64),
+            substeps=cfg.scenario.plant.substeps,
+        )
+        plants.append(plant)
+        eta0 = jnp.asarray(eta_start + d["offset"][b])
+        states.append(nj.plant_initial_state(plant, eta0, nu0, s.ref.n[0]))
+    return _all_batched(plants), jnp.stack(states)
+
+
+def _all_batched(trees) -> Batched:
+    """Stack every leaf (even equal ones), so that the compiled program is the same for any
+    chunk, a chunk of copies of one run included."""
+    flat = [jax.tree_util.tree_flatten(t) for t in trees]
+    treedef = flat[0][1]
+    columns = zip(*(leaves for leaves, _ in flat))
+    leaves = tuple(jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in c]) for c in columns)
+    return Batched(treedef, leaves, (True,) * len(leaves), len(trees), trees[0])
+
+
+def simulate(cfg: MonteCarloConfig, s: Setup, name: str, indices, pad_to: int | None = None):
+    """The closed loops of runs `indices` for controller `name`: (Trajectory with numpy leaves
+    (B, …), draws). The batch is padded to `pad_to` runs by repeating the last (dropped)."""
+    indices = list(indices)
+    o = cfg.monte_carlo
+    n_real = len(indices)
+    if pad_to is not None and n_real < pad_to:
+        indices = indices + [indices[-1]] * (pad_to - n_real)
+    d = draw(o, indices, cfg.seed)
+    plants, s0 = plants_and_states(cfg, s, d)
+    vectorize = None if o.vectorize >= len(indices) else o.vectorize
+    traj = nj.batched_closed_loop(
+        s.controllers[name], plants, s.ref, s0, d["noise_key"], steps=s.steps,
+        chunk_size=len(indices), vectorize=vectorize,
+    )  # fmt: skip
+    cut = lambda a: np.asarray(a)[:n_real]  # noqa: E731
+    return jax.tree_util.tree_map(cut, traj), {k: v[:n_real] for k, v in d.items()}
+
+
+def replay_alone(cfg: MonteCarloConfig, s: Setup, name: str, index: int):
+    """Run `index` alone, with the campaign's numbers (module docstring): (Trajectory, draws)."""
+    o = cfg.monte_carlo
+    if o.vectorize == 1 and o.chunk_size > 1:  # the campaign ran each run unbatched
+        d = draw(o, [index], cfg.seed)
+        plants, s0 = plants_and_states(cfg, s, d)
+        plant = plants.run(0)
+        traj = nj.closed_loop(
+            s.controllers[name], plant, s.ref, s0[0], jnp.asarray(d["noise_key"][0]), s.steps
+        )
+        one = jax.tree_util.tree_map(lambda a: np.asarray(a)[None], traj)
+        return one, d
+    group = min(o.vectorize, o.chunk_size)
+    return simulate(cfg, s, name, [index] * group)
+
+
+# --------------------------------------------------------------------------- per-run metrics
+
+
+def run_metrics(traj, sample_time: float, divergence_m: float) -> dict:
+    """Per-run metrics of a batched Trajectory (numpy leaves with a leading axis B): arrays."""
+    state, ref = traj.state, traj.eta_ref
+    e = np.hypot(state[..., 0] - ref[..., 0], state[..., 1] - ref[..., 1])  # (B, K + 1)
+    settle = min(int(round(30.0 / sample_time)), e.shape[1] - 1)
+    fields = (traj.state, traj.measured, traj.command, traj.decided, traj.applied, traj.cost)
+    bad = np.zeros(e.shape[0], dtype=bool)
+    for a in fields:
+        bad |= ~np.all(np.isfinite(a.reshape(a.shape[0], -1)), axis=1)
+    e_finite = np.where(np.isfinite(e), e, np.inf)
+    err_max = e_finite.max(axis=1)
+    cmd, trim_next = traj.command, traj.trim_n[:, 1:]
+    codes = np.stack([np.sum(traj.result == c, axis=1) for c in range(N_CODES)], axis=1)
+    falls = np.stack([np.sum(traj.fallback == c, axis=1) for c in range(N_FALLBACKS)], axis=1)
+    return {
+        "error_mean": e.mean(axis=1),
+        "error_max": err_max,
+        "error_final": e[:, -1],
+        "error_mean_after_30s": e[:, settle:].mean(axis=1),
+        "nonfinite": bad,
+        "diverged": bad | (err_max > divergence_m),
+        "iterations_mean": traj.iterations.mean(axis=1),
+        "iterations_max": traj.iterations.max(axis=1),
+        "result_counts": codes,  # (B, 5): steps per nmpc_jax.Result code
+        "fallback_counts": falls,  # (B, 3): steps per nmpc_jax.Fallback code
+        "validity_violations": np.sum(np.abs(cmd[..., 1]) > cmd[..., 0], axis=1),
+        "control_effort": np.sqrt(np.mean(np.sum((cmd - trim_next) ** 2, axis=-1), axis=1)),
+    }
+
+
+# ------------------------------------------------------------------------------ chunk files
+
+
+def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
+    """A hash of every config value that changes controller `name`'s numbers (not `runs`, nor
+    the reporting keys), so a chunk file is reused only by the campaign that wrote it."""
+    o = dataclasses.asdict(cfg.monte_carlo)
+    for key in ("runs", "controllers", "worst", "histogram_bins", "replay"):
+        o.pop(key)
+    relevant = {
+        "controller_name": name,
+        "vehicle": dataclasses.asdict(cfg.vehicle),
+        "sample_time": cfg.sample_time,
+        "controller": dataclasses.asdict(cfg.controller),
+        "solver": dataclasses.asdict(cfg.solver),
+        "weights": dataclasses.asdict(cfg.weights),
+        "sections": [dataclasses.asdict(sec) for sec in cfg.scenario.sections],
+        "initial_nu": list(cfg.scenario.initial.nu),
+        "substeps": cfg.scenario.plant.substeps,
+        "duration": cfg.scenario.duration,
+        "seed": cfg.seed,
+        "monte_carlo": o,
+        "float64": True,
+    }
+    text = json.dumps(relevant, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def chunk_ranges(o: MonteCarloOptions) -> list[tuple[int, int]]:
+    return [(a, min(a + o.chunk_size, o.runs)) for a in range(0, o.runs, o.chunk_size)]
+
+
+def chunk_path(outdir: pathlib.Path, name: str, start: int, stop: int) -> pathlib.Path:
+    return outdir / "chunks" / f"{name}_{start:06d}-{stop - 1:06d}.npz"
+
+
+def load_chunk(path: pathlib.Path, expected: str) -> dict:
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    got = str(arrays.pop("fingerprint"))
+    if got != expected:
+        raise ValueError(
+            f"hydra.run.dir: {path} was written by a campaign with another config "
+            f"(fingerprint {got}, this one {expected}); use a new folder"
+        )
+    return arrays
+
+
+def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
+    """Compute every chunk not already in the folder; {controller: {"computed", "wall_s"}}."""
+    o = cfg.monte_carlo
+    ranges = chunk_ranges(o)
+    timing = {}
+    for name in o.controllers:
+        fp = fingerprint(cfg, name)
+        todo = []
+        for a, b in ranges:
+            path = chunk_path(outdir, name, a, b)
+            if path.exists():
+                load_chunk(path, fp)  # refuse another campaign's folder
+            else:
+                todo.append((a, b))
+        log.info(
+            "%s: %d of %d chunks already in %s", name, len(ranges) - len(todo), len(ranges), outdir
+        )
+        t0 = time.perf_counter()
+        done = sum(b - a for a, b in ranges) - sum(b - a for a, b in todo)
+        for a, b in todo:
+            tc = time.perf_counter()
+            traj, d = simulate(cfg, s, name, range(a, b), pad_to=o.chunk_size)
+            m = run_metrics(traj, cfg.sample_time, o.divergence_m)
+            common.write_npz(
+                chunk_path(outdir, name, a, b),
+                fingerprint=np.asarray(fp),
+                index=np.arange(a, b),
+                **{k: v for k, v in d.items()},
+                **m,
+            )
+            done += b - a
+            log.info(
+                "%s: %d/%d runs, chunk %.1f s, %.1f s in all",
+                name, done, o.runs, time.perf_counter() - tc, time.perf_counter() - t0,
+            )  # fmt: skip
+        wall = time.perf_counter() - t0
+        timing[name] = {"runs_computed": sum(b - a for a, b in todo), "wall_s": wall}
+    return timing
+
+
+def gather(cfg: MonteCarloConfig, outdir: pathlib.Path, name: str) -> dict:
+    """All runs of controller `name`, concatenated from its chunk files in run order."""
+    fp = fingerprint(cfg, name)
+    parts = [
+        load_chunk(chunk_path(outdir, name, a, b), fp) for a, b in chunk_ranges(cfg.monte_carlo)
+    ]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+# ---------------------------------------------------------------------------------- summary
+
+
+def _quantiles(x: np.ndarray) -> dict:
+    out = {f"q{round(100 * q):02d}": float(np.quantile(x, q)) for q in QUANTILES}
+    out.update(mean=float(np.mean(x)), max=float(np.max(x)))
+    return out
+
+
+def summarise(cfg: MonteCarloConfig, runs: dict, outdir: pathlib.Path) -> dict:
+    """The campaign's figures for one controller from its per-run arrays; each worst run
+    with its replay command (add the campaign's own overrides, .hydra/overrides.yaml)."""
+    o = cfg.monte_carlo
+    n = runs["index"].size
+    codes = runs["result_counts"].sum(axis=0)
+    falls = runs["fallback_counts"].sum(axis=0)
+    order = np.argsort(-runs["error_max"], kind="stable")[: o.worst]
+    worst = []
+    for j in order:
+        i = int(runs["index"][j])
+        worst.append({
+            "run": i, "key": f"fold_in(PRNGKey({cfg.seed}), {i})",
+            "error_max_m": float(runs["error_max"][j]),
+            "error_mean_m": float(runs["error_mean"][j]),
+            "current": runs["current"][j].tolist(),
+            "current_speed": float(np.hypot(*runs["current"][j][:2])),
+            "factors": dict(zip(MISMATCH_FIELDS, runs["factors"][j].tolist())),
+            "motor_time_constant": float(runs["motor_time_constant"][j]),
+            "initial_offset": runs["offset"][j].tolist(),
+            "replay": f"python experiments/monte_carlo.py hydra.run.dir={outdir} "
+                      f"monte_carlo.replay={i}",
+        })  # fmt: skip
+    steps = int(runs["result_counts"][0].sum())
+    budget = [nj.Result.MAX_ITERATIONS, nj.Result.MAX_EVALUATIONS]
+    hits_per_run = runs["result_counts"][:, budget].sum(axis=1)
+    return {
+        "runs": n,
+        "steps_per_run": steps,
+        "position_error_mean_m": _quantiles(runs["error_mean"]),
+        "position_error_max_m": _quantiles(runs["error_max"]),
+        "position_error_mean_after_30s_m": _quantiles(runs["error_mean_after_30s"]),
+        "divergence_m": o.divergence_m,
+        "diverged": int(runs["diverged"].sum()),
+        "divergence_fraction": float(runs["diverged"].mean()),
+        "nonfinite_runs": int(runs["nonfinite"].sum()),
+        "nonfinite_fraction": float(runs["nonfinite"].mean()),
+        "result_codes": {nj.result_name(c): int(codes[c]) for c in range(N_CODES)},
+        "budget_hits": int(codes[nj.Result.MAX_ITERATIONS] + codes[nj.Result.MAX_EVALUATIONS]),
+        "runs_with_budget_hits": int(np.sum(hits_per_run > 0)),
+        "fallbacks": {"shifted": int(falls[1]), "trim": int(falls[2])},
+        "runs_with_fallbacks": int(np.sum(runs["fallback_counts"][:, 1:].sum(axis=1) > 0)),
+        "iterations_mean": float(runs["iterations_mean"].mean()),
+        "iterations_max": int(runs["iterations_max"].max()),
+        "validity_violations_mean": float(runs["validity_violations"].mean()),
+        "control_effort_mean": float(runs["control_effort"].mean()),
+        "worst": worst,
+    }
+
+
+def histogram_figure(per: dict, bins: int):
+    """Histograms of the mean and max position error per controller (log-spaced bins)."""
+    fig, axes = plotting.plt.subplots(1, 2, figsize=(11.0, 3.8))
+    for ax, key, title in zip(axes, ("error_mean", "error_max"), ("mean", "max")):
+        values = np.concatenate([r[key][np.isfinite(r[key])] for r in per.values()])
+        lo, hi = max(float(values.min()), 1e-3), max(float(values.max()), 1e-2)
+        edges = np.geomspace(lo, hi * 1.0001, bins + 1) if hi > lo else bins
+        for name, r in per.items():
+            ax.hist(r[key][np.isfinite(r[key])], bins=edges, histtype="step", label=name)
+        ax.set_xscale("log")
+        ax.set_xlabel(f"{title} position error [m]")
+        ax.set_ylabel("runs")
+        ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+COLUMNS = ["controller", "runs", "mean q50", "mean q95", "mean q99", "max q50", "max q95",
+           "max q99", "max max", "diverged", "nonfinite", "budget_hits", "fallbacks",
+           "iterations_mean"]  # fmt: skip
+
+
+def table_rows(summary: dict) -> list[dict]:
+    rows = []
+    for name, s in summary.items():
+        me, mx = s["position_error_mean_m"], s["position_error_max_m"]
+        rows.append({
+            "controller": name, "runs": s["runs"], "mean q50": me["q50"], "mean q95": me["q95"],
+            "mean q99": me["q99"], "max q50": mx["q50"], "max q95": mx["q95"],
+            "max q99": mx["q99"], "max max": mx["max"],
+            "diverged": f"{s['diverged']} ({100 * s['divergence_fraction']:.2f} %)",
+            "nonfinite": s["nonfinite_runs"], "budget_hits": s["budget_hits"],
+            "fallbacks": s["fallbacks"]["shifted"] + s["fallbacks"]["trim"],
+            "iterations_mean": s["iterations_mean"],
+        })  # fmt: skip
+    return rows
+
+
+# --------------------------------------------------------------------------------- the job
+
+
+def replay(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
+    """Simulate run `monte_carlo.replay` alone for each controller; compare with its chunk."""
+    o = cfg.monte_carlo
+    i = o.replay
+    out, runs_traj = {}, {}
+    start = (i // o.chunk_size) * o.chunk_size
+    stop = min(start + o.chunk_size, o.runs)
+    for name in o.controllers:
+        traj, d = replay_alone(cfg, s, name, i)
+        m = run_metrics(traj, cfg.sample_time, o.divergence_m)
+        one = {k: v[0].tolist() for k, v in m.items()}
+        entry = {"metrics": one, "draws": {k: v[0].tolist() for k, v in d.items()}}
+        path = chunk_path(outdir, name, start, stop)
+        if path.exists():
+            saved = load_chunk(path, fingerprint(cfg, name))
+            j = i - start
+            diffs = {
+                k: float(
+                    np.max(np.abs(np.asarray(saved[k][j], float) - np.asarray(m[k][0], float)))
+                )
+                for k in m
+            }
+            entry["campaign_chunk"] = str(path.relative_to(outdir))
+            entry["max_abs_difference"] = diffs
+            entry["equal"] = all(v == 0.0 for v in diffs.values())
+            log.info("%s run %d: equal to the campaign's chunk: %s", name, i, entry["equal"])
+        out[name] = entry
+        runs_traj[name.upper()] = jax.tree_util.tree_map(lambda a: a[0], traj)
+    common.write_json(outdir / "replay" / f"run_{i:06d}.json", out)
+    if cfg.plots:
+        fig = plotting.trajectories_figure(runs_traj, f"Monte Carlo run {i}")
+        common.write_figure(outdir / "replay" / f"run_{i:06d}_trajectory.png", fig, dpi=120)
+        plotting.plt.close(fig)
+    return out
+
+
+def run(cfg: MonteCarloConfig) -> dict:
+    common.enable_x64()
+    validate(cfg)
+    outdir = common.output_dir()
+    s = setup(cfg)
+    o = cfg.monte_carlo
+    if o.replay is not None:
+        return replay(cfg, outdir, s)
+    log.info("%d runs × %s, %d samples each", o.runs, o.controllers, s.steps)
+    timing = campaign(cfg, outdir, s)
+    per = {name: gather(cfg, outdir, name) for name in o.controllers}
+    summary = {name: summarise(cfg, r, outdir) for name, r in per.items()}
+    for t in timing.values():
+        n = t["runs_computed"]
+        t["step_solves_per_s"] = n * s.steps / t["wall_s"] if n and t["wall_s"] > 0 else None
+    rows = table_rows(summary)
+    md = common.write_table(rows, outdir / "summary.csv", outdir / "summary.md", COLUMNS)
+    if cfg.plots:
+        fig = histogram_figure(per, o.histogram_bins)
+        common.write_figure(outdir / "histograms.png", fig, dpi=120)
+        plotting.plt.close(fig)
+    metrics = {
+        "runs": o.runs,
+        "steps_per_run": s.steps,
+        "seed": cfg.seed,
+        "fingerprints": {name: fingerprint(cfg, name) for name in o.controllers},
+        "timing": timing,
+        "controllers": summary,
+    }
+    common.write_json(outdir / "metrics.json", metrics)  # last: the summary is complete
+    print(md)
+    for name, t in timing.items():
+        print(f"{name}: {t['runs_computed']} runs computed in {t['wall_s']:.1f} s")
+    return metrics
+
+
+@hydra.main(version_base=None, config_path="../conf", config_name="monte_carlo")
+def main(cfg: DictConfig) -> None:
+    track.main_guarded(run, cfg)
+
+
+if __name__ == "__main__":
+    main()

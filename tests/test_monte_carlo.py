@@ -1,0 +1,120 @@
+"""The Monte Carlo campaign (experiments/monte_carlo.py): chunk files, resume, replay of a run
+alone with the campaign's exact numbers, the summary, and its config errors."""
+
+import importlib
+import json
+import pathlib
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+# 5 runs in chunks of 2 (the last padded), vmapped in pairs; 4 s of the paper's run, N = 5
+TINY = [
+    "monte_carlo.runs=5",
+    "monte_carlo.chunk_size=2",
+    "monte_carlo.vectorize=2",
+    "monte_carlo.worst=3",
+    "scenario.duration=2",
+    "controller.horizon=5",
+]
+TWO = "monte_carlo.controllers=[nmpc_integral,lqr]"  # one NMPC compile is enough here
+
+
+@pytest.fixture
+def mc(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
+    return importlib.import_module("monte_carlo")
+
+
+def typed(mc, overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        return mc.config.to_object(compose(config_name="monte_carlo", overrides=overrides))
+
+
+def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    cfg = typed(mc, [*TINY, TWO, "plots=true"])
+    first = mc.run(cfg)
+    chunks = sorted(p.name for p in (tmp_path / "chunks").glob("*.npz"))
+    assert len(chunks) == 2 * 3 and "lqr_000004-000004.npz" in chunks
+    for name in ("metrics.json", "summary.md", "summary.csv", "histograms.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert not list(tmp_path.rglob("*.tmp"))
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved == json.loads(json.dumps(first))
+    for name, s in saved["controllers"].items():
+        assert s["runs"] == 5 and s["steps_per_run"] == 10, name
+        assert s["nonfinite_runs"] == 0 and s["fallbacks"] == {"shifted": 0, "trim": 0}, name
+        assert sum(s["result_codes"].values()) == 5 * 10, name
+        worst = [w["error_max_m"] for w in s["worst"]]
+        assert worst == sorted(worst, reverse=True) and len(worst) == 3
+        assert s["position_error_max_m"]["max"] == worst[0]
+        assert s["position_error_mean_m"]["q50"] <= s["position_error_max_m"]["q50"]
+    assert saved["controllers"]["lqr"]["iterations_mean"] == 0
+    assert saved["controllers"]["nmpc_integral"]["result_codes"]["CONVERGED"] > 0
+    assert all(t["runs_computed"] == 5 for t in saved["timing"].values())
+
+    # resume: only the missing chunk is computed, and the summary is the same
+    (tmp_path / "chunks" / "nmpc_integral_000002-000003.npz").unlink()
+    again = mc.run(cfg)
+    computed = {k: t["runs_computed"] for k, t in again["timing"].items()}
+    assert computed == {"nmpc_integral": 2, "lqr": 0}
+    assert again["controllers"] == first["controllers"]
+
+    # replay run 3 alone (a pair of copies: one vmapped group): the same numbers, bitwise
+    out = mc.run(typed(mc, [*TINY, TWO, "monte_carlo.replay=3", "plots=false"]))
+    for name, entry in out.items():
+        assert entry["equal"], (name, entry["max_abs_difference"])
+        assert entry["campaign_chunk"] == f"chunks/{name}_000002-000003.npz"
+    assert (tmp_path / "replay" / "run_000003.json").is_file()
+
+    # a folder written with another config is refused, naming the folder key
+    with pytest.raises(ValueError, match="^hydra.run.dir: .*another config"):
+        mc.run(typed(mc, [*TINY, TWO, "seed=1"]))
+
+
+def test_replay_alone_through_closed_loop(mc, monkeypatch, tmp_path):
+    """With vectorize = 1 the campaign runs each run unbatched (lax.map), and the replay is a
+    plain `closed_loop` of the run: bitwise the same."""
+    monkeypatch.chdir(tmp_path)
+    over = [*TINY[:-1], "controller.horizon=4", "monte_carlo.runs=3", "monte_carlo.vectorize=1",
+            "monte_carlo.controllers=[nmpc_integral]", "plots=false"]  # fmt: skip
+    mc.run(typed(mc, over))
+    out = mc.run(typed(mc, [*over, "monte_carlo.replay=1"]))
+    assert out["nmpc_integral"]["equal"], out["nmpc_integral"]["max_abs_difference"]
+
+
+def test_draws_depend_only_on_the_run_index(mc):
+    o = typed(mc, TINY).monte_carlo
+    all_runs = mc.draw(o, range(6), seed=7)
+    for i in (0, 4):
+        alone = mc.draw(o, [i], seed=7)
+        for key, value in alone.items():
+            np.testing.assert_array_equal(value[0], all_runs[key][i], err_msg=key)
+    speed = np.hypot(all_runs["current"][:, 0], all_runs["current"][:, 1])
+    assert np.all((speed >= 0) & (speed <= 0.6))
+    assert np.all(np.abs(all_runs["factors"] - 1) <= 0.2)
+    assert np.all(np.hypot(*all_runs["offset"][:, :2].T) <= 2.0)
+    assert not np.array_equal(all_runs["current"][0], all_runs["current"][1])
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("monte_carlo.runs=0", "monte_carlo.runs"),
+        ("monte_carlo.vectorize=3", "monte_carlo.vectorize"),  # does not divide 64
+        ("monte_carlo.controllers=[mpc]", "monte_carlo.controllers"),
+        ("monte_carlo.current_speed=[0.5,0.1]", "monte_carlo.current_speed"),
+        ("monte_carlo.mismatch=1.0", "monte_carlo.mismatch"),
+        ("monte_carlo.motor_time_constant=[-1,0]", "monte_carlo.motor_time_constant"),
+        ("monte_carlo.pose_noise=[0,0]", "monte_carlo.pose_noise"),
+        ("monte_carlo.divergence_m=0", "monte_carlo.divergence_m"),
+        ("monte_carlo.replay=10000", "monte_carlo.replay"),
+    ],
+)
+def test_bad_campaign_values_are_named(mc, override, key):
+    assert typed(mc, []).monte_carlo.controllers == ["nmpc", "nmpc_integral", "lqr"]
+    with pytest.raises(ValueError, match=f"^{key}:"):
+        mc.validate(typed(mc, [override]))
