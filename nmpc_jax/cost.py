@@ -86,10 +86,14 @@ def check_spd(name: str, matrix, size: int) -> np.ndarray:
         raise ValueError(
             f"{name}: must be symmetric (max |A − Aᵀ| = {np.max(np.abs(a - a.T)):.3g})"
         )
-    smallest = float(np.linalg.eigvalsh(a)[0])
-    if not smallest > 0.0:
+    eig = np.linalg.eigvalsh(a)
+    smallest, largest = float(eig[0]), float(eig[-1])
+    # positive beyond rounding: an eigenvalue of size eps · ‖A‖ is a zero one, not a positive
+    floor = size * np.finfo(float).eps * max(largest, 0.0)
+    if not (smallest > 0.0 and smallest > floor):
         raise ValueError(
-            f"{name}: must be positive definite (smallest eigenvalue {smallest:.3g} ≤ 0)"
+            f"{name}: must be positive definite (smallest eigenvalue {smallest:.3g}, not above "
+            f"the rounding floor {floor:.3g} of the largest {largest:.3g})"
         )
     return a
 

@@ -118,7 +118,7 @@ def manual_loop(ctrl, plant, ref, s0, steps, corrupt):
 def test_bad_measurements_fall_back_and_do_not_poison_the_next_steps(prob, plant, ref, s0, bad):
     ctrl = nj.NMPC(prob, TIGHT, integral_limit=10.0, integral_gate=2.0, keep_hessian=True)
     hit = {5, 6, 11}
-    corrupt = lambda k, y: y.at[1].set(bad) if k in hit else y  # noqa: E731
+    corrupt = lambda k, y: y.at[1].set(bad) if k in hit else y
     outs, states, s_end = manual_loop(ctrl, plant, ref, s0, 15, corrupt)
     assert np.all(np.isfinite(np.asarray(s_end)))
     for k, out in enumerate(outs):
@@ -150,7 +150,7 @@ def test_a_non_finite_previous_solution_falls_back_to_the_trims(prob, ref):
 def test_the_lqr_sends_the_trim_for_a_nan_measurement(prob, plant, ref, s0):
     trims = nj.section_trims(prob.vehicle, nj.paper_sections())
     lqr = nj.LQRSwitching.from_trims(prob, trims, integral_limit=10.0, integral_gate=2.0)
-    corrupt = lambda k, y: y.at[0].set(jnp.nan) if k == 4 else y  # noqa: E731
+    corrupt = lambda k, y: y.at[0].set(jnp.nan) if k == 4 else y
     outs, states, s_end = manual_loop(lqr, plant, ref, s0, 10, corrupt)
     assert np.all(np.isfinite(np.asarray(s_end)))
     assert [int(o.fallback) for o in outs] == [Fallback.TRIM if k == 4 else 0 for k in range(10)]
