@@ -184,7 +184,7 @@ CASES = [
         "solver.max_evaluations",
         st.one_of(st.integers(max_value=1), st.floats(2.5, 3.5)),
         "solver.max_evaluations",
-    ),  # fmt: skip
+    ),
     ("solver.cost_tol", bad_number(NEGATIVE), "solver.cost_tol"),
     ("solver.grad_tol", bad_number(NEGATIVE), "solver.grad_tol"),
     ("solver.c1", bad_number(st.one_of(NON_POSITIVE, st.floats(1.0, 10.0))), "solver.c1"),
@@ -201,7 +201,7 @@ CASES = [
         "scenario.sections[2].yaw_rate_deg",
         st.one_of(st.floats(20, 1e3), st.floats(-1e3, -20)),
         "scenario.sections[2]",
-    ),  # a turn too tight to fly: an infeasible trim  # fmt: skip
+    ),  # a turn too tight to fly: an infeasible trim
     ("scenario.sections[0].speed", st.floats(2.5, 50.0), "scenario.sections[0]"),  # too fast
     (
         "scenario.sections[1].start",
@@ -214,23 +214,23 @@ CASES = [
         "scenario.plant.motor_time_constant",
         bad_number(NEGATIVE),
         "scenario.plant.motor_time_constant",
-    ),  # fmt: skip
+    ),
     (
         "scenario.plant.mismatch",
         bad_number(st.one_of(NEGATIVE, st.floats(1.0, 10.0))),
         "scenario.plant.mismatch",
-    ),  # fmt: skip
+    ),
     ("scenario.plant.pose_noise", bad_vector(3, NEGATIVE), "scenario.plant.pose_noise"),
     (
         "scenario.duration",
         st.one_of(st.floats(-10, 0.19), NON_FINITE, st.text()),
         "scenario.duration",
-    ),  # fmt: skip
+    ),
     (
         "current.modes",
         st.one_of(st.just([]), st.lists(st.text(max_size=4), min_size=1)),
         "current.modes",
-    ),  # fmt: skip
+    ),
     ("current.grid_speeds", st.lists(NEGATIVE, min_size=1, max_size=3), "current.grid_speeds"),
     ("current.cases.current", bad_vector(3, NON_FINITE), "current.cases.current"),
 ]
