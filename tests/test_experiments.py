@@ -136,6 +136,8 @@ def test_track_through_the_command_line(tmp_path):
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert (out / "metrics.json").stat().st_size > 0
     assert sorted(json.loads((out / "metrics.json").read_text())) == ["no_current"]
+    # the folder's marker, written last by track.main_guarded, lists what the run wrote
+    assert "metrics.json" in json.loads((out / "complete.json").read_text())["files"]
 
 
 @pytest.mark.parametrize("name", ["track", "sea_trial"])

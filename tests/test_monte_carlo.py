@@ -100,6 +100,13 @@ def test_draws_depend_only_on_the_run_index(mc):
     assert not np.array_equal(all_runs["current"][0], all_runs["current"][1])
 
 
+def test_the_default_campaign(mc):
+    o = typed(mc, []).monte_carlo
+    assert o.runs == 10_000 and o.controllers == ["nmpc", "nmpc_integral", "lqr"]
+    assert o.current_speed == [0.0, 0.6] and o.mismatch == 0.2 and o.divergence_m == 10.0
+    mc.validate(typed(mc, []))
+
+
 @pytest.mark.parametrize(
     "override, key",
     [
@@ -115,6 +122,5 @@ def test_draws_depend_only_on_the_run_index(mc):
     ],
 )
 def test_bad_campaign_values_are_named(mc, override, key):
-    assert typed(mc, []).monte_carlo.controllers == ["nmpc", "nmpc_integral", "lqr"]
     with pytest.raises(ValueError, match=f"^{key}:"):
         mc.validate(typed(mc, [override]))
