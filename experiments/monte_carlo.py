@@ -411,10 +411,12 @@ def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
             tc = time.perf_counter()
             traj, d = simulate(cfg, s, name, range(a, b), pad_to=o.chunk_size)
             m = run_metrics(traj, cfg.sample_time, o.divergence_m)
+            seconds = time.perf_counter() - tc
             common.write_npz(
                 chunk_path(outdir, name, a, b),
                 fingerprint=np.asarray(fp),
                 index=np.arange(a, b),
+                seconds=np.full(b - a, seconds / (b - a)),  # the chunk's wall time, per run
                 **{k: v for k, v in d.items()},
                 **m,
             )
@@ -434,7 +436,8 @@ def gather(cfg: MonteCarloConfig, outdir: pathlib.Path, name: str) -> dict:
     parts = [
         load_chunk(chunk_path(outdir, name, a, b), fp) for a, b in chunk_ranges(cfg.monte_carlo)
     ]
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    keys = set.intersection(*(set(p) for p in parts))  # chunks of older versions lack some
+    return {k: np.concatenate([p[k] for p in parts]) for k in sorted(keys)}
 
 
 # --------------------------------------------------------------------------------- the job

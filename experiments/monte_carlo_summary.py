@@ -12,6 +12,7 @@ the worst runs (largest max error) with their keys and replay commands.
 
 from __future__ import annotations
 
+import itertools
 import pathlib
 
 import numpy as np
@@ -66,6 +67,19 @@ def _quantiles(x: np.ndarray) -> dict:
     return out
 
 
+def _by_speed(runs: dict, speed_range, bins: int = 3) -> list[dict]:
+    """The divergence fraction in `bins` equal bins of the current speed [m/s]."""
+    speed = np.hypot(runs["current"][:, 0], runs["current"][:, 1])
+    edges = np.linspace(speed_range[0], speed_range[1], bins + 1)
+    out = []
+    for lo, hi in itertools.pairwise(edges):
+        inside = (speed >= lo) & ((speed < hi) | (hi == edges[-1]))
+        n = int(inside.sum())
+        frac = float(runs["diverged"][inside].mean()) if n else None
+        out.append({"speed_m_s": [float(lo), float(hi)], "runs": n, "divergence_fraction": frac})
+    return out
+
+
 def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
     """The campaign's figures for one controller from its per-run arrays; each worst run
     with its replay command (add the campaign's own overrides, .hydra/overrides.yaml)."""
@@ -98,9 +112,12 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
         "position_error_mean_m": _quantiles(runs["error_mean"]),
         "position_error_max_m": _quantiles(runs["error_max"]),
         "position_error_mean_after_30s_m": _quantiles(runs["error_mean_after_30s"]),
+        "position_error_final_m": _quantiles(runs["error_final"]),
+        "final_error_above_divergence_m": int(np.sum(~(runs["error_final"] <= o.divergence_m))),
         "divergence_m": o.divergence_m,
         "diverged": int(runs["diverged"].sum()),
         "divergence_fraction": float(runs["diverged"].mean()),
+        "divergence_by_current_speed": _by_speed(runs, o.current_speed),
         "nonfinite_runs": int(runs["nonfinite"].sum()),
         "nonfinite_fraction": float(runs["nonfinite"].mean()),
         "result_codes": {nj.result_name(c): int(codes[c]) for c in range(N_CODES)},
@@ -112,6 +129,7 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
         "iterations_max": int(runs["iterations_max"].max()),
         "validity_violations_mean": float(runs["validity_violations"].mean()),
         "control_effort_mean": float(runs["control_effort"].mean()),
+        "compute_s": float(runs["seconds"].sum()) if "seconds" in runs else None,
         "worst": worst,
     }
 

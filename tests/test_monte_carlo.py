@@ -46,6 +46,7 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
     assert saved == json.loads(json.dumps(first))
     for name, s in saved["controllers"].items():
         assert s["runs"] == 5 and s["steps_per_run"] == 10, name
+        assert s["compute_s"] > 0 and len(s["divergence_by_current_speed"]) == 3, name
         assert s["nonfinite_runs"] == 0 and s["fallbacks"] == {"shifted": 0, "trim": 0}, name
         assert sum(s["result_codes"].values()) == 5 * 10, name
         worst = [w["error_max_m"] for w in s["worst"]]
@@ -61,7 +62,8 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
     again = mc.run(cfg)
     computed = {k: t["runs_computed"] for k, t in again["timing"].items()}
     assert computed == {"nmpc_integral": 2, "lqr": 0}
-    assert again["controllers"] == first["controllers"]
+    strip = lambda m: {k: {**s, "compute_s": None} for k, s in m["controllers"].items()}
+    assert strip(again) == strip(first)  # the same numbers (the chunk's seconds differ)
 
     # replay run 3 alone (a pair of copies: one vmapped group): the same numbers, bitwise
     out = mc.run(typed(mc, [*TINY, TWO, "monte_carlo.replay=3", "plots=false"]))

@@ -47,7 +47,8 @@ def vehicles(draw):
     """The default craft with random actuator limits satisfying `validate_vehicle`."""
     n_max = draw(st.floats(20.0, 300.0))
     n_c_max = draw(st.floats(0.3 * n_max, n_max))
-    n_c_min = draw(st.floats(0.0, 0.5 * n_c_max))
+    # no subnormal limits: XLA on the CPU flushes them to zero
+    n_c_min = draw(st.one_of(st.just(0.0), st.floats(1e-300, 0.5 * n_c_max)))
     eps = draw(st.floats(1e-3, 0.5 * (n_c_max - n_c_min)))
     return nj.delfimx()._replace(n_max=n_max, n_c_min=n_c_min, n_c_max=n_c_max, eps=eps)
 
