@@ -21,7 +21,7 @@ from nmpc_jax.error_model import (
 )
 from nmpc_jax.lqr import linearize, lqr_gain, solve_dare, trim_gain
 from nmpc_jax.metrics import tracking_metrics
-from nmpc_jax.nmpc import NMPC, ControlOutput, NMPCState, bfgs_solve
+from nmpc_jax.nmpc import NMPC, ControlOutput, Fallback, NMPCState, bfgs_solve
 from nmpc_jax.plant import Plant, plant_step
 from nmpc_jax.plant import initial_state as plant_initial_state
 from nmpc_jax.problem import TrackingProblem, bryson_weights, default_weights
@@ -57,6 +57,7 @@ __all__ = [
     "Batched",
     "Bounds",
     "ControlOutput",
+    "Fallback",
     "InfeasibleTrimError",
     "LQRSwitching",
     "NMPCState",
