@@ -12,9 +12,8 @@ Iteration j: d = −H g (H reset to the identity if d is not a descent direction
 a_t = a_0 β^(t − E), t < T (E of them longer than a_0, so that the search can extrapolate as
 a Wolfe search does); the accepted step is the one of lowest J̄ among those satisfying
 J̄(U + a_t d) ≤ J̄(U) + c1 a_t gᵀd; U⁺ = U + a d, and the inverse BFGS update of `nmpc_jax.bfgs`
-when yᵀs > √ε ‖y‖ ‖s‖. If no trial is accepted H is reset to the identity; if none is accepted
-along steepest descent either (near a minimiser, where J̄ differences drown in rounding), the
-iterate is frozen from then on, as it is once ‖g‖_∞ < grad_tol. The accepted trial is a
+when yᵀs > √ε ‖y‖ ‖s‖. If no trial is accepted (near a minimiser, where J̄ differences drown
+in rounding) the iterate is frozen from then on, as it is once ‖g‖_∞ < grad_tol. The accepted trial is a
 piecewise-constant function of the inputs (held fixed by the derivative).
 
 By default (`differentiate_hessian=False`) the BFGS matrix H and the first trial step are
@@ -78,7 +77,7 @@ class UnrolledOptions(NamedTuple):
 
     iterations: int = 20
     trials: int = 10
-    expand: int = 4
+    expand: int = 0
     shrink: float = 0.5
     c1: float = 1e-4
     first_step: float = 1.0
@@ -158,12 +157,9 @@ def _unrolled_iteration(fun, value, s: BFGSState, args, o: UnrolledOptions) -> B
     )
     H = jnp.where(curv_ok, 0.5 * (H_upd + H_upd.T), H)
     pending = pending & ~curv_ok
-    # A failed search with a BFGS matrix resets H to the identity (tried next iteration);
-    # one along steepest descent freezes the iterate (as `bfgs` stops with LINE_SEARCH_FAILED).
-    retry = ~found & ~pending
-    failed = ~found & pending
-    H = jnp.where(retry, eye, H)
-    pending = pending | retry
+    # A failed search freezes the iterate. (Retrying along steepest descent, as `bfgs` does,
+    # takes steps whose derivative ∏(I − a ∇²J̄) explodes: measured, see the module docstring.)
+    failed = ~found
 
     small = found & (jnp.abs(f_new - s.f) < o.cost_tol)
     converged = (jnp.max(jnp.abs(g_new)) < o.grad_tol) | small

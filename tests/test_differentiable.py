@@ -1,0 +1,165 @@
+"""Differentiable solves: the implicit (IFT) and unrolled derivatives of U* against central
+finite differences, on one solve and on a short closed loop (float64)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import random_case
+
+import nmpc_jax as nj
+from nmpc_jax.bfgs import bfgs_init
+from nmpc_jax.differentiable import (
+    DifferentiableNMPC,
+    UnrolledOptions,
+    implicit_solution,
+    unrolled_run,
+)
+from nmpc_jax.nmpc import _OBJECTIVES
+from nmpc_jax.rollout import _cost
+from nmpc_jax.tuning import (
+    Scenarios,
+    closed_loop_objective,
+    weight_params,
+    weights_from_params,
+    with_weights,
+)
+
+TIGHT = nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-12, max_iterations=500, max_evaluations=5000)
+
+
+def value(U, args):
+    prob, x0, ref = args
+    return _cost(prob, U, x0, ref)
+
+
+@pytest.fixture(scope="module")
+def case():
+    prob, U, x0, ref = random_case(0, 6, True)
+    c = jax.random.normal(jax.random.PRNGKey(3), U.shape)
+    return prob, 0.3 * x0, ref, c
+
+
+def scaled(prob, scale):
+    return prob.replace(weights=prob.weights._replace(Q=prob.weights.Q * scale))
+
+
+def test_implicit_gradient_matches_finite_differences(case):
+    """d(c·U*)/d(Q scale), /dx0 and /d(reference) by the IFT against central differences of
+    the solve to ‖g‖ < 1e-12: step 1e-5, truncation ~1e-10, solver error ~1e-12/1e-5."""
+    prob, x0, ref, c = case
+    U0 = jnp.zeros((prob.horizon, 2))
+
+    @jax.jit
+    def f(scale, x0, nu):
+        p, r = scaled(prob, scale), ref._replace(nu=nu)
+        sol = nj.bfgs_solve(*jax.lax.stop_gradient((p, U0, x0, r)), TIGHT)
+        return jnp.sum(c * implicit_solution((p, x0, r), sol.x))
+
+    grads = jax.grad(f, argnums=(0, 1, 2))(1.0, x0, ref.nu)
+    h = 1e-5
+    fd_scale = (f(1.0 + h, x0, ref.nu) - f(1.0 - h, x0, ref.nu)) / (2 * h)
+    e = jnp.zeros_like(x0).at[3].set(1.0)
+    fd_x = (f(1.0, x0 + h * e, ref.nu) - f(1.0, x0 - h * e, ref.nu)) / (2 * h)
+    E = jnp.zeros_like(ref.nu).at[2, 0].set(1.0)
+    fd_nu = (f(1.0, x0, ref.nu + h * E) - f(1.0, x0, ref.nu - h * E)) / (2 * h)
+    np.testing.assert_allclose(grads[0], fd_scale, rtol=1e-5)
+    np.testing.assert_allclose(grads[1][3], fd_x, rtol=1e-5)
+    np.testing.assert_allclose(grads[2][2, 0], fd_nu, rtol=1e-5)
+
+
+def run_unrolled(prob, x0, ref, options):
+    args = (prob, x0, ref)
+    fun = _OBJECTIVES["adjoint"]
+    return unrolled_run(fun, value, bfgs_init(fun, jnp.zeros((prob.horizon, 2)), args), args,
+                        options)  # fmt: skip
+
+
+def test_unrolled_reaches_the_minimiser(case):
+    prob, x0, ref, _ = case
+    x0 = 0.2 * x0  # a small error: one minimiser (from larger ones the two may find others)
+    out = run_unrolled(prob, x0, ref, UnrolledOptions(iterations=120))
+    sol = nj.bfgs_solve(prob, jnp.zeros((prob.horizon, 2)), x0, ref, TIGHT)
+    assert float(jnp.max(jnp.abs(out.g))) < 1e-8
+    np.testing.assert_allclose(out.x, sol.x, atol=1e-6)
+
+
+def test_unrolled_ad_is_the_derivative_of_its_iterations(case):
+    """With the BFGS matrix differentiated too, reverse-mode AD through 10 iterations equals
+    central differences of the same 10 iterations (step 1e-6: the trial choices do not flip)."""
+    prob, x0, ref, c = case
+    options = UnrolledOptions(iterations=10, grad_tol=0.0, differentiate_hessian=True)
+
+    @jax.jit
+    def f(scale):
+        return jnp.sum(c * run_unrolled(scaled(prob, scale), x0, ref, options).x)
+
+    h = 1e-6
+    fd = (f(1.0 + h) - f(1.0 - h)) / (2 * h)
+    np.testing.assert_allclose(jax.grad(f)(1.0), fd, rtol=1e-5)
+
+
+def short_loop(horizon=5, grad_tol=1e-10):
+    vehicle = nj.delfimx()
+    sections = [nj.Section(1.0, 0.0, 4.0), nj.Section(1.0, math.radians(1.6), 4.0)]
+    ref = nj.piecewise_reference(vehicle, sections, 0.2, horizon)
+    prob = nj.TrackingProblem(vehicle, horizon=horizon, sample_time=0.2, integral=True)
+    options = TIGHT._replace(grad_tol=grad_tol)
+    nmpc = nj.NMPC(prob, options, integral_limit=10.0, integral_gate=2.0)
+    plant = nj.Plant(vehicle)
+    s0 = nj.plant_initial_state(plant, jnp.array([0.0, -1.0, -0.3]), jnp.array([0.8, 0, 0]),
+                                ref.n[0])  # fmt: skip
+    scenarios = Scenarios(jnp.array([[-0.1, 0.2, 0.0]]), s0[None])
+    return nmpc, plant, ref, scenarios
+
+
+def test_implicit_forward_is_the_nmpc_closed_loop():
+    nmpc, plant, ref, sc = short_loop()
+    a = nj.closed_loop(nmpc, plant, ref, sc.s0[0], steps=5)
+    b = nj.closed_loop(DifferentiableNMPC(nmpc, "implicit"), plant, ref, sc.s0[0], steps=5)
+    np.testing.assert_array_equal(a.command, b.command)
+
+
+def test_closed_loop_gradients_match_finite_differences():
+    """ℓ(θ) over 8 samples, θ the 22 log-diagonals of Q, R, P, along a random direction v.
+    FD: central, step 1e-4 in θ, the NMPC solved to ‖g‖ < 1e-10. Implicit: rtol 1e-4 (the
+    solve is stationary to ~1e-10); unrolled (120 iterations, BFGS matrix held fixed): rtol
+    5e-2 (its derivative lags the iterate; measured ~1e-2, see compare_tuning_gradients)."""
+    nmpc, plant, ref, sc = short_loop()
+    params, basis = weight_params(nmpc.problem.weights)
+    v = jax.tree_util.tree_map(
+        lambda a: jax.random.normal(jax.random.PRNGKey(a.size), a.shape), params
+    )
+
+    def objective(ctrl):
+        @jax.jit
+        def f(p):
+            c = with_weights(ctrl, weights_from_params(p, basis))
+            return closed_loop_objective(c, plant, ref, sc, 8)[0]
+
+        return f
+
+    f = objective(nmpc)
+    h = 1e-4
+    move = lambda s: jax.tree_util.tree_map(lambda a, b: a + s * h * b, params, v)
+    fd = float((f(move(1.0)) - f(move(-1.0))) / (2 * h))
+    dot = lambda g: float(sum(jnp.vdot(a, b) for a, b in zip(g[:3], v[:3])))
+    implicit = DifferentiableNMPC(nmpc, "implicit")
+    unrolled = DifferentiableNMPC(nmpc, "unrolled", UnrolledOptions(iterations=120))
+    g_imp = dot(jax.grad(objective(implicit))(params))
+    g_unr = dot(jax.grad(objective(unrolled))(params))
+    assert abs(fd) > 1e-4  # a direction that matters
+    np.testing.assert_allclose(g_imp, fd, rtol=1e-4)
+    np.testing.assert_allclose(g_unr, fd, rtol=5e-2)
+
+
+def test_bad_options_are_rejected():
+    nmpc, *_ = short_loop()
+    with pytest.raises(ValueError, match="mode"):
+        DifferentiableNMPC(nmpc, "backprop")
+    with pytest.raises(ValueError, match="unrolled.iterations"):
+        DifferentiableNMPC(nmpc, "unrolled", UnrolledOptions(iterations=0))
+    with pytest.raises(ValueError, match="unrolled.shrink"):
+        DifferentiableNMPC(nmpc, "unrolled", UnrolledOptions(shrink=1.5))
