@@ -211,7 +211,7 @@ def optimise(value_and_grad, params, optimizer, steps, on_step=None):
     for step in range(steps):
         loss, grads = value_and_grad(params)
         loss = float(loss)
-        gnorm = float(optax.global_norm(grads))
+        gnorm = float(optax.tree.norm(grads))
         if not (math.isfinite(loss) and math.isfinite(gnorm)):
             raise NonFiniteGradient(
                 f"step {step}: non-finite {'loss' if not math.isfinite(loss) else 'gradient'} "
