@@ -122,3 +122,47 @@ __all__ = [
     "vehicle_from_mapping",
     "wrap_angle",
 ]
+
+# Differentiable solves, weight tuning and identification (issue 5).
+from nmpc_jax.differentiable import (
+    DifferentiableNMPC,
+    ImplicitOptions,
+    UnrolledOptions,
+    implicit_solution,
+    unrolled_run,
+)
+from nmpc_jax.identification import fit, model_controller, model_plant, prediction_error
+from nmpc_jax.tuning import (
+    LossWeights,
+    Scenarios,
+    WeightBasis,
+    WeightParams,
+    check_weights,
+    closed_loop_objective,
+    tracking_loss,
+    weight_params,
+    weights_from_params,
+    with_weights,
+)
+
+__all__ += [
+    "DifferentiableNMPC",
+    "ImplicitOptions",
+    "LossWeights",
+    "Scenarios",
+    "UnrolledOptions",
+    "WeightBasis",
+    "WeightParams",
+    "check_weights",
+    "closed_loop_objective",
+    "fit",
+    "implicit_solution",
+    "model_controller",
+    "model_plant",
+    "prediction_error",
+    "tracking_loss",
+    "unrolled_run",
+    "weight_params",
+    "weights_from_params",
+    "with_weights",
+]

@@ -13,8 +13,8 @@ a_t = a_0 β^(t − E), t < T (E of them longer than a_0, so that the search can
 a Wolfe search does); the accepted step is the one of lowest J̄ among those satisfying
 J̄(U + a_t d) ≤ J̄(U) + c1 a_t gᵀd; U⁺ = U + a d, and the inverse BFGS update of `nmpc_jax.bfgs`
 when yᵀs > √ε ‖y‖ ‖s‖. If no trial is accepted (near a minimiser, where J̄ differences drown
-in rounding) the iterate is frozen from then on, as it is once ‖g‖_∞ < grad_tol. The accepted trial is a
-piecewise-constant function of the inputs (held fixed by the derivative).
+in rounding) the iterate is frozen from then on, as it is once ‖g‖_∞ < grad_tol. The
+accepted trial is a piecewise-constant function of the inputs (held fixed by the derivative).
 
 By default (`differentiate_hessian=False`) the BFGS matrix H and the first trial step are
 held fixed too (`lax.stop_gradient`): the derivative is then that of the preconditioned

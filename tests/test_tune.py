@@ -35,8 +35,9 @@ def test_tune_tiny_run(modules, monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
     with jax.numpy_dtype_promotion("standard"):  # optax mixes int32 counts with floats
         summary = tune.run(cfg)
-    for name in ("loss_curve.csv", "weights_before.json", "weights_after.json",
-                 "weights_last_good.json", "heldout.json", "heldout.md", "summary.json"):  # fmt: skip
+    names = ("loss_curve.csv", "weights_before.json", "weights_after.json",
+             "weights_last_good.json", "heldout.json", "heldout.md", "summary.json")  # fmt: skip
+    for name in names:
         assert (tmp_path / name).is_file(), name
     heldout = json.loads((tmp_path / "heldout.json").read_text())
     for when in ("before", "after"):
