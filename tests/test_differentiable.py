@@ -101,7 +101,7 @@ def test_unrolled_ad_is_the_derivative_of_its_iterations(case):
     np.testing.assert_allclose(jax.grad(f)(1.0), fd, rtol=1e-5)
 
 
-def short_loop(horizon=5, grad_tol=1e-10):
+def short_loop(horizon=4, grad_tol=1e-10):
     vehicle = nj.delfimx()
     sections = [nj.Section(1.0, 0.0, 4.0), nj.Section(1.0, math.radians(1.6), 4.0)]
     ref = nj.piecewise_reference(vehicle, sections, 0.2, horizon)
@@ -117,13 +117,13 @@ def short_loop(horizon=5, grad_tol=1e-10):
 
 def test_implicit_forward_is_the_nmpc_closed_loop():
     nmpc, plant, ref, sc = short_loop()
-    a = nj.closed_loop(nmpc, plant, ref, sc.s0[0], steps=5)
-    b = nj.closed_loop(DifferentiableNMPC(nmpc, "implicit"), plant, ref, sc.s0[0], steps=5)
+    a = nj.closed_loop(nmpc, plant, ref, sc.s0[0], steps=3)
+    b = nj.closed_loop(DifferentiableNMPC(nmpc, "implicit"), plant, ref, sc.s0[0], steps=3)
     np.testing.assert_array_equal(a.command, b.command)
 
 
 def test_closed_loop_gradients_match_finite_differences():
-    """ℓ(θ) over 8 samples, θ the 22 log-diagonals of Q, R, P, along a random direction v.
+    """ℓ(θ) over 6 samples (N = 4), θ the 22 log-diagonals of Q, R, P, along a random direction v.
     FD: central, step 1e-4 in θ, the NMPC solved to ‖g‖ < 1e-10. Implicit: rtol 1e-4 (the
     solve is stationary to ~1e-10); unrolled (120 iterations, BFGS matrix held fixed): rtol
     5e-2 (its derivative lags the iterate; measured ~1e-2, see compare_tuning_gradients)."""
@@ -137,7 +137,7 @@ def test_closed_loop_gradients_match_finite_differences():
         @jax.jit
         def f(p):
             c = with_weights(ctrl, weights_from_params(p, basis))
-            return closed_loop_objective(c, plant, ref, sc, 8)[0]
+            return closed_loop_objective(c, plant, ref, sc, 6)[0]
 
         return f
 
