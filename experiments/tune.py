@@ -15,6 +15,10 @@ definite (`cost.check_spd`) at every step and written to weights_last_good.json 
 step whose loss and gradient are finite; a non-finite loss or gradient stops the run with an
 error naming the step, the last good weights staying on disk.
 
+Training uses the chosen gradient's controller (`DifferentiableNMPC`: in implicit mode its
+forward pass is the NMPC's own; in unrolled mode it is the unrolled solver); the held-out
+evaluation always uses the plain `nmpc_jax.NMPC` with the configured solver options.
+
 Outputs in the run folder: loss_curve.png, loss_curve.csv (step, training loss, gradient
 norm, smallest eigenvalues of Q, R, P), weights_before.json, weights_after.json (the weights
 of the lowest training loss), weights_last_good.json, heldout.json and heldout.md (the
