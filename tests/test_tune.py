@@ -67,6 +67,38 @@ def test_nonfinite_gradient_stops_and_keeps_the_last_good_weights(modules, tmp_p
     assert [s for s, _ in written] == [0, 1]  # the NaN step's params were never recorded
 
 
+def test_nonfinite_gradient_in_a_run_keeps_the_last_good_weights_on_disk(
+    modules, monkeypatch, tmp_path
+):
+    """The gradient of the third step is made NaN: the run stops naming the step and the
+    file, weights_last_good.json holds step 1's SPD weights, loss_curve.csv the two steps."""
+    tune, cfg = typed(modules, "tune", "tune", [*TINY, "steps=5", "samples=2", "horizon=3"])
+    real = tune.optimise
+
+    def poisoned(value_and_grad, params, optimizer, steps, on_step):
+        calls = []
+
+        def vg(p):
+            calls.append(None)
+            value, grads = value_and_grad(p)
+            if len(calls) == 3:
+                grads = jax.tree_util.tree_map(lambda a: a * jnp.nan, grads)
+            return value, grads
+
+        return real(vg, params, optimizer, steps, on_step)
+
+    monkeypatch.setattr(tune, "optimise", poisoned)
+    monkeypatch.chdir(tmp_path)
+    with jax.numpy_dtype_promotion("standard"):
+        with pytest.raises(tune.NonFiniteGradient, match="step 2: non-finite gradient.*last_good"):
+            tune.run(cfg)
+    good = json.loads((tmp_path / "weights_last_good.json").read_text())
+    assert good["step"] == 1
+    assert all(good["spd"][k]["min_eigenvalue"] > 0 for k in ("Q", "R", "P"))
+    assert len((tmp_path / "loss_curve.csv").read_text().splitlines()) == 3
+    assert not (tmp_path / "weights_after.json").exists()
+
+
 def test_tune_config_errors(modules):
     tune, cfg = typed(modules, "tune", "tune", [*TINY, "gradient=backprop"])
     with pytest.raises(ValueError, match="gradient: unknown option"):
