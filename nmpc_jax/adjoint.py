@@ -9,6 +9,13 @@ hand-derived Jacobians of `error_model.error_step_jacobian`, and B_i = ∂f/∂u
 only enters the delay state), so ∂H_i/∂u_i = R u_i + ∂F_S/∂u_i + λ_{i+1}[x_n]. No automatic
 differentiation is involved: this is the independent check on `jax.grad` of the rollout.
 
+Evaluation order (for speed on a CPU, where every small XLA operation inside a loop costs
+about as much as its arithmetic): the forward rollout is one scan; then the stage gradients
+∂L̄_i/∂x_i, ∂L̄_i/∂u_i and the Jacobians A_i: (N, n_x, n_x) of all stages are computed at
+once, vectorised over the stages (they depend on X only, not on λ); the reverse scan is left
+with the linear recursion λ_i = ∂L̄_i/∂x_i + A_iᵀ λ_{i+1} alone. The gradient rows are then
+∂L̄_i/∂u_i + λ_{i+1}[x_n] for all i at once.
+
 Padded horizon (`prob.active_horizon` = N_a): with the stage masks w_i = [i < N_a] and the
 terminal indicator t_i = [i = N_a] (i = 0 … N), J̄ = Σ_i w_i L̄_i + Σ_i t_i F̄(x_i) and
 
@@ -32,45 +39,51 @@ from nmpc_jax.problem import TrackingProblem
 from nmpc_jax.rollout import _rollout, _stage_pairs, check_shapes, stage_masks
 
 
+def _stage_derivatives(prob: TrackingProblem, X, U, ref: StageReference):
+    """(∂L̄_i/∂x_i: (N, n_x), ∂L̄_i/∂u_i: (N, 2), A_i: (N, n_x, n_x)) at x_i = X[i], i < N."""
+    now, _ = _stage_pairs(ref)
+    _, dl_dx, dl_du = jax.vmap(stage_cost, in_axes=(None, None, 0, 0))(
+        prob.weights, prob.bounds, X[:-1], U
+    )
+    jac = jax.vmap(error_step_jacobian, in_axes=(None, None, None, None, 0, 0))
+    A = jac(prob.vehicle, prob.sample_time, prob.current, prob.integral, X[:-1], now)
+    return dl_dx, dl_du, A
+
+
+def _sweep(lam_n, forcing, A):
+    """λ_i = forcing_i + A_iᵀ λ_{i+1} backwards from λ_N = lam_n: Λ = (λ_1, …, λ_N): (N, n_x)."""
+
+    def body(lam_next, stage):
+        f_i, A_i = stage
+        lam = f_i + jnp.sum(A_i * lam_next[:, None], axis=0)  # A_iᵀ λ_{i+1}, fused
+        return lam, lam_next
+
+    _, lam_next = jax.lax.scan(body, lam_n, (forcing, A), reverse=True)
+    return lam_next  # row i holds λ_{i+1}
+
+
 def _adjoint(prob: TrackingProblem, U, x0, ref: StageReference):
     if prob.active_horizon is not None:
         return _masked_adjoint(prob, U, x0, ref)
     X, cost = _rollout(prob, U, x0, ref)
-    now, _ = _stage_pairs(ref)
     _, lam_n = terminal_cost(prob.weights, prob.bounds, X[-1])
-
-    def body(lam_next, stage):
-        x, u, r_i = stage
-        _, dl_dx, dl_du = stage_cost(prob.weights, prob.bounds, x, u)
-        A = error_step_jacobian(prob.vehicle, prob.sample_time, prob.current, prob.integral, x, r_i)
-        grad_u = dl_du + lam_next[-2:]
-        lam = dl_dx + A.T @ lam_next
-        return lam, grad_u
-
-    _, grads = jax.lax.scan(body, lam_n, (X[:-1], U, now), reverse=True)
-    return cost, grads
+    dl_dx, dl_du, A = _stage_derivatives(prob, X, U, ref)
+    lam_next = _sweep(lam_n, dl_dx, A)
+    return cost, dl_du + lam_next[:, -2:]
 
 
 def _masked_adjoint(prob: TrackingProblem, U, x0, ref: StageReference):
     X, cost = _rollout(prob, U, x0, ref)
-    now, _ = _stage_pairs(ref)
     index, w, active = stage_masks(prob)
     t = index == active  # t_i for i < N; t_N = [N_a = N]
     # ∂F̄/∂x at x_{N_a} = x_N (the rollout holds the state past N_a)
     _, dF = terminal_cost(prob.weights, prob.bounds, X[-1])
     zero = jnp.zeros_like(dF)
     lam_n = jnp.where(active == prob.horizon, dF, zero)
-
-    def body(lam_next, stage):
-        x, u, r_i, w_i, t_i = stage
-        _, dl_dx, dl_du = stage_cost(prob.weights, prob.bounds, x, u)
-        A = error_step_jacobian(prob.vehicle, prob.sample_time, prob.current, prob.integral, x, r_i)
-        grad_u = jnp.where(w_i, dl_du, jnp.zeros_like(dl_du)) + lam_next[-2:]
-        lam = jnp.where(w_i, dl_dx, zero) + jnp.where(t_i, dF, zero) + A.T @ lam_next
-        return lam, grad_u
-
-    _, grads = jax.lax.scan(body, lam_n, (X[:-1], U, now, w, t), reverse=True)
-    return cost, grads
+    dl_dx, dl_du, A = _stage_derivatives(prob, X, U, ref)
+    forcing = jnp.where(w[:, None], dl_dx, zero) + jnp.where(t[:, None], dF, zero)
+    lam_next = _sweep(lam_n, forcing, A)
+    return cost, jnp.where(w[:, None], dl_du, jnp.zeros_like(dl_du)) + lam_next[:, -2:]
 
 
 @jax.jit
