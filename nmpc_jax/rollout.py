@@ -1,4 +1,4 @@
-"""The horizon rollout and cost as one `jax.lax.scan` over the N stages (spec §7).
+"""The horizon rollout as one `jax.lax.scan` over the N stages, and the cost (spec §7).
 
     x_{i+1} = f(x_i, u_i),  J̄(U) = F̄(x_N) + Σ_{i<N} L̄(x_i, u_i)
 
@@ -14,8 +14,13 @@ t_i = [i = N_a],
 the cost of the unpadded problem of length N_a; stages i ≥ N_a contribute nothing and their
 u_i get a zero gradient. The state is held past N_a (x_i = x_{N_a} for i ≥ N_a) so that
 padded entries of U, whatever they hold, cannot make the rollout overflow and poison the
-masked gradients with inf · 0; hence Σ t_i F̄(x_i) = F̄(x_{N_a}) = F̄(x_N) and the cost is
-accumulated in the same order as the unpadded one. All shapes stay those of horizon N.
+masked gradients with inf · 0; hence Σ t_i F̄(x_i) = F̄(x_{N_a}) = F̄(x_N). All shapes stay
+those of horizon N.
+
+Evaluation order: the scan carries the state alone (one packed (N, 11) input row per stage);
+the stage costs L̄_i are evaluated afterwards for all stages at once and summed. On a CPU,
+where every operation inside a loop body costs about as much as its arithmetic, this is ~2x
+faster than accumulating the cost in the scan; the sum is the same up to rounding order.
 """
 
 from __future__ import annotations
@@ -46,23 +51,53 @@ def step_fn(prob: TrackingProblem):
     return f
 
 
+def _packed_stages(U, ref: StageReference):
+    """(N, 11) rows [u_i, ν_c,i, n_c,i, ψ_c,i, ν_c,i+1]: everything stage i of the rollout
+    reads, in one array, so that the scan slices one input per stage instead of seven."""
+    return jnp.concatenate(
+        [U, ref.nu[:-1], ref.n[:-1], ref.psi[:-1, None], ref.nu[1:]], axis=1, dtype=U.dtype
+    )
+
+
+def _states(prob: TrackingProblem, U, x0, ref: StageReference, w=None):
+    """X: (N + 1, n_x) by x_{i+1} = f(x_i, u_i) (with stage masks w: (N,) held where ¬w_i).
+
+    The scan carries x alone; the stage costs are evaluated afterwards, vectorised over the
+    stages (on a CPU each operation in a loop body costs about as much as its arithmetic)."""
+    f = step_fn(prob)
+    dtype = x0.dtype
+    stages = _packed_stages(U, ref)
+    if w is not None:
+        stages = jnp.concatenate([stages, w[:, None].astype(dtype)], axis=1)
+
+    def body(x, row):
+        u = row[0:2]
+        r_i = StageReference(nu=row[2:5], n=row[5:7], psi=row[7])
+        r_next = StageReference(nu=row[8:11], n=row[5:7], psi=row[7])  # f reads ν_c,i+1 only
+        x_next = f(x, u, r_i, r_next)
+        if w is not None:
+            x_next = jnp.where(row[11] > 0, x_next, x)
+        return x_next, x_next
+
+    _, xs = jax.lax.scan(body, x0, stages)
+    return jnp.concatenate([x0[None], xs])
+
+
+def _stage_costs(prob: TrackingProblem, X, U):
+    """L̄(x_i, u_i): (N,) for all stages at once."""
+    values, _, _ = jax.vmap(stage_cost, in_axes=(None, None, 0, 0))(
+        prob.weights, prob.bounds, X[:-1], U
+    )
+    return values
+
+
 def _rollout(prob: TrackingProblem, U, x0, ref: StageReference):
     """(X: (N + 1, n_x), J̄: ()); with `prob.active_horizon` the padded rollout and cost."""
     if prob.active_horizon is not None:
         return _masked_rollout(prob, U, x0, ref)
-    f = step_fn(prob)
-    now, nxt = _stage_pairs(ref)
-
-    def body(carry, stage):
-        x, cost = carry
-        u, r_i, r_next = stage
-        value, _, _ = stage_cost(prob.weights, prob.bounds, x, u)
-        x_next = f(x, u, r_i, r_next)
-        return (x_next, cost + value), x_next
-
-    (x_n, cost), xs = jax.lax.scan(body, (x0, jnp.zeros((), x0.dtype)), (U, now, nxt))
-    final, _ = terminal_cost(prob.weights, prob.bounds, x_n)
-    return jnp.concatenate([x0[None], xs]), cost + final
+    X = _states(prob, U, x0, ref)
+    final, _ = terminal_cost(prob.weights, prob.bounds, X[-1])
+    return X, jnp.sum(_stage_costs(prob, X, U)) + final
 
 
 def stage_masks(prob: TrackingProblem):
@@ -73,21 +108,12 @@ def stage_masks(prob: TrackingProblem):
 
 
 def _masked_rollout(prob: TrackingProblem, U, x0, ref: StageReference):
-    f = step_fn(prob)
-    now, nxt = _stage_pairs(ref)
     _, w, _ = stage_masks(prob)
-
-    def body(carry, stage):
-        x, cost = carry
-        u, r_i, r_next, w_i = stage
-        value, _, _ = stage_cost(prob.weights, prob.bounds, x, u)
-        x_next = jnp.where(w_i, f(x, u, r_i, r_next), x)
-        return (x_next, cost + jnp.where(w_i, value, jnp.zeros_like(value))), x_next
-
-    (x_n, cost), xs = jax.lax.scan(body, (x0, jnp.zeros((), x0.dtype)), (U, now, nxt, w))
-    # x_n = x_{N_a}: the state is held past the active horizon
-    final, _ = terminal_cost(prob.weights, prob.bounds, x_n)
-    return jnp.concatenate([x0[None], xs]), cost + final
+    X = _states(prob, U, x0, ref, w)
+    values = _stage_costs(prob, X, U)
+    # x_N = x_{N_a}: the state is held past the active horizon
+    final, _ = terminal_cost(prob.weights, prob.bounds, X[-1])
+    return X, jnp.sum(jnp.where(w, values, jnp.zeros_like(values))) + final
 
 
 def check_shapes(prob: TrackingProblem, U, x0, ref: StageReference) -> None:
