@@ -1,0 +1,93 @@
+"""The CasADi formulation of the benchmark peers (benchmarks/peers/casadi_problem.py) against
+our horizon cost: the same J̄(U) for the same U, x0 and window, to 1e-9 relative. Skipped
+unless the `bench` extra (casadi) is installed."""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import nmpc_jax as nj
+from nmpc_jax.reference import horizon_window
+
+casadi = pytest.importorskip("casadi")
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+from peers.casadi_problem import CasadiProblem, IpoptSolver  # noqa: E402
+
+N = 8
+TS = 0.2
+CHANGE = 360  # the paper's first trim change (72 s) lies inside the window k = CHANGE - N/2
+
+
+def _bounds(nx):
+    """Bounds that the random U and x0 below violate: F_S is active."""
+    inf = np.inf
+    lower = np.full(nx, -inf)
+    upper = np.full(nx, inf)
+    lower[4], upper[4] = -0.2, 0.2  # lateral error
+    upper[0] = 0.1  # surge error, one-sided
+    lower[nx - 2], upper[nx - 2] = -5.0, 5.0  # delay state n_c
+    weight = np.zeros(nx)
+    weight[[0, 4, nx - 2]] = [50.0, 10.0, 0.01]
+    return nj.Bounds(
+        jnp.asarray(lower), jnp.asarray(upper), jnp.asarray(weight),
+        jnp.asarray([-8.0, -3.0]), jnp.asarray([8.0, 3.0]), jnp.asarray([0.02, 0.05]),
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return nj.piecewise_reference(nj.delfimx(), nj.paper_sections(), TS, horizon=N)
+
+
+@pytest.mark.parametrize(
+    "integral, penalties, current",
+    [(True, False, (0.0, 0.0, 0.0)), (False, False, (0.0, 0.0, 0.0)),
+     (True, True, (0.1, -0.2, 0.0)), (False, True, (0.0, 0.15, 0.0))],
+)  # fmt: skip
+def test_casadi_cost_equals_ours(ref, integral, penalties, current):
+    vehicle = nj.delfimx()
+    nx = nj.state_dim(integral)
+    prob = nj.TrackingProblem(
+        vehicle=vehicle, horizon=N, sample_time=TS, integral=integral,
+        bounds=_bounds(nx) if penalties else None, current=jnp.asarray(current),
+    )  # fmt: skip
+    peer = CasadiProblem(prob)
+    rng = np.random.default_rng(7 + 2 * integral + penalties)
+    checked_change = False
+    for k in (0, CHANGE - N // 2, CHANGE - 1):
+        window = horizon_window(ref, k, N, TS, False)
+        checked_change |= bool(np.ptp(np.asarray(window.n)[:, 0]) > 0)
+        for _ in range(3):
+            # inputs up to ±15 rad/s about the trims (the saturation's soft zone is reached
+            # near n_c,max only through the trims; x_n pushes into it below), mixed errors
+            U = rng.normal(scale=6.0, size=(N, 2))
+            x0 = rng.normal(scale=0.5, size=nx)
+            x0[nx - 2] = rng.choice([-1.0, 1.0]) * 80.0  # deep in the saturation
+            ours = float(nj.horizon_cost(prob, jnp.asarray(U), jnp.asarray(x0), window))
+            theirs = peer.cost(U, x0, window.nu, window.n, window.psi)
+            assert theirs == pytest.approx(ours, rel=1e-9)
+            if penalties:
+                plain = nj.horizon_cost(prob.replace(bounds=None), jnp.asarray(U),
+                                        jnp.asarray(x0), window)  # fmt: skip
+                assert ours > float(plain) * (1 + 1e-6)  # the penalties are active
+    assert checked_change  # a trim change inside the window was covered
+
+
+def test_ipopt_reaches_our_tight_optimum(ref):
+    prob = nj.TrackingProblem(vehicle=nj.delfimx(), horizon=N, sample_time=TS)
+    window = horizon_window(ref, 0, N, TS, False)
+    x0 = jnp.asarray([0.4, 0.0, 0.0, 0.0, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    U0 = jnp.zeros((N, 2))
+    tight = nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-9, max_iterations=500)
+    ours = nj.bfgs_solve(prob, U0, x0, window, tight)
+    U, cost, iterations, status = IpoptSolver(prob).solve(
+        np.asarray(U0), x0, window.nu, window.n, window.psi
+    )
+    assert status == "Solve_Succeeded" and iterations > 0
+    assert cost == pytest.approx(float(ours.cost), rel=1e-8)
+    np.testing.assert_allclose(U, ours.x, rtol=0, atol=1e-4)
