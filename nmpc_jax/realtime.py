@@ -7,13 +7,23 @@ previous command is kept, and the aborted iterate is saved so that the next samp
 start resumes from where it stopped. The wall time of every step (error state, warm start,
 iterations and decision) is recorded.
 
-This is a Python loop over samples around jitted pieces (`NMPC.prepare`, `NMPC.iterate`,
-`NMPC.finish`, the plant step), so its timings include dispatch; `closed_loop` is the
-deterministic, fully jitted alternative (a fixed iteration budget, no clock).
+This is a Python loop over samples around jitted pieces, so its timings include dispatch;
+`closed_loop` is the deterministic, fully jitted alternative (a fixed iteration budget, no
+clock). A sample costs two jitted calls when its solve is done within the first chunk:
+
+    start:  measure y_k (new noise key), `NMPC.prepare`, the first `chunk` iterations
+    (more chunks of `NMPC.iterate`, each ending with a host check of `done` and the clock)
+    end:    `NMPC.finish` and the plant step over [k, k+1) with the command acting now
+
+The measurement and the plant step are computed inside these calls, so the recorded wall
+time also holds their (small) computation. The controller, plant and reference are
+flattened once into device arrays, so a call passes a flat tuple of arrays (jax's fast C++
+dispatch path) instead of flattening the dataclass pytrees in Python at every call.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 
@@ -25,11 +35,34 @@ from nmpc_jax.closed_loop import Trajectory, resolve_steps
 from nmpc_jax.nmpc import NMPC
 from nmpc_jax.plant import Plant, measure, plant_step
 
-_prepare = jax.jit(lambda c, state, y, ref, k: c.prepare(state, y, ref, k))
-_iterate = jax.jit(lambda c, prepared, n: c.iterate(prepared, n))
-_finish = jax.jit(lambda c, state, prepared, abort: c.finish(state, prepared, abort))
-_plant_step = jax.jit(plant_step)
-_measure = jax.jit(measure)
+
+@functools.partial(jax.jit, static_argnames="treedef")
+def _start(treedef, leaves, state, s, key, k, n):
+    controller, plant, ref = jax.tree_util.tree_unflatten(treedef, leaves)
+    key, sub = jax.random.split(key)
+    y = measure(plant, s, sub)
+    prepared = controller.iterate(controller.prepare(state, y, ref, k), n)
+    return prepared, y, key
+
+
+@functools.partial(jax.jit, static_argnames="treedef")
+def _iterate(treedef, leaves, prepared, n):
+    controller, _, _ = jax.tree_util.tree_unflatten(treedef, leaves)
+    return controller.iterate(prepared, n)
+
+
+@functools.partial(jax.jit, static_argnames="treedef")
+def _end(treedef, leaves, state, prepared, abort, s, acting, ts):
+    controller, plant, _ = jax.tree_util.tree_unflatten(treedef, leaves)
+    state, out = controller.finish(state, prepared, abort)
+    return state, out, plant_step(plant, s, acting, ts)
+
+
+def _device_leaves(tree):
+    """(treedef, leaves as device arrays): Python numbers become weakly typed arrays, as jit
+    would make them at every call."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple(jax.device_put(leaf) for leaf in leaves)
 
 
 def run_realtime(
@@ -59,6 +92,10 @@ def run_realtime(
     steps = resolve_steps(controller, ref, steps)
     key = jax.random.PRNGKey(0) if key is None else key
     chunk_arr = jnp.asarray(chunk, jnp.int32)
+    treedef, leaves = _device_leaves((controller, plant, ref))
+    ts_arr = jax.device_put(ts)
+    go, stop = jax.device_put(np.bool_(False)), jax.device_put(np.bool_(True))
+    ks = [jax.device_put(np.int32(k)) for k in range(steps)]  # the sample indices, uploaded once
 
     state = controller.init(ref, None)
     acting = ref.n[0]
@@ -66,20 +103,19 @@ def run_realtime(
     rows = {name: [] for name in ("state", "y", "command", "decided", "applied", "iterations",
                                   "result", "evaluations", "cost", "solve_time")}  # fmt: skip
     for k in range(steps):
-        key, sub = jax.random.split(key)
-        y = _measure(plant, s, sub)
         start = clock()
-        prepared = _prepare(controller, state, y, ref, jnp.asarray(k))
+        prepared, y, key = _start(treedef, leaves, state, s, key, ks[k], chunk_arr)
         while True:
-            prepared = _iterate(controller, prepared, chunk_arr)
             done = bool(prepared.solver.done)
             elapsed = clock() - start
             if done or elapsed > budget:
                 break
-        state, out = _finish(controller, state, prepared, jnp.asarray(not done))
+            prepared = _iterate(treedef, leaves, prepared, chunk_arr)
+        state, out, nxt = _end(
+            treedef, leaves, state, prepared, stop if not done else go, s, acting, ts_arr
+        )
         jax.block_until_ready(out)
         rows["solve_time"].append(clock() - start)
-        nxt = _plant_step(plant, s, acting, ts)
         acting = out.command
         s = nxt.state
         for name, value in (("state", s), ("y", y), ("command", out.command),
