@@ -322,17 +322,24 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
     x0s = np.asarray(jax.jit(record, static_argnames="steps_")(
         nmpc, plant, ref, s0, jax.random.PRNGKey(cfg.seed), steps, cfg.sample_time))  # fmt: skip
     windows = [horizon_window(ref, k, horizon, prob.sample_time, False) for k in range(steps)]
+    windows = [jax.tree_util.tree_map(jnp.asarray, w) for w in windows]
     wnp = [(np.asarray(w.nu), np.asarray(w.n), np.asarray(w.psi)) for w in windows]
 
     ipopt = IpoptSolver(prob)
-    solve = jax.jit(lambda U, x, w, o: nj.bfgs_solve(prob, U, x, w, o))
+    # every JAX solver gets the problem as device arrays (not Python floats converted at every
+    # call) and fetches its results in one transfer: the harness should not time dispatch
+    prob = jax.tree_util.tree_map(jax.device_put, prob)
+    solve = jax.jit(lambda p, U, x, w, o: nj.bfgs_solve(p, U, x, w, o))
     paper, tight = nmpc.options, nmpc.options._replace(**TIGHT)
     U0 = np.zeros((horizon, 2))
 
     def run_ours(opts):
+        opts = jax.tree_util.tree_map(jax.device_put, opts)
+
         def fn(U, x, w):
-            sol = solve(jnp.asarray(U), jnp.asarray(x), w, opts)
-            return np.asarray(sol.x), float(sol.cost), int(sol.iterations)
+            sol = solve(prob, jnp.asarray(U), jnp.asarray(x), w, opts)
+            U, f, it = jax.device_get((sol.x, sol.cost, sol.iterations))
+            return U, float(f), int(it)
 
         return fn
 
@@ -347,7 +354,8 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
     def run_optax(gtol):
         def fn(U, x, w):
             U, f, it = optax_lbfgs(prob, jnp.asarray(U), jnp.asarray(x), w, gtol, 1000)
-            return np.asarray(U), float(f), int(it)
+            U, f, it = jax.device_get((U, f, it))
+            return U, float(f), int(it)
 
         return fn
 
@@ -367,20 +375,21 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
         _, f, it = fn(U0, x0s[0], windows[0])
         cold[name] = {"ms": 1e3 * t, "cost": f, "iterations": it}
     out["cold"] = cold
-    # the closed loop's sequence, warm started from each solver's own shifted solution
-    seq = {}
-    for name, fn in solvers.items():
-        U = U0
-        times, costs, iters = [], [], []
-        for k in range(steps):
+    # the closed loop's sequence, warm started from each solver's own shifted solution; the
+    # solvers take turns at every step, so that a change of machine load hits them alike
+    seq = {name: {"times": [], "costs": [], "iterations": []} for name in solvers}
+    current = dict.fromkeys(solvers, U0)
+    for k in range(steps):
+        for name, fn in solvers.items():
+            U = current[name]
             if k > 0:
                 U = _shift(U, wnp[k - 1][1], wnp[k][1])
             t0 = time.perf_counter()
             U, f, it = fn(U, x0s[k], windows[k])
-            times.append(time.perf_counter() - t0)
-            costs.append(f)
-            iters.append(it)
-        seq[name] = {"times": times, "costs": costs, "iterations": iters}
+            seq[name]["times"].append(time.perf_counter() - t0)
+            seq[name]["costs"].append(f)
+            seq[name]["iterations"].append(it)
+            current[name] = U
     ref_cost = np.asarray(seq["casadi+ipopt"]["costs"])
     summary = {}
     for name, r in seq.items():
