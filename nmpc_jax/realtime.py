@@ -19,6 +19,12 @@ The measurement and the plant step are computed inside these calls, so the recor
 time also holds their (small) computation. The controller, plant and reference are
 flattened once into device arrays, so a call passes a flat tuple of arrays (jax's fast C++
 dispatch path) instead of flattening the dataclass pytrees in Python at every call.
+
+Threads: for one controller in real time, run the process pinned to one core
+(`taskset -c 0 python ...`). XLA's CPU thread pool costs more than it gains on operations
+this small; `python benchmarks/run.py --only threads` measures it against the default and
+against `XLA_FLAGS=--xla_cpu_multi_thread_eigen=false` (pinning was the faster on the 2-core
+benchmark machine; see the README's benchmark table).
 """
 
 from __future__ import annotations
