@@ -9,11 +9,14 @@ iterations and decision) is recorded.
 
 This is a Python loop over samples around jitted pieces, so its timings include dispatch;
 `closed_loop` is the deterministic, fully jitted alternative (a fixed iteration budget, no
-clock). A sample costs two jitted calls when its solve is done within the first chunk:
+clock). A sample costs one jitted call when its solve is done within the first chunk:
 
-    start:  measure y_k (new noise key), `NMPC.prepare`, the first `chunk` iterations
-    (more chunks of `NMPC.iterate`, each ending with a host check of `done` and the clock)
-    end:    `NMPC.finish` and the plant step over [k, k+1) with the command acting now
+    start:  measure y_k (new noise key), `NMPC.prepare`, the first `chunk` iterations, and,
+            speculatively, `NMPC.finish` (no abort) and the plant step over [k, k+1) with
+            the command acting now; used as they are when the solve is done
+    (otherwise more chunks of `NMPC.iterate`, each ending with a host check of `done` and
+    the clock, then)
+    end:    `NMPC.finish` (abort if the budget ran out) and the plant step
 
 The measurement and the plant step are computed inside these calls, so the recorded wall
 time also holds their (small) computation. The controller, plant and reference are
@@ -43,12 +46,14 @@ from nmpc_jax.plant import Plant, measure, plant_step
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
-def _start(treedef, leaves, state, s, key, k, n):
+def _start(treedef, leaves, state, s, key, k, n, acting, ts):
     controller, plant, ref = jax.tree_util.tree_unflatten(treedef, leaves)
     key, sub = jax.random.split(key)
     y = measure(plant, s, sub)
     prepared = controller.iterate(controller.prepare(state, y, ref, k), n)
-    return prepared, y, key
+    # what `_end` gives when this first chunk finished the solve (abort = False)
+    new_state, out = controller.finish(state, prepared, jnp.asarray(False))
+    return prepared, y, key, (new_state, out, plant_step(plant, s, acting, ts))
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
@@ -110,16 +115,22 @@ def run_realtime(
                                   "result", "evaluations", "cost", "solve_time")}  # fmt: skip
     for k in range(steps):
         start = clock()
-        prepared, y, key = _start(treedef, leaves, state, s, key, ks[k], chunk_arr)
+        prepared, y, key, ended = _start(
+            treedef, leaves, state, s, key, ks[k], chunk_arr, acting, ts_arr
+        )
+        first = True
         while True:
             done = bool(prepared.solver.done)
             elapsed = clock() - start
             if done or elapsed > budget:
                 break
             prepared = _iterate(treedef, leaves, prepared, chunk_arr)
-        state, out, nxt = _end(
-            treedef, leaves, state, prepared, stop if not done else go, s, acting, ts_arr
-        )
+            first = False
+        if not (done and first):
+            ended = _end(
+                treedef, leaves, state, prepared, stop if not done else go, s, acting, ts_arr
+            )
+        state, out, nxt = ended
         jax.block_until_ready(out)
         rows["solve_time"].append(clock() - start)
         acting = out.command

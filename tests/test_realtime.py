@@ -1,5 +1,5 @@
 """The wall-clock runner's call structure (nmpc_jax/realtime.py): a solve done within the first
-chunk costs two jitted calls per sample, and a second run compiles nothing new. (Its results
+chunk costs one jitted call per sample, and a second run compiles nothing new. (Its results
 against the jitted closed loop are checked in tests/test_closed_loop.py.)"""
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def setup():
     return ctrl, plant, ref, s0
 
 
-def test_a_solve_within_the_first_chunk_costs_two_calls(setup, monkeypatch):
+def test_a_solve_within_the_first_chunk_costs_one_call(setup, monkeypatch):
     ctrl, plant, ref, s0 = setup
     calls = {"start": 0, "iterate": 0, "end": 0}
     for name in calls:
@@ -41,12 +41,12 @@ def test_a_solve_within_the_first_chunk_costs_two_calls(setup, monkeypatch):
         monkeypatch.setattr(realtime, f"_{name}", counted)
     # chunk = the iteration budget: every solve is done after the first call
     rt = nj.run_realtime(ctrl, plant, ref, s0, steps=4, budget=1e3, chunk=20)
-    assert calls == {"start": 4, "iterate": 0, "end": 4}
+    assert calls == {"start": 4, "iterate": 0, "end": 0}
     assert np.all(np.asarray(rt.iterations) > 1)
     # chunk = 1 with several iterations per solve: the extra chunks go through _iterate
     calls.update(start=0, iterate=0, end=0)
     rt = nj.run_realtime(ctrl, plant, ref, s0, steps=4, budget=1e3, chunk=1)
-    assert calls["start"] == 4 and calls["end"] == 4
+    assert calls["start"] == 4 and calls["end"] == 4  # each solve needed more than a chunk
     it = np.asarray(rt.iterations)
     # one iteration per call; a call may also just find the budget spent (no iteration)
     assert int(np.sum(it - 1)) <= calls["iterate"] <= int(np.sum(it))
