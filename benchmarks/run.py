@@ -1,6 +1,6 @@
 """The benchmark: our NMPC against its peers on the paper's problem, in one command.
 
-    python benchmarks/run.py            # everything (~10 min on 2 cores)
+    python benchmarks/run.py            # everything (~5 min on a quiet 2-core machine)
     python benchmarks/run.py --quick    # the same tables, fewer samples and sizes (~3 min)
     python benchmarks/run.py --only nmpc peers --out outputs/benchmarks
 
