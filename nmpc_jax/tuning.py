@@ -4,8 +4,11 @@ SPD parameterisation. Each weight A ∈ {Q, R, P} is written A = L diag(exp(d)) 
 lower triangular (the LDLᵀ factorisation). `weight_params` factorises given weights:
 d = log-diagonal (trainable), L₀ = the unit factor (fixed, the basis). With `cholesky=True`
 the strictly lower entries ΔL are trainable too, L = L₀ + tril(ΔL, −1). For any finite
-parameters A is symmetric positive definite (det L = 1, D > 0), so gradient steps can never
-leave the SPD cone; a diagonal A (Bryson Q, R) stays diagonal without `cholesky`.
+parameters A is symmetric positive definite in exact arithmetic (det L = 1, D > 0), so
+gradient steps can never leave the SPD cone; a diagonal A (Bryson Q, R) stays diagonal without
+`cholesky`. In floating point, `cost.check_spd` (run at every tuning step) also rejects an A
+whose smallest eigenvalue is below the rounding floor n·eps·λ_max, i.e. parameters that have
+made A numerically singular (a condition number near 1/eps), with an error naming the weight.
 
 Closed-loop objective over B scenarios (a current ν_f,b and an initial plant state s_0,b),
 each a closed loop of K samples, batched with `vmap`:
@@ -94,7 +97,7 @@ def weight_params(weights: Weights, cholesky: bool = False) -> tuple[WeightParam
 
 
 def weights_from_params(params: WeightParams, basis: WeightBasis) -> Weights:
-    """Weights(Q, R, P), each SPD for any finite `params`."""
+    """Weights(Q, R, P), each SPD (in exact arithmetic) for any finite `params`."""
     return Weights(
         Q=spd_from_factors(basis.L_q, params.log_q, params.lower_q),
         R=spd_from_factors(basis.L_r, params.log_r, params.lower_r),
