@@ -509,6 +509,8 @@ def report(results: dict) -> str:
                   "| result | compile: solve [s] | compile: closed loop [s] |",
                   "|" + "---|" * 11]  # fmt: skip
         for r in nm:
+            if r.get("keep_hessian"):  # a cold solve has no inverse Hessian to keep: a repeat
+                continue
             for tol, c in r["cold"].items():
                 lines.append(
                     f"| {r['horizon']} | {r['dtype']} | {tol} | {c['ms']:.3f} | {c['iterations']} "

@@ -114,6 +114,13 @@ def run_realtime(
     rows = {name: [] for name in ("state", "y", "command", "decided", "applied", "iterations",
                                   "result", "evaluations", "cost", "solve_time")}  # fmt: skip
     rows["fallback"] = []
+    # Compile every jitted piece before the clock runs: one untimed call of each on the first
+    # sample's arguments (results discarded), so no compile lands inside a timed step (the
+    # first sample whose solve needs a second chunk would otherwise compile `_iterate` and
+    # `_end` and abort on the budget).
+    warm, _, _, _ = _start(treedef, leaves, state, s, key, ks[0], chunk_arr, acting, ts_arr)
+    warm = _iterate(treedef, leaves, warm, chunk_arr)
+    jax.block_until_ready(_end(treedef, leaves, state, warm, go, s, acting, ts_arr))
     for k in range(steps):
         start = clock()
         prepared, y, key, ended = _start(

@@ -41,15 +41,34 @@ def test_a_solve_within_the_first_chunk_costs_one_call(setup, monkeypatch):
         monkeypatch.setattr(realtime, f"_{name}", counted)
     # chunk = the iteration budget: every solve is done after the first call
     rt = nj.run_realtime(ctrl, plant, ref, s0, steps=4, budget=1e3, chunk=20)
-    assert calls == {"start": 4, "iterate": 0, "end": 0}
+    # one untimed warm-up call of each piece, then one call per sample
+    assert calls == {"start": 1 + 4, "iterate": 1, "end": 1}
     assert np.all(np.asarray(rt.iterations) > 1)
     # chunk = 1 with several iterations per solve: the extra chunks go through _iterate
     calls.update(start=0, iterate=0, end=0)
     rt = nj.run_realtime(ctrl, plant, ref, s0, steps=4, budget=1e3, chunk=1)
-    assert calls["start"] == 4 and calls["end"] == 4  # each solve needed more than a chunk
+    # each solve needed more than a chunk (after the warm-up's call of each piece)
+    assert calls["start"] == 1 + 4 and calls["end"] == 1 + 4
     it = np.asarray(rt.iterations)
     # one iteration per call; a call may also just find the budget spent (no iteration)
-    assert int(np.sum(it - 1)) <= calls["iterate"] <= int(np.sum(it))
+    assert int(np.sum(it - 1)) <= calls["iterate"] - 1 <= int(np.sum(it))
+
+
+def test_everything_is_compiled_before_the_clock_starts(setup):
+    """No compile inside a timed step: the jitted pieces' caches do not grow once the runner
+    first reads its clock (a new controller structure, so they must compile in this run)."""
+    ctrl, plant, ref, s0 = setup
+    ctrl = nj.NMPC(ctrl.problem, ctrl.options, tail="trim")  # a new static: new executables
+    pieces = (realtime._start, realtime._iterate, realtime._end)
+    seen = []
+
+    def clock():
+        if not seen:
+            seen.append([f._cache_size() for f in pieces])
+        return 0.0
+
+    nj.run_realtime(ctrl, plant, ref, s0, steps=3, budget=1e3, chunk=1, clock=clock)
+    assert seen[0] == [f._cache_size() for f in pieces]
 
 
 def test_second_run_does_not_recompile(setup):
