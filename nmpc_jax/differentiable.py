@@ -310,7 +310,9 @@ class DifferentiableNMPC:
         if self.mode == "implicit":
             solved = nmpc.iterate(_stop_float(prepared))
             U = implicit_solution(prepared.args, solved.solver.x, self.implicit)
-            prepared = solved._replace(solver=solved.solver._replace(x=U), eta_e=prepared.eta_e)
+            # only the solver's iterate comes from the stopped solve: the window (its trims
+            # n_c, through which `finish` forms the commands n_c + U*) and η_e keep theirs
+            prepared = prepared._replace(solver=solved.solver._replace(x=U))
         else:
             fun = _OBJECTIVES[nmpc.gradient]
             solver = unrolled_run(fun, _value, prepared.solver, prepared.args, self.unrolled)

@@ -70,6 +70,30 @@ def test_implicit_gradient_matches_finite_differences(case):
     np.testing.assert_allclose(grads[2][2, 0], fd_nu, rtol=1e-5)
 
 
+def test_implicit_step_differentiates_through_the_trims():
+    """One `DifferentiableNMPC` step: d(c·decided)/ds with the reference's trims n_c + s D,
+    against central differences of `NMPC.step` solved to ‖g‖ < 1e-12 (step 1e-5). The trims
+    enter twice, through U*(x0, window) and through the command n_c,1 + û_0 itself."""
+    vehicle = nj.delfimx()
+    n = 5
+    ref = nj.piecewise_reference(vehicle, nj.paper_sections(), 0.2, horizon=n)
+    nmpc = nj.NMPC(nj.TrackingProblem(vehicle=vehicle, horizon=n, sample_time=0.2), TIGHT)
+    ctrl = DifferentiableNMPC(nmpc, "implicit")
+    state = nmpc.init(ref)
+    y = jnp.concatenate([ref.eta[0] + jnp.array([0.5, -1.0, 0.2]), ref.nu[0]])
+    D = jax.random.normal(jax.random.PRNGKey(5), ref.n.shape)
+    c = jnp.array([1.0, -0.5])
+
+    def f(controller, s):
+        _, out = controller.step(state, y, ref._replace(n=ref.n + s * D), 0)
+        return jnp.dot(c, out.decided)
+
+    grad = jax.jit(jax.grad(lambda s: f(ctrl, s)))(0.0)
+    plain = jax.jit(lambda s: f(nmpc, s))
+    h = 1e-5
+    np.testing.assert_allclose(grad, (plain(h) - plain(-h)) / (2 * h), rtol=1e-5)
+
+
 def run_unrolled(prob, x0, ref, options):
     args = (prob, x0, ref)
     fun = _OBJECTIVES["adjoint"]
