@@ -343,9 +343,16 @@ def replay_alone(cfg: MonteCarloConfig, s: Setup, name: str, index: int):
 # ------------------------------------------------------------------------------ chunk files
 
 
+# The version of what a chunk file holds and of the code's numbers: bump it whenever a change
+# alters a run's numbers or the per-run metrics, so that a resumed campaign never mixes
+# chunks of two code versions (the config alone cannot tell).
+CHUNK_FORMAT = 2
+
+
 def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
     """A hash of every config value that changes controller `name`'s numbers (not `runs`, nor
-    the reporting keys), so a chunk file is reused only by the campaign that wrote it."""
+    the reporting keys) and of `CHUNK_FORMAT`, so a chunk file is reused only by the campaign
+    (and the code version) that wrote it."""
     o = dataclasses.asdict(cfg.monte_carlo)
     for key in ("runs", "controllers", "worst", "histogram_bins", "replay"):
         o.pop(key)
@@ -363,6 +370,7 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
         "seed": cfg.seed,
         "monte_carlo": o,
         "float64": True,
+        "chunk_format": CHUNK_FORMAT,
     }
     text = json.dumps(relevant, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -436,7 +444,11 @@ def gather(cfg: MonteCarloConfig, outdir: pathlib.Path, name: str) -> dict:
     parts = [
         load_chunk(chunk_path(outdir, name, a, b), fp) for a, b in chunk_ranges(cfg.monte_carlo)
     ]
-    keys = set.intersection(*(set(p) for p in parts))  # chunks of older versions lack some
+    keys = set(parts[0])
+    for (a, b), p in zip(chunk_ranges(cfg.monte_carlo), parts):
+        if set(p) != keys:  # cannot happen with equal fingerprints; never summarise a mixture
+            raise ValueError(f"hydra.run.dir: {chunk_path(outdir, name, a, b)} holds other "
+                             f"fields ({sorted(set(p) ^ keys)}); use a new folder")  # fmt: skip
     return {k: np.concatenate([p[k] for p in parts]) for k in sorted(keys)}
 
 
@@ -515,9 +527,16 @@ def run(cfg: MonteCarloConfig) -> dict:
     return metrics
 
 
+def marker_subfolder(cfg) -> str | None:
+    """Where the run's `complete.json` goes: a replay is a run of its own that writes only
+    into `replay/`, so it neither marks an interrupted campaign complete nor, if it fails,
+    removes a finished campaign's marker."""
+    return None if cfg.monte_carlo.replay is None else "replay"
+
+
 @hydra.main(version_base=None, config_path="../conf", config_name="monte_carlo")
 def main(cfg: DictConfig) -> None:
-    track.main_guarded(run, cfg)
+    track.main_guarded(run, cfg, marker_subfolder(cfg))
 
 
 if __name__ == "__main__":

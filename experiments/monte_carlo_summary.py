@@ -42,11 +42,13 @@ def run_metrics(traj, sample_time: float, divergence_m: float) -> dict:
     cmd, trim_next = traj.command, traj.trim_n[:, 1:]
     codes = np.stack([np.sum(traj.result == c, axis=1) for c in range(N_CODES)], axis=1)
     falls = np.stack([np.sum(traj.fallback == c, axis=1) for c in range(N_FALLBACKS)], axis=1)
+    # a non-finite run counts as an infinite error in every statistic (never a NaN that
+    # would turn every quantile of the campaign into NaN)
     return {
-        "error_mean": e.mean(axis=1),
+        "error_mean": e_finite.mean(axis=1),
         "error_max": err_max,
-        "error_final": e[:, -1],
-        "error_mean_after_30s": e[:, settle:].mean(axis=1),
+        "error_final": e_finite[:, -1],
+        "error_mean_after_30s": e_finite[:, settle:].mean(axis=1),
         "nonfinite": bad,
         "diverged": bad | (err_max > divergence_m),
         "iterations_mean": traj.iterations.mean(axis=1),
@@ -61,8 +63,16 @@ def run_metrics(traj, sample_time: float, divergence_m: float) -> dict:
 # ---------------------------------------------------------------------------------- summary
 
 
+_HUGE = 1e300  # stands for an infinite error inside np.quantile (whose interpolation gives
+# inf − inf = NaN); any quantile that interpolates towards it is infinite
+
+
 def _quantiles(x: np.ndarray) -> dict:
-    out = {f"q{round(100 * q):02d}": float(np.quantile(x, q)) for q in QUANTILES}
+    """Linearly interpolated quantiles, mean and max; the infinite errors of non-finite runs
+    make the quantiles that reach them inf, never NaN."""
+    q = np.quantile(np.minimum(x, _HUGE), QUANTILES)
+    q = np.where(q > 1e-10 * _HUGE, np.inf, q)
+    out = {f"q{round(100 * level):02d}": float(v) for level, v in zip(QUANTILES, q)}
     out.update(mean=float(np.mean(x)), max=float(np.max(x)))
     return out
 
@@ -129,7 +139,7 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
         "iterations_max": int(runs["iterations_max"].max()),
         "validity_violations_mean": float(runs["validity_violations"].mean()),
         "control_effort_mean": float(runs["control_effort"].mean()),
-        "compute_s": float(runs["seconds"].sum()) if "seconds" in runs else None,
+        "compute_s": float(runs["seconds"].sum()),
         "worst": worst,
     }
 

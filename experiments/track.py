@@ -108,12 +108,13 @@ def write_figures(cfg: config.TrackConfig, case: config.Case, results: dict, out
         plotting.plt.close(fig)
 
 
-def main_guarded(run_fn, cfg: DictConfig) -> None:
+def main_guarded(run_fn, cfg: DictConfig, subfolder: str | None = None) -> None:
     """Run, turning a ValueError (a bad config value) into a one-line error and exit code 1.
-    The run folder gets its `complete.json` marker last, only when the run ends cleanly
-    (`common.run_folder`)."""
+    The run folder (or its `subfolder`, for a run that writes only there) gets its
+    `complete.json` marker last, only when the run ends cleanly (`common.run_folder`)."""
+    folder = common.output_dir() if subfolder is None else common.output_dir() / subfolder
     try:
-        with common.run_folder(common.output_dir()):
+        with common.run_folder(folder):
             run_fn(config.to_object(cfg))
     except ValueError as err:
         sys.exit(f"error: {err}")

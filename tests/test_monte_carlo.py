@@ -126,3 +126,61 @@ def test_the_default_campaign(mc):
 def test_bad_campaign_values_are_named(mc, override, key):
     with pytest.raises(ValueError, match=f"^{key}:"):
         mc.validate(typed(mc, [override]))
+
+
+def test_a_nonfinite_run_is_an_infinite_error_not_a_nan(mc):
+    """One run with a NaN state: its errors are inf (it counts as diverged and non-finite),
+    the others' are untouched, so the campaign's quantiles stay numbers."""
+    from monte_carlo_summary import run_metrics
+
+    import nmpc_jax as nj
+
+    B, K = 3, 10
+    rng = np.random.default_rng(0)
+    fields = {name: np.zeros((B, 1)) for name in nj.Trajectory._fields}
+    fields.update(
+        state=rng.normal(size=(B, K + 1, 8)), eta_ref=rng.normal(size=(B, K + 1, 3)),
+        trim_n=np.full((B, K + 1, 2), 50.0), measured=np.zeros((B, K, 6)),
+        command=np.full((B, K, 2), 50.0), decided=np.zeros((B, K, 2)),
+        applied=np.zeros((B, K, 2)), cost=np.zeros((B, K)),
+        result=np.zeros((B, K), int), fallback=np.zeros((B, K), int),
+        iterations=np.ones((B, K), int),
+    )  # fmt: skip
+    fields["state"][1, K, 0] = np.nan  # at the last sample: in every statistic's window
+    m = run_metrics(nj.Trajectory(**fields), 0.2, 10.0)
+    assert list(m["nonfinite"]) == [False, True, False]
+    assert list(m["diverged"]) == [False, True, False]
+    for key in ("error_mean", "error_max", "error_final", "error_mean_after_30s"):
+        assert m[key][1] == np.inf and np.all(np.isfinite(m[key][[0, 2]])), key
+    from monte_carlo_summary import _quantiles
+
+    q = _quantiles(m["error_mean"])
+    assert q["q50"] == np.quantile(m["error_mean"][[0, 2]], 1.0)  # the larger finite one
+    assert q["max"] == np.inf and not any(np.isnan(v) for v in q.values())
+
+
+def test_a_replay_never_touches_the_campaign_marker(mc, monkeypatch, tmp_path):
+    """A replay's complete.json goes to replay/: a finished campaign keeps its marker even
+    when the replay fails, and an interrupted one (no marker) is not marked complete."""
+    import track
+
+    monkeypatch.chdir(tmp_path)  # outside Hydra the run folder is the working folder
+    assert mc.marker_subfolder(typed(mc, ["monte_carlo.replay=3"])) == "replay"
+    assert mc.marker_subfolder(typed(mc, [])) is None
+    (tmp_path / "complete.json").write_text("{}")
+
+    def failing(cfg):
+        raise ValueError("monte_carlo.replay: no chunk holds run 3")
+
+    with pytest.raises(SystemExit):
+        track.main_guarded(failing, compose_cfg(), "replay")
+    assert (tmp_path / "complete.json").read_text() == "{}"
+    (tmp_path / "complete.json").unlink()
+    track.main_guarded(lambda cfg: None, compose_cfg(), "replay")
+    assert (tmp_path / "replay" / "complete.json").is_file()
+    assert not (tmp_path / "complete.json").exists()
+
+
+def compose_cfg():
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        return compose(config_name="track")
