@@ -124,8 +124,10 @@ def bench_realtime(horizon: int, scenario: str, steps: int | None) -> dict:
     ev = np.asarray(traj.evaluations)
     res = np.asarray(traj.result)
     budget_s = 1.25 * cfg.sample_time if budget is None else budget
-    # the runner makes 1 prepare + ceil(iterations / chunk) iterate + 1 finish calls per step;
-    # a least-squares line through (chunk calls, wall time) separates per-call from fixed cost
+    # the runner makes ceil(iterations / chunk) chunk calls per step (the first fused with the
+    # measurement, warm start and, when it finishes the solve, the decision and plant step; one
+    # more call decides otherwise): a least-squares line through (chunk calls, wall time)
+    # separates the per-chunk cost from the fixed one
     calls = np.maximum(1, np.ceil(it / chunk))
     slope, intercept = np.polyfit(calls, st, 1) if np.ptp(calls) > 0 else (math.nan, math.nan)
     return {
@@ -158,8 +160,10 @@ def bench_realtime(horizon: int, scenario: str, steps: int | None) -> dict:
 def bench_dispatch(horizon: int) -> dict:
     """Cost of the runner's jitted calls when they do (almost) no work: the dispatch floor.
 
-    Same kind of calls as `nmpc_jax.realtime` (the controller and a Prepared pytree as
-    arguments): `iterate` with 0 iterations plus the `bool(done)` sync, `prepare`, `finish`."""
+    The calls of the former runner (the controller and a Prepared pytree as arguments, each
+    flattened in Python at every call): `iterate` with 0 iterations plus the `bool(done)` sync,
+    `prepare`, `finish`. `nmpc_jax.realtime` now passes flat device arrays and fuses the
+    pieces; `benchmarks/run.py` measures that runner."""
     import jax
     import jax.numpy as jnp
 

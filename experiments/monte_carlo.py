@@ -77,7 +77,7 @@ from nmpc_jax.batch import Batched
 log = logging.getLogger(__name__)
 
 CONTROLLERS = ("nmpc", "nmpc_integral", "lqr")  # NMPC without / with integral action, LQR
-MISMATCH_FIELDS = ("X_udot", "Y_vdot", "N_rdot", "X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr", "k_T")
+MISMATCH_FIELDS = nj.vehicle.MODEL_COEFFICIENTS  # each drawn × (1 + U(−m, m)), in this order
 N_UNIFORMS = 16
 
 

@@ -29,10 +29,10 @@ import jax.numpy as jnp
 import optax
 
 from nmpc_jax.plant import Plant, plant_step
-from nmpc_jax.vehicle import Vehicle
+from nmpc_jax.vehicle import MODEL_COEFFICIENTS, Vehicle
 
 CURRENT_NAMES = ("current_x", "current_y")
-COEFFICIENTS = ("X_udot", "Y_vdot", "N_rdot", "X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr", "k_T")
+COEFFICIENTS = MODEL_COEFFICIENTS
 DEFAULT_SCALES = (0.1, 0.1, 0.05, 0.05, 0.05, 0.02)  # x, y [m], ψ [rad], u, v [m/s], r [rad/s]
 
 __all__ = [

@@ -32,6 +32,7 @@ import numpy as np
 
 from nmpc_jax.closed_loop import Trajectory, _closed_loop
 from nmpc_jax.cost import Weights, check_spd
+from nmpc_jax.error_model import wrap_angle
 from nmpc_jax.identification import replace_leaves
 from nmpc_jax.plant import Plant
 
@@ -136,14 +137,10 @@ class Scenarios(NamedTuple):
     s0: jax.Array
 
 
-def _wrap(a):
-    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
-
-
 def tracking_loss(traj: Trajectory, loss: LossWeights = LossWeights()):
     """ℓ of one trajectory (module docstring): () — differentiable in the trajectory."""
     pos = traj.state[:, :2] - traj.eta_ref[:, :2]
-    head = _wrap(traj.state[:, 2] - traj.eta_ref[:, 2])
+    head = wrap_angle(traj.state[:, 2] - traj.eta_ref[:, 2])
     track = jnp.mean(jnp.sum(pos**2, axis=1) + loss.heading * head**2)
     effort = jnp.mean(jnp.sum((traj.command - traj.trim_n[1:]) ** 2, axis=1))
     return track + loss.effort * effort

@@ -152,6 +152,8 @@ def load_vehicle(name: str) -> Vehicle:
 
 
 _HYDRODYNAMIC = ("X_udot", "Y_vdot", "N_rdot", "X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr")
+# the model's identifiable coefficients: the hydrodynamic ones and the thrust coefficient
+MODEL_COEFFICIENTS = (*_HYDRODYNAMIC, "k_T")
 
 
 def perturb_vehicle(vehicle: Vehicle, mismatch: float, signs=None) -> Vehicle:
