@@ -285,11 +285,10 @@ def validate(cfg: TrackConfig) -> None:
         number(f"{key}.duration", sec.duration, "> 0 s", lambda v: v > 0)
         if sec.start is not None:
             vector(f"{key}.start", sec.start, 3)
-        if vehicle is not None:
-            try:
-                nj.trim(vehicle, sec.speed, math.radians(sec.yaw_rate_deg))
-            except nj.InfeasibleTrimError as err:
-                raise ValueError(f"{key}: infeasible for this vehicle: {err}") from None
+        try:
+            nj.trim(vehicle, sec.speed, math.radians(sec.yaw_rate_deg))
+        except nj.InfeasibleTrimError as err:
+            raise ValueError(f"{key}: infeasible for this vehicle: {err}") from None
     vector("scenario.initial.eta", sc.initial.eta, 3)
     vector("scenario.initial.nu", sc.initial.nu, 3)
     p = sc.plant
@@ -341,8 +340,8 @@ def validate(cfg: TrackConfig) -> None:
 
 
 def _validate_vehicle(vcfg: VehicleConfig):
-    """The vehicle of the config (ValueError naming `vehicle.<field>`), or None if it is
-    incomplete (MISSING fields: a structured config built by hand for a partial check)."""
+    """The vehicle of the config; a ValueError naming `vehicle.<field>` for a value that is
+    not a finite number (a MISSING field, "???", included)."""
     fields = {k: v for k, v in dataclasses.asdict(vcfg).items() if k != "name"}
     for name, value in fields.items():
         if not _is_number(value):
