@@ -160,6 +160,8 @@ def _track_view(cfg: TuneConfig) -> config.TrackConfig:
     tc.sample_time = cfg.sample_time
     tc.controller.integral = cfg.integral
     tc.controller.horizon = cfg.horizon
+    tc.controller.integral_limit = cfg.integral_limit
+    tc.controller.integral_gate = cfg.integral_gate
     tc.weights = cfg.weights
     tc.solver = cfg.solver
     tc.scenario = config.ScenarioConfig(name="tune", sections=cfg.sections)
@@ -170,17 +172,15 @@ def build(cfg: TuneConfig) -> dict:
     """Vehicle, reference, trims, initial weights, NMPC, plant, and the scenario batches."""
     tc = _track_view(cfg)
     vehicle = config.build_vehicle(cfg.vehicle)
-    sections = config.build_sections(tc)
-    trims = nj.section_trims(vehicle, sections)
-    ref = nj.piecewise_reference(vehicle, sections, cfg.sample_time, cfg.horizon)
+    trims = nj.section_trims(vehicle, config.build_sections(tc))
+    # the predictor is nominal and blind: each scenario's current acts on the plant only
+    case = config.Case("tune", (0.0, 0.0, 0.0), "blind")
+    ref = config.build_reference(tc, vehicle, case)
     available = ref.time.shape[0] - 1 - cfg.horizon
     if cfg.samples > available:
         raise ValueError(f"samples: must be ≤ {available} for these sections, got {cfg.samples}")
-    weights = config.build_weights(tc, vehicle, trims[0])
-    prob = nj.TrackingProblem(vehicle, horizon=cfg.horizon, sample_time=cfg.sample_time,
-                              integral=cfg.integral, weights=weights)  # fmt: skip
-    nmpc = nj.NMPC(prob, config.build_options(tc), integral_limit=cfg.integral_limit,
-                   integral_gate=cfg.integral_gate)  # fmt: skip
+    nmpc = config.build_nmpc(tc, config.build_problem(tc, vehicle, case, trims))
+    weights = nmpc.problem.weights
     plant = nj.Plant(vehicle)
 
     def scenarios(specs):
@@ -193,7 +193,8 @@ def build(cfg: TuneConfig) -> dict:
         return Scenarios(currents, jnp.stack(s0))
 
     return dict(vehicle=vehicle, trims=trims, ref=ref, weights=weights, nmpc=nmpc, plant=plant,
-                train=scenarios(cfg.train), heldout=scenarios(cfg.heldout))  # fmt: skip
+                train=scenarios(cfg.train), heldout=scenarios(cfg.heldout),
+                track=tc)  # fmt: skip
 
 
 def weights_json(weights) -> dict:
@@ -235,9 +236,7 @@ def evaluate(parts: dict, weights, cfg: TuneConfig, loss: LossWeights) -> dict:
     """Held-out closed loops of the NMPC and the LQR with `weights`: per controller the mean
     objective and the mean of each tracking metric over the scenarios."""
     nmpc = with_weights(parts["nmpc"], weights)
-    prob = nmpc.problem
-    lqr = nj.LQRSwitching.from_trims(prob, parts["trims"], integral_limit=cfg.integral_limit,
-                                     integral_gate=cfg.integral_gate)  # fmt: skip
+    lqr = config.build_lqr(parts["track"], nmpc.problem, parts["trims"])
     out = {}
     sc = parts["heldout"]
     for name, ctrl in (("nmpc", nmpc), ("lqr", lqr)):
