@@ -46,6 +46,7 @@ __all__ = [
     "bfgs_run",
     "bfgs_solution",
     "bfgs_step",
+    "inverse_update",
     "result_name",
 ]
 
@@ -192,6 +193,29 @@ def bfgs_init(fun: ObjectiveFn, x0: Array, args: Any, H0: Array | None = None) -
     )
 
 
+def inverse_update(H, s, y, moved, pending, y_norm, s_norm):
+    """The guarded inverse BFGS update of one iteration: (H+, curv_ok, pending+).
+
+    s = x+ − x, y = g+ − g: (n,); H: (n, n); moved: () a step was taken; pending: () H is the
+    unscaled identity, to be scaled by yᵀs / yᵀy (N&W eq. 6.20) first; y_norm, s_norm: ‖y‖,
+    ‖s‖ (passed in, so that a differentiated caller can use a norm safe at 0). The update
+    (module docstring) is applied only when yᵀs > sqrt(eps) ‖y‖ ‖s‖ (curv_ok), else H stays.
+    """
+    eye = jnp.eye(H.shape[0], dtype=H.dtype)
+    ys, yy = jnp.dot(y, s), jnp.dot(y, y)
+    curv_ok = moved & (ys > jnp.sqrt(jnp.finfo(H.dtype).eps) * y_norm * s_norm)
+    H = jnp.where(pending & curv_ok, (ys / jnp.where(curv_ok, yy, 1.0)) * eye, H)
+    rho = 1.0 / jnp.where(curv_ok, ys, 1.0)
+    Hy = H @ y
+    H_upd = (
+        H
+        - rho * (jnp.outer(s, Hy) + jnp.outer(Hy, s))
+        + (rho * rho * jnp.dot(y, Hy) + rho) * jnp.outer(s, s)
+    )
+    H = jnp.where(curv_ok, 0.5 * (H_upd + H_upd.T), H)  # exact symmetry despite fused FMAs
+    return H, curv_ok, pending & ~curv_ok
+
+
 def _iterate(fun, s: BFGSState, args, o: BFGSOptions) -> BFGSState:
     """One BFGS iteration from a state that is not done."""
     dtype, shape, n = s.x.dtype, s.x.shape, s.x.size
@@ -227,20 +251,10 @@ def _iterate(fun, s: BFGSState, args, o: BFGSOptions) -> BFGSState:
     )
     moved = ls.step > 0
 
-    # Inverse BFGS update, skipped unless y.s > sqrt(eps) ||y|| ||s||.
     sv, yv = ls.x - xf, ls.g - gf
-    ys, yy = jnp.dot(yv, sv), jnp.dot(yv, yv)
-    curv_ok = moved & (ys > jnp.sqrt(jnp.finfo(dtype).eps) * jnp.sqrt(yy) * jnp.linalg.norm(sv))
-    H = jnp.where(pending & curv_ok, (ys / jnp.where(curv_ok, yy, 1.0)) * eye, H)
-    rho = 1.0 / jnp.where(curv_ok, ys, 1.0)
-    Hy = H @ yv
-    H_upd = (
-        H
-        - rho * (jnp.outer(sv, Hy) + jnp.outer(Hy, sv))
-        + (rho * rho * jnp.dot(yv, Hy) + rho) * jnp.outer(sv, sv)
+    H, curv_ok, pending = inverse_update(
+        H, sv, yv, moved, pending, jnp.sqrt(jnp.dot(yv, yv)), jnp.linalg.norm(sv)
     )
-    H = jnp.where(curv_ok, 0.5 * (H_upd + H_upd.T), H)  # exact symmetry despite fused FMAs
-    pending = pending & ~curv_ok
 
     # A failed search with a BFGS matrix is retried once along steepest descent (H reset).
     retry = ~moved & ~pending

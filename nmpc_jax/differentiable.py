@@ -48,7 +48,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from nmpc_jax._pytree import register_frozen
-from nmpc_jax.bfgs import BFGSState, Result
+from nmpc_jax.bfgs import BFGSState, Result, inverse_update
 from nmpc_jax.nmpc import _OBJECTIVES, NMPC, NMPCState
 from nmpc_jax.reference import Reference
 from nmpc_jax.rollout import _cost
@@ -145,18 +145,7 @@ def _unrolled_iteration(fun, value, s: BFGSState, args, o: UnrolledOptions) -> B
     g_new = jnp.asarray(g_new, dtype).reshape(-1)
 
     sv, yv = x_new - xf, g_new - gf
-    ys, yy = jnp.dot(yv, sv), jnp.dot(yv, yv)
-    curv_ok = found & (ys > jnp.sqrt(jnp.finfo(dtype).eps) * _safe_norm(yv) * _safe_norm(sv))
-    H = jnp.where(pending & curv_ok, (ys / jnp.where(curv_ok, yy, 1.0)) * eye, H)
-    rho = 1.0 / jnp.where(curv_ok, ys, 1.0)
-    Hy = H @ yv
-    H_upd = (
-        H
-        - rho * (jnp.outer(sv, Hy) + jnp.outer(Hy, sv))
-        + (rho * rho * jnp.dot(yv, Hy) + rho) * jnp.outer(sv, sv)
-    )
-    H = jnp.where(curv_ok, 0.5 * (H_upd + H_upd.T), H)
-    pending = pending & ~curv_ok
+    H, curv_ok, pending = inverse_update(H, sv, yv, found, pending, _safe_norm(yv), _safe_norm(sv))
     # A failed search freezes the iterate. (Retrying along steepest descent, as `bfgs` does,
     # takes steps whose derivative ∏(I − a ∇²J̄) explodes: measured, see the module docstring.)
     failed = ~found
