@@ -22,7 +22,7 @@ controller:
 monte_carlo:
   runs: 10000              # runs per controller
   chunk_size: 64           # runs per jitted call and per chunk file
-  vectorize: 4             # runs vmapped together inside a chunk (1: one at a time)
+  vectorize: 1             # runs vmapped together inside a chunk (1: one at a time, fastest on a CPU)
   controllers: [nmpc, nmpc_integral, lqr]   # NMPC w/o and with integral action, LQR (integral)
   current_speed: [0.0, 0.6]                 # uniform [m/s]
   current_direction_deg: [0.0, 360.0]       # uniform, from north
@@ -33,6 +33,7 @@ monte_carlo:
   initial_position_error_m: 2.0             # offset uniform in a disc of this radius
   initial_heading_error_deg: 45.0           # uniform in ± this
   divergence_m: 10.0       # diverged: max position error above this (or a non-finite value)
+  lost_m: 50.0             # lost: error above this; the run is stopped there (null: never)
   worst: 10
   histogram_bins: 60
   replay: null             # a run index: simulate it alone (same numbers as in the campaign)

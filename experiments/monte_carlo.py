@@ -29,6 +29,16 @@ in the same folder skips every chunk file already there (and refuses a folder wr
 different config), so an interrupted campaign resumes, and a larger `runs` extends one. One
 log line per chunk: runs done / total, seconds. The summary is built from the chunk files.
 
+Lost runs: a run whose true position error exceeds `lost_m` (default 50 m, five times the
+divergence threshold; null: never) is *lost* and stopped there by the closed loop's stop rule
+(`nmpc_jax.closed_loop`, `stop_error`): its later solves are skipped (SKIPPED steps) and its
+plant is held. A craft that far off its path is not coming back within the paper's run, and
+its solves (most of them 100-iteration budget hits) held its vmapped group in the solver loops
+for the rest of the run: in a 64-run pilot they were 3 in 4 of the batched loop's iterations.
+Runs that stay below `lost_m` are simulated to the end and are unaffected, bit for bit; a lost
+run's errors are censored at the stop, and the summary counts it as an infinite error in the
+error quantiles (it is worse than every run that was not lost; by how much is not simulated).
+
 Replay: `monte_carlo.replay=i` simulates run i alone from its key, with exactly the numbers of
 the campaign: with vectorize = 1 through `closed_loop` (the same unbatched program as each run
 of the campaign's `lax.map`), otherwise through `batched_closed_loop` on copies of run i filling
@@ -37,16 +47,17 @@ and unbatched kernels round differently, and the closed loop amplifies rounding)
 replay/run_<i>.json (its metrics and draws; compared with the chunk file where the folder has
 one) and a trajectory figure.
 
-Metrics per run (definitions in `nmpc_jax.metrics`): the mean, max and final position error,
-the mean after 30 s, `nonfinite` (any NaN/inf in the states, measurements, commands, applied
-modes or costs: must never happen for the NMPC), `diverged` (max position error above
-`divergence_m`, default 10 m, or non-finite), the count of each solver result code over the
-steps, budget hits (MAX_ITERATIONS + MAX_EVALUATIONS steps), fallbacks (`nmpc_jax.Fallback`:
-steps where the controller used the shifted previous solution or the trims), validity
-violations and control effort. The summary (metrics.json, written last with complete.json,
-summary.md, histograms.png) has per controller the quantiles of the mean and max error, the
-divergence and non-finite fractions, the result-code and fallback totals and the worst runs
-(largest max error) with their keys and replay commands.
+Metrics per run (definitions in `nmpc_jax.metrics` and `monte_carlo_summary`): the mean, max
+and final position error, the mean and max after 30 s, the mean heading error, `nonfinite`
+(any NaN/inf in the states, measurements, commands, applied modes or costs: must never happen
+for the NMPC), `diverged` (max position error above `divergence_m`, default 10 m, or
+non-finite), `lost` (above), the count of each solver result code over the steps, budget hits
+(MAX_ITERATIONS + MAX_EVALUATIONS steps), fallbacks (`nmpc_jax.Fallback`: steps where the
+controller used the shifted previous solution or the trims), validity violations and control
+effort. The summary (metrics.json, written last with complete.json, summary.md,
+histograms.png) has per controller the quantiles of the errors, the divergence, lost and
+non-finite fractions (also by current speed), the result-code and fallback totals and the
+worst runs (lost ones first, then the largest max error) with their keys and replay commands.
 """
 
 from __future__ import annotations
@@ -85,7 +96,7 @@ N_UNIFORMS = 16
 class MonteCarloOptions:
     runs: int = 10_000  # runs per controller
     chunk_size: int = 64  # runs per jitted call (one chunk file each)
-    vectorize: int = 4  # runs vmapped together inside a chunk (1: one at a time)
+    vectorize: int = 1  # runs vmapped together inside a chunk (1: one at a time)
     controllers: list[str] = dataclasses.field(default_factory=lambda: list(CONTROLLERS))
     current_speed: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.6])  # m/s
     current_direction_deg: list[float] = dataclasses.field(default_factory=lambda: [0.0, 360.0])
@@ -96,6 +107,7 @@ class MonteCarloOptions:
     initial_position_error_m: float = 2.0  # radius of the disc of initial offsets
     initial_heading_error_deg: float = 45.0  # ± this
     divergence_m: float = 10.0  # a run diverges when its max position error exceeds this
+    lost_m: float | None = 50.0  # a run is lost, and stopped, beyond this error (None: never)
     worst: int = 10  # worst runs listed per controller
     histogram_bins: int = 60
     replay: int | None = None  # a run index: simulate that run alone (see the module docstring)
@@ -171,6 +183,12 @@ def validate(cfg: MonteCarloConfig) -> None:
         o.initial_heading_error_deg,
     )
     need(o.divergence_m > 0, "divergence_m", "must be > 0 m", o.divergence_m)
+    need(
+        o.lost_m is None or (math.isfinite(o.lost_m) and o.lost_m >= o.divergence_m),
+        "lost_m",
+        f"null (never stop a run) or a finite error ≥ divergence_m = {o.divergence_m} m",
+        o.lost_m,
+    )
     need(integer(o.worst) and o.worst >= 0, "worst", "must be an integer ≥ 0", o.worst)
     need(
         integer(o.histogram_bins) and o.histogram_bins >= 1,
@@ -318,7 +336,7 @@ def simulate(cfg: MonteCarloConfig, s: Setup, name: str, indices, pad_to: int | 
     vectorize = None if o.vectorize >= len(indices) else o.vectorize
     traj = nj.batched_closed_loop(
         s.controllers[name], plants, s.ref, s0, d["noise_key"], steps=s.steps,
-        chunk_size=len(indices), vectorize=vectorize,
+        chunk_size=len(indices), vectorize=vectorize, stop_error=o.lost_m,
     )  # fmt: skip
     cut = lambda a: np.asarray(a)[:n_real]  # noqa: E731
     return jax.tree_util.tree_map(cut, traj), {k: v[:n_real] for k, v in d.items()}
@@ -332,8 +350,9 @@ def replay_alone(cfg: MonteCarloConfig, s: Setup, name: str, index: int):
         plants, s0 = plants_and_states(cfg, s, d)
         plant = plants.run(0)
         traj = nj.closed_loop(
-            s.controllers[name], plant, s.ref, s0[0], jnp.asarray(d["noise_key"][0]), s.steps
-        )
+            s.controllers[name], plant, s.ref, s0[0], jnp.asarray(d["noise_key"][0]), s.steps,
+            stop_error=o.lost_m,
+        )  # fmt: skip
         one = jax.tree_util.tree_map(lambda a: np.asarray(a)[None], traj)
         return one, d
     group = min(o.vectorize, o.chunk_size)
@@ -346,7 +365,7 @@ def replay_alone(cfg: MonteCarloConfig, s: Setup, name: str, index: int):
 # The version of what a chunk file holds and of the code's numbers: bump it whenever a change
 # alters a run's numbers or the per-run metrics, so that a resumed campaign never mixes
 # chunks of two code versions (the config alone cannot tell).
-CHUNK_FORMAT = 2
+CHUNK_FORMAT = 3  # 3: the stop rule for lost runs (lost, stop_step, SKIPPED steps)
 
 
 def fingerprint(cfg: MonteCarloConfig, name: str) -> str:

@@ -1,13 +1,20 @@
 """The Monte Carlo campaign's per-run metrics and its summary (experiments/monte_carlo.py).
 
 Per run (arrays over the runs of a batched Trajectory, e_k the position error [m]): the mean,
-max and final e_k and the mean after 30 s; `nonfinite`: any NaN/inf in the states,
+max and final e_k, the mean and max after 30 s (past the initial transient), the mean heading
+error |wrap(ψ − ψ_c)| [rad]; `nonfinite`: any NaN/inf in the states,
 measurements, commands, applied modes or costs; `diverged`: max e_k above `divergence_m`, or
-non-finite; the steps per solver result code (`nmpc_jax.Result`, 0 … 4) and per fallback code
-(`nmpc_jax.Fallback`, 0 … 2); validity violations and control effort as in `nmpc_jax.metrics`.
-Per controller: quantiles of the mean and max error, the divergence and non-finite fractions,
-result-code totals, budget hits (MAX_ITERATIONS + MAX_EVALUATIONS steps), fallback totals and
-the worst runs (largest max error) with their keys and replay commands.
+non-finite; `lost`: the closed loop's stop rule ended the run (e_k above `lost_m`; its
+`stop_step` k_s, −1 if never); the steps per solver result code (`nmpc_jax.Result`, 0 … 5) and
+per fallback code (`nmpc_jax.Fallback`, 0 … 2); validity violations and control effort as in
+`nmpc_jax.metrics`. A lost run is measured over its record (errors over samples 0 … k_s,
+per-step figures over the steps whose solves ran): its stored errors are censored at the stop.
+Per controller: quantiles of the mean and max error, in which a lost run counts as an infinite
+error (it is worse than every run that was not lost, by how much is not simulated), as does a
+non-finite one; the divergence, lost and non-finite fractions, result-code totals, budget
+hits (MAX_ITERATIONS + MAX_EVALUATIONS steps), fallback totals and the worst runs (largest
+max error, lost ones first) with their keys and replay commands. An infinite quantile shows as
+inf in summary.md and as null in metrics.json (JSON has no infinity).
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ import nmpc_jax as nj
 from nmpc_jax import plotting
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
-N_CODES = 5  # nmpc_jax.Result codes 0 … 4
+N_CODES = 6  # nmpc_jax.Result codes 0 … 5 (5: SKIPPED, the steps after a run was lost)
 N_FALLBACKS = 3  # nmpc_jax.Fallback codes 0 … 2
 
 
@@ -32,32 +39,62 @@ def run_metrics(traj, sample_time: float, divergence_m: float) -> dict:
     """Per-run metrics of a batched Trajectory (numpy leaves with a leading axis B): arrays."""
     state, ref = traj.state, traj.eta_ref
     e = np.hypot(state[..., 0] - ref[..., 0], state[..., 1] - ref[..., 1])  # (B, K + 1)
-    settle = min(int(round(30.0 / sample_time)), e.shape[1] - 1)
+    B, K = traj.stopped.shape
+    stopped = np.asarray(traj.stopped, bool)  # (B, K)
+    live = ~stopped  # the steps whose solves ran
+    lost = stopped.any(axis=1)
+    stop_step = np.where(lost, np.argmax(stopped, axis=1), -1)
+    # samples 0 … k_s are the run's record (all K + 1 for a run never stopped)
+    last = np.where(lost, stop_step, K)
+    record = np.arange(K + 1)[None, :] <= last[:, None]  # (B, K + 1)
+    settle = min(int(round(30.0 / sample_time)), K)
     fields = (traj.state, traj.measured, traj.command, traj.decided, traj.applied, traj.cost)
-    bad = np.zeros(e.shape[0], dtype=bool)
+    bad = np.zeros(B, dtype=bool)
     for a in fields:
-        bad |= ~np.all(np.isfinite(a.reshape(a.shape[0], -1)), axis=1)
-    e_finite = np.where(np.isfinite(e), e, np.inf)
-    err_max = e_finite.max(axis=1)
-    cmd, trim_next = traj.command, traj.trim_n[:, 1:]
-    codes = np.stack([np.sum(traj.result == c, axis=1) for c in range(N_CODES)], axis=1)
-    falls = np.stack([np.sum(traj.fallback == c, axis=1) for c in range(N_FALLBACKS)], axis=1)
+        bad |= ~np.all(np.isfinite(a.reshape(B, -1)), axis=1)
     # a non-finite run counts as an infinite error in every statistic (never a NaN that
     # would turn every quantile of the campaign into NaN)
+    e_finite = np.where(np.isfinite(e), e, np.inf)
+    err_max = np.where(record, e_finite, -np.inf).max(axis=1)
+    after = record & (np.arange(K + 1)[None, :] >= settle)
+    dpsi = state[..., 2] - ref[..., 2]
+    heading = np.abs(np.pi - np.mod(np.pi - dpsi, 2 * np.pi))  # |wrap(ψ − ψ_c)| [rad]
+    heading = np.where(np.isfinite(heading), heading, np.inf)
+    cmd, trim_next = traj.command, traj.trim_n[:, 1:]
+    codes = np.stack([np.sum(traj.result == c, axis=1) for c in range(N_CODES)], axis=1)
+    falls = np.stack([np.sum(live & (traj.fallback == c), axis=1) for c in range(N_FALLBACKS)], 1)
+    n_live = np.maximum(live.sum(axis=1), 1)
+    effort = np.where(live, np.sum((cmd - trim_next) ** 2, axis=-1), 0.0).sum(axis=1) / n_live
     return {
-        "error_mean": e_finite.mean(axis=1),
+        "error_mean": _masked_mean(e_finite, record),
         "error_max": err_max,
-        "error_final": e_finite[:, -1],
-        "error_mean_after_30s": e_finite[:, settle:].mean(axis=1),
+        "error_final": e_finite[np.arange(B), last],
+        "error_mean_after_30s": np.where(
+            after.any(axis=1), _masked_mean(e_finite, after), e_finite[np.arange(B), last]
+        ),
+        "error_max_after_30s": np.where(
+            after.any(axis=1),
+            np.where(after, e_finite, -np.inf).max(axis=1),
+            e_finite[np.arange(B), last],
+        ),
+        "heading_error_mean": _masked_mean(heading, record),
         "nonfinite": bad,
         "diverged": bad | (err_max > divergence_m),
-        "iterations_mean": traj.iterations.mean(axis=1),
-        "iterations_max": traj.iterations.max(axis=1),
-        "result_counts": codes,  # (B, 5): steps per nmpc_jax.Result code
+        "lost": lost,
+        "stop_step": stop_step,
+        "iterations_mean": np.where(live, traj.iterations, 0).sum(axis=1) / n_live,
+        "iterations_max": np.where(live, traj.iterations, 0).max(axis=1),
+        "result_counts": codes,  # (B, 6): steps per nmpc_jax.Result code
         "fallback_counts": falls,  # (B, 3): steps per nmpc_jax.Fallback code
-        "validity_violations": np.sum(np.abs(cmd[..., 1]) > cmd[..., 0], axis=1),
-        "control_effort": np.sqrt(np.mean(np.sum((cmd - trim_next) ** 2, axis=-1), axis=1)),
+        "validity_violations": np.sum(live & (np.abs(cmd[..., 1]) > cmd[..., 0]), axis=1),
+        "control_effort": np.sqrt(effort),
     }
+
+
+def _masked_mean(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Row means of x over mask (B, M); an infinite entry inside the mask gives inf."""
+    total = np.where(mask, x, 0.0).sum(axis=1)
+    return total / np.maximum(mask.sum(axis=1), 1)
 
 
 # ---------------------------------------------------------------------------------- summary
@@ -78,7 +115,7 @@ def _quantiles(x: np.ndarray) -> dict:
 
 
 def _by_speed(runs: dict, speed_range, bins: int = 3) -> list[dict]:
-    """The divergence fraction in `bins` equal bins of the current speed [m/s]."""
+    """The divergence and lost fractions in `bins` equal bins of the current speed [m/s]."""
     speed = np.hypot(runs["current"][:, 0], runs["current"][:, 1])
     edges = np.linspace(speed_range[0], speed_range[1], bins + 1)
     out = []
@@ -86,7 +123,9 @@ def _by_speed(runs: dict, speed_range, bins: int = 3) -> list[dict]:
         inside = (speed >= lo) & ((speed < hi) | (hi == edges[-1]))
         n = int(inside.sum())
         frac = float(runs["diverged"][inside].mean()) if n else None
-        out.append({"speed_m_s": [float(lo), float(hi)], "runs": n, "divergence_fraction": frac})
+        lost = float(runs["lost"][inside].mean()) if n else None
+        out.append({"speed_m_s": [float(lo), float(hi)], "runs": n, "divergence_fraction": frac,
+                    "lost_fraction": lost})  # fmt: skip
     return out
 
 
@@ -95,14 +134,18 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
     with its replay command (add the campaign's own overrides, .hydra/overrides.yaml)."""
     o = cfg.monte_carlo
     n = runs["index"].size
+    lost = runs["lost"]
     codes = runs["result_counts"].sum(axis=0)
     falls = runs["fallback_counts"].sum(axis=0)
-    order = np.argsort(-runs["error_max"], kind="stable")[: o.worst]
+    # lost runs first (earliest loss first), then by max error
+    order = np.lexsort((-runs["error_max"], np.where(lost, runs["stop_step"], np.iinfo(int).max)))
     worst = []
-    for j in order:
+    for j in order[: o.worst]:
         i = int(runs["index"][j])
         worst.append({
             "run": i, "key": f"fold_in(PRNGKey({cfg.seed}), {i})",
+            "lost": bool(lost[j]),
+            "lost_at_s": float(runs["stop_step"][j] * cfg.sample_time) if lost[j] else None,
             "error_max_m": float(runs["error_max"][j]),
             "error_mean_m": float(runs["error_mean"][j]),
             "current": runs["current"][j].tolist(),
@@ -116,17 +159,26 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
     steps = int(runs["result_counts"][0].sum())
     budget = [nj.Result.MAX_ITERATIONS, nj.Result.MAX_EVALUATIONS]
     hits_per_run = runs["result_counts"][:, budget].sum(axis=1)
+    censored = lambda key: np.where(lost, np.inf, runs[key])  # noqa: E731
     return {
         "runs": n,
         "steps_per_run": steps,
-        "position_error_mean_m": _quantiles(runs["error_mean"]),
-        "position_error_max_m": _quantiles(runs["error_max"]),
-        "position_error_mean_after_30s_m": _quantiles(runs["error_mean_after_30s"]),
-        "position_error_final_m": _quantiles(runs["error_final"]),
-        "final_error_above_divergence_m": int(np.sum(~(runs["error_final"] <= o.divergence_m))),
+        "position_error_mean_m": _quantiles(censored("error_mean")),
+        "position_error_max_m": _quantiles(censored("error_max")),
+        "position_error_mean_after_30s_m": _quantiles(censored("error_mean_after_30s")),
+        "position_error_max_after_30s_m": _quantiles(censored("error_max_after_30s")),
+        "heading_error_mean_rad": _quantiles(censored("heading_error_mean")),
+        "position_error_final_m": _quantiles(censored("error_final")),
+        "final_error_above_divergence_m": int(
+            np.sum(lost | ~(runs["error_final"] <= o.divergence_m))
+        ),
         "divergence_m": o.divergence_m,
         "diverged": int(runs["diverged"].sum()),
         "divergence_fraction": float(runs["diverged"].mean()),
+        "lost_m": o.lost_m,
+        "lost": int(lost.sum()),
+        "lost_fraction": float(lost.mean()),
+        "lost_at_s": _quantiles(runs["stop_step"][lost] * cfg.sample_time) if lost.any() else None,
         "divergence_by_current_speed": _by_speed(runs, o.current_speed),
         "nonfinite_runs": int(runs["nonfinite"].sum()),
         "nonfinite_fraction": float(runs["nonfinite"].mean()),
@@ -148,13 +200,15 @@ def histogram_figure(per: dict, bins: int):
     """Histograms of the mean and max position error per controller (log-spaced bins)."""
     fig, axes = plotting.plt.subplots(1, 2, figsize=(11.0, 3.8))
     for ax, key, title in zip(axes, ("error_mean", "error_max"), ("mean", "max")):
-        values = np.concatenate([r[key][np.isfinite(r[key])] for r in per.values()])
+        kept = {n: r[key][np.isfinite(r[key]) & ~r["lost"]] for n, r in per.items()}
+        values = np.concatenate([np.ones(1), *kept.values()])
         lo, hi = max(float(values.min()), 1e-3), max(float(values.max()), 1e-2)
         edges = np.geomspace(lo, hi * 1.0001, bins + 1) if hi > lo else bins
         for name, r in per.items():
-            ax.hist(r[key][np.isfinite(r[key])], bins=edges, histtype="step", label=name)
+            label = f"{name} ({int(r['lost'].sum())} lost, not shown)"
+            ax.hist(kept[name], bins=edges, histtype="step", label=label)
         ax.set_xscale("log")
-        ax.set_xlabel(f"{title} position error [m]")
+        ax.set_xlabel(f"{title} position error [m] (runs not lost)")
         ax.set_ylabel("runs")
         ax.legend()
     fig.tight_layout()
@@ -162,7 +216,7 @@ def histogram_figure(per: dict, bins: int):
 
 
 COLUMNS = ["controller", "runs", "mean q50", "mean q95", "mean q99", "max q50", "max q95",
-           "max q99", "max max", "diverged", "nonfinite", "budget_hits", "fallbacks",
+           "max q99", "diverged", "lost", "nonfinite", "budget_hits", "fallbacks",
            "iterations_mean"]  # fmt: skip
 
 
@@ -173,8 +227,9 @@ def table_rows(summary: dict) -> list[dict]:
         rows.append({
             "controller": name, "runs": s["runs"], "mean q50": me["q50"], "mean q95": me["q95"],
             "mean q99": me["q99"], "max q50": mx["q50"], "max q95": mx["q95"],
-            "max q99": mx["q99"], "max max": mx["max"],
+            "max q99": mx["q99"],
             "diverged": f"{s['diverged']} ({100 * s['divergence_fraction']:.2f} %)",
+            "lost": f"{s['lost']} ({100 * s['lost_fraction']:.2f} %)",
             "nonfinite": s["nonfinite_runs"], "budget_hits": s["budget_hits"],
             "fallbacks": s["fallbacks"]["shifted"] + s["fallbacks"]["trim"],
             "iterations_mean": s["iterations_mean"],

@@ -56,7 +56,10 @@ class LQRSwitching:
             jnp.zeros((1, 2), dtype), jnp.zeros((1, 1), dtype), jnp.zeros(2, dtype), previous
         )
 
-    def step(self, state: NMPCState, y, ref: Reference, k):
+    def step(self, state: NMPCState, y, ref: Reference, k, active=True):
+        """One step of u = −K_s x (`active` is accepted for the closed loop's stop rule and
+        ignored: the LQR has no solve to skip)."""
+        del active
         prob = self.problem
         x, eta_e = measured_error_state(prob.integral, state, y, ref, k)
         u = -self.gains[ref.section[k]] @ x

@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.closed_loop import Trajectory, _closed_loop, resolve_steps
+from nmpc_jax.closed_loop import Trajectory, _closed_loop, check_stop_error, resolve_steps
 
 BATCH_AXIS = "batch"
 
@@ -164,21 +164,28 @@ def _assemble(spec: _Spec, shared, batched):
 
 @functools.partial(jax.jit, static_argnames=("spec", "steps", "vectorize", "mesh"))
 def _run_chunk(
-    spec: _Spec, shared, batched, sample_time, steps: int, vectorize=None, mesh=None
+    spec: _Spec,
+    shared,
+    batched,
+    sample_time,
+    steps: int,
+    vectorize=None,
+    mesh=None,
+    stop_error=None,
 ) -> Trajectory:
     """`_closed_loop` over the batched leaves (leading axis: the chunk): a vmap, or a
     `lax.map` over groups of `vectorize` vmapped runs; with a mesh, each device runs its own
     slice of the chunk (`shard_map`), so its while loops never wait for another device's."""
 
     def local(replicated, batched):
-        shared, sample_time = replicated
+        shared, sample_time, stop_error = replicated
 
         def one(batched_one):
             controller, plant, ref, s0, key = _assemble(spec, shared, batched_one)
             if spec.key_impl is not None:
                 key = jax.random.wrap_key_data(key, impl=spec.key_impl)
             ts = controller.problem.sample_time if sample_time is None else sample_time
-            return _closed_loop(controller, plant, ref, s0, key, steps, ts)
+            return _closed_loop(controller, plant, ref, s0, key, steps, ts, stop_error)
 
         size = jax.tree_util.tree_leaves(batched)[0].shape[0]
         if vectorize is None or vectorize >= size:
@@ -188,7 +195,7 @@ def _run_chunk(
         return jax.lax.map(one, batched, batch_size=vectorize)
 
     if mesh is None:
-        return local((shared, sample_time), batched)
+        return local((shared, sample_time, stop_error), batched)
     spec_b = jax.sharding.PartitionSpec(BATCH_AXIS)
     mapped = jax.shard_map(
         local,
@@ -197,7 +204,7 @@ def _run_chunk(
         out_specs=spec_b,
         check_vma=False,
     )
-    return mapped((shared, sample_time), batched)
+    return mapped((shared, sample_time, stop_error), batched)
 
 
 def _resolve_devices(devices):
@@ -227,6 +234,7 @@ def batched_closed_loop(
     progress: Callable[[int, int, float], None] | None = None,
     output: str = "numpy",
     vectorize: int | None = None,
+    stop_error: float | None = None,
 ) -> Trajectory:
     """Run B closed loops (see the module docstring for which inputs are batched).
 
@@ -245,6 +253,9 @@ def batched_closed_loop(
     has converged, the others idle (masked). An integer k runs groups of k vmapped runs one
     after another (`lax.map`; k = 1: one run at a time, each at its own pace), which is
     faster on a CPU, where vmap gains little. The numbers do not depend on it (to rounding).
+    stop_error: None (default) or a position error [m] beyond which a run stops: its solves
+    are skipped and its plant held from then on (`nmpc_jax.closed_loop`'s stop rule), so a
+    lost run no longer holds its vmapped group in the solver loops.
 
     Returns a `Trajectory` whose every leaf has a leading axis B (run k at index k).
     """
@@ -292,6 +303,7 @@ def batched_closed_loop(
     ):
         raise ValueError(f"vectorize: must be an integer ≥ 1 or None, got {vectorize!r}")
     vectorize = None if vectorize is None else int(vectorize)
+    stop_error = check_stop_error(stop_error)
     if chunk_size is None:
         chunk_size = total
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)):
@@ -337,7 +349,7 @@ def batched_closed_loop(
             return part if put_batch is None else put_batch(part)
 
         chunk = jax.tree_util.tree_map(take, host)
-        out = _run_chunk(spec, shared, chunk, sample_time, steps, vectorize, mesh)
+        out = _run_chunk(spec, shared, chunk, sample_time, steps, vectorize, mesh, stop_error)
         n_real = stop - start
         if output == "numpy":
             out = jax.tree_util.tree_map(lambda a, n=n_real: np.asarray(a)[:n], out)

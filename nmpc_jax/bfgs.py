@@ -60,6 +60,7 @@ class Result:
     LINE_SEARCH_FAILED = 2  #: no decrease found even along steepest descent
     NONFINITE = 3  #: f or g (or x) at the starting point is NaN/inf
     MAX_EVALUATIONS = 4  #: options.max_evaluations calls of ``fun`` used
+    SKIPPED = 5  #: not solved: the closed loop had stopped the run (``stop_error``)
 
 
 _RESULT_NAMES = {v: k for k, v in vars(Result).items() if k.isupper()}

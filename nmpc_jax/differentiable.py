@@ -292,10 +292,10 @@ class DifferentiableNMPC:
     def init(self, ref: Reference, previous=None) -> NMPCState:
         return self.nmpc.init(ref, previous)
 
-    def step(self, state: NMPCState, y, ref: Reference, k):
+    def step(self, state: NMPCState, y, ref: Reference, k, active=True):
         """One control step, as `NMPC.step`: (new state, ControlOutput)."""
         nmpc = self.nmpc
-        prepared = nmpc.prepare(state, y, ref, k)
+        prepared = nmpc.prepare(state, y, ref, k, active)
         if self.mode == "implicit":
             solved = nmpc.iterate(_stop_float(prepared))
             U = implicit_solution(prepared.args, solved.solver.x, self.implicit)
@@ -305,6 +305,11 @@ class DifferentiableNMPC:
         else:
             fun = _OBJECTIVES[nmpc.gradient]
             solver = unrolled_run(fun, _value, prepared.solver, prepared.args, self.unrolled)
+            if active is not True:  # a stopped run keeps its skipped (warm-start) state
+                on = jnp.asarray(active, bool)
+                solver = jax.tree_util.tree_map(
+                    lambda a, b: jnp.where(on, a, b), solver, prepared.solver
+                )
             prepared = prepared._replace(solver=solver)
         return nmpc.finish(state, prepared)
 

@@ -12,6 +12,10 @@ Definitions (per run of K samples, t_k = k T_s):
   and the wall time per step where it was measured;
 - fallbacks: steps where the controller did not use its own solution (`Trajectory.fallback`
   ≠ 0: a failed solve, see `nmpc_jax.nmpc.Fallback`).
+
+A run ended by the closed loop's stop rule (`Trajectory.stopped`, at sample k_s) is measured
+over its record only: the errors over samples 0 … k_s, the per-step figures over steps
+0 … k_s − 1 (the steps whose solves ran); `stopped_at_s` = t_{k_s} (None if it never stopped).
 """
 
 from __future__ import annotations
@@ -35,10 +39,13 @@ def heading_error(traj) -> np.ndarray:
 
 def tracking_metrics(traj, sample_time: float, settle_time: float = 30.0, solver: bool = True):
     """A flat dict of floats and ints (JSON-ready) for one run."""
-    e = position_error(traj)
-    h = heading_error(traj)
-    cmd = np.asarray(traj.command)
-    trim_next = np.asarray(traj.trim_n)[1:]
+    stopped = np.asarray(traj.stopped, bool)
+    live = ~stopped  # the steps whose solves ran
+    k_s = int(np.argmax(stopped)) if stopped.any() else None
+    e = position_error(traj)[: None if k_s is None else k_s + 1]
+    h = heading_error(traj)[: e.size]
+    cmd = np.asarray(traj.command)[live]
+    trim_next = np.asarray(traj.trim_n)[1:][live]
     settle = min(int(round(settle_time / sample_time)), e.size - 1)
     out = {
         "position_error_mean_m": float(e.mean()),
@@ -48,20 +55,21 @@ def tracking_metrics(traj, sample_time: float, settle_time: float = 30.0, solver
         "position_error_max_after_30s_m": float(e[settle:].max()),
         "heading_error_mean_rad": float(h.mean()),
         "validity_violations": int(np.sum(np.abs(cmd[:, 1]) > cmd[:, 0])),
-        "control_effort": float(np.sqrt(np.mean(np.sum((cmd - trim_next) ** 2, axis=1)))),
-        "control_variation": float(np.mean(np.linalg.norm(np.diff(cmd, axis=0), axis=1))),
+        "control_effort": float(np.sqrt(_mean(np.sum((cmd - trim_next) ** 2, axis=1)))),
+        "control_variation": _mean(np.linalg.norm(np.diff(cmd, axis=0), axis=1)),
         "finite": bool(np.all(np.isfinite(np.asarray(traj.state)))),
-        "fallbacks": int(np.sum(np.asarray(traj.fallback) != 0)),
+        "fallbacks": int(np.sum(np.asarray(traj.fallback)[live] != 0)),
+        "stopped_at_s": None if k_s is None else float(np.asarray(traj.time)[k_s]),
     }
-    if solver:
-        it = np.asarray(traj.iterations)
-        res = np.asarray(traj.result)
+    if solver and cmd.shape[0] > 0:
+        it = np.asarray(traj.iterations)[live]
+        res = np.asarray(traj.result)[live]
         out.update(
             iterations_mean=float(it.mean()),
             iterations_max=int(it.max()),
             budget_hits=int(np.sum(res != Result.CONVERGED)),
         )
-        times = np.asarray(traj.solve_time)
+        times = np.asarray(traj.solve_time)[live]
         if np.all(np.isfinite(times)):
             out.update(
                 solve_time_mean_s=float(times.mean()),
@@ -70,3 +78,8 @@ def tracking_metrics(traj, sample_time: float, settle_time: float = 30.0, solver
                 solve_time_max_s=float(times.max()),
             )
     return out
+
+
+def _mean(x) -> float:
+    """The mean, 0.0 for no values (a run stopped before its second step)."""
+    return float(np.mean(x)) if np.size(x) else 0.0

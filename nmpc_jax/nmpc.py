@@ -178,8 +178,13 @@ class NMPC:
         dtype = window.n.dtype
         return NMPCState(window.n[1:], jnp.eye(2 * n, dtype=dtype), jnp.zeros(2, dtype), previous)
 
-    def prepare(self, state: NMPCState, y, ref: Reference, k) -> Prepared:
-        """Error state, horizon window, warm start, and the solver's initial state."""
+    def prepare(self, state: NMPCState, y, ref: Reference, k, active=True) -> Prepared:
+        """Error state, horizon window, warm start, and the solver's initial state.
+
+        active: () bool, False where the closed loop has stopped the run (`stop_error`): the
+        solver state starts done with code SKIPPED, so no iteration runs (under vmap the
+        lane is masked out of the batched solver loop) and the step decides the warm start.
+        """
         prob = self.problem
         x0, eta_e = measured_error_state(prob.integral, state, y, ref, k)
         window = horizon_window(ref, k, prob.horizon, prob.sample_time, self.frozen)
@@ -188,7 +193,14 @@ class NMPC:
         else:
             U0, H0 = self._padded_warm_start(state, window)
         args = (prob, x0, window)
-        return Prepared(bfgs_init(_OBJECTIVES[self.gradient], U0, args, H0), args, eta_e)
+        solver = bfgs_init(_OBJECTIVES[self.gradient], U0, args, H0)
+        if active is not True:  # the default keeps the ungated program as it is
+            skip = ~jnp.asarray(active, bool)
+            solver = solver._replace(
+                done=solver.done | skip,
+                result=jnp.where(skip, Result.SKIPPED, solver.result).astype(jnp.int32),
+            )
+        return Prepared(solver, args, eta_e)
 
     def _warm_start(self, state: NMPCState, window):
         """Û⁽⁰⁾ = {û_1 … û_{N−1}, tail} in absolute commands, re-referenced to `window`."""
@@ -278,9 +290,10 @@ class NMPC:
             U0, _ = self._padded_warm_start(state, window)
         return U0 + window.n[1:]
 
-    def step(self, state: NMPCState, y, ref: Reference, k):
-        """One control step: (new state, ControlOutput)."""
-        return self.finish(state, self.iterate(self.prepare(state, y, ref, k)))
+    def step(self, state: NMPCState, y, ref: Reference, k, active=True):
+        """One control step: (new state, ControlOutput); active=False skips the solve (see
+        `prepare`)."""
+        return self.finish(state, self.iterate(self.prepare(state, y, ref, k, active)))
 
 
 def measured_error_state(integral: bool, state: NMPCState, y, ref: Reference, k):

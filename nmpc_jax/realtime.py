@@ -165,4 +165,5 @@ def run_realtime(
         cost=jnp.asarray(stack["cost"]),
         solve_time=jnp.asarray(stack["solve_time"]),
         fallback=jnp.asarray(stack["fallback"]),
+        stopped=jnp.zeros(steps, bool),  # the wall-clock runner has no stop rule
     )

@@ -259,3 +259,45 @@ def test_sharded_over_two_host_devices_equals_unsharded(sharded_child):
     assert res["shape"] == [4, 11, 8]
     assert res["diff"] < 1e-9 and res["diff_chunked"] < 1e-9
     assert len(set(res["iterations"])) > 1  # the runs took their own iteration counts
+
+
+def test_the_stop_rule_ends_lost_runs_and_leaves_the_others_alone(ref, nmpc_runs):
+    """stop_error between the runs' largest errors: the runs that never exceed it are the
+    ungated runs; each other run is the ungated one up to its first sample k_s beyond it,
+    then stopped (solves SKIPPED with no iteration, plant held) — in a batch and alone."""
+    nmpcs, plants, s0, keys, runs = nmpc_runs
+    errors = [nj.metrics.position_error(r) for r in runs]
+    peaks = sorted(float(e.max()) for e in errors)
+    stop = 0.5 * (peaks[2] + peaks[3])  # two runs stop, three fly to the end
+    got = batched_closed_loop(
+        stack_pytrees(nmpcs), stack_pytrees(plants), ref, s0, keys, steps=STEPS, stop_error=stop
+    )
+    stopped_runs = 0
+    for k, (run, e) in enumerate(zip(runs, errors)):
+        one = jax.tree_util.tree_map(lambda a, k=k: a[k], got)
+        if e.max() <= stop:
+            assert not one.stopped.any()
+            assert_runs_match(jax.tree_util.tree_map(lambda a: a[None], one), [run])
+            continue
+        stopped_runs += 1
+        k_s = int(np.argmax(e > stop))
+        np.testing.assert_array_equal(one.stopped, np.arange(STEPS) >= k_s)
+        np.testing.assert_allclose(one.state[: k_s + 1], run.state[: k_s + 1], atol=1e-10)
+        np.testing.assert_array_equal(one.state[k_s + 1 :], np.repeat(one.state[k_s : k_s + 1],
+                                      STEPS - k_s, axis=0))  # fmt: skip
+        assert np.all(one.result[k_s:] == nj.Result.SKIPPED) and np.all(one.iterations[k_s:] == 0)
+        assert np.all(one.applied[k_s:] == 0) and np.all(one.result[:k_s] == nj.Result.CONVERGED)
+        m = nj.tracking_metrics(one, 0.2)
+        assert m["stopped_at_s"] == pytest.approx(0.2 * k_s)
+        assert m["position_error_max_m"] == pytest.approx(float(e[: k_s + 1].max()), abs=1e-9)
+        alone = nj.closed_loop(nmpcs[k], plants[k], ref, s0[k], keys[k], STEPS, stop_error=stop)
+        np.testing.assert_array_equal(np.asarray(alone.stopped), one.stopped)
+        np.testing.assert_allclose(np.asarray(alone.state), one.state, atol=1e-10)
+    assert stopped_runs == 2
+    # the LQR accepts the rule too (nothing to skip: its plant is held)
+    lqr = nj.LQRSwitching.from_trims(nmpcs[0].problem, nj.section_trims(V, nj.paper_sections()))
+    held = batched_closed_loop(lqr, plants[0], ref, s0, steps=STEPS, stop_error=1e-3)
+    assert np.all(held.stopped) and np.all(held.state == held.state[:, :1])
+    for bad in (0.0, -1.0, True, "1", float("nan")):
+        with pytest.raises(ValueError, match="^stop_error: must be None or"):
+            batched_closed_loop(nmpcs[0], plants[0], ref, s0, steps=STEPS, stop_error=bad)

@@ -20,6 +20,9 @@ TINY = [
     "controller.horizon=5",
 ]
 TWO = "monte_carlo.controllers=[nmpc_integral,lqr]"  # one NMPC compile is enough here
+# thresholds within these runs' errors (0.9 … 3.1 m): run 1 diverges (peak 1.79 m) and flies
+# on, run 3 is lost (stopped) at step 7 and run 4 at step 1, for both controllers
+LOSSES = ["monte_carlo.divergence_m=1.5", "monte_carlo.lost_m=1.85"]
 
 
 @pytest.fixture
@@ -35,7 +38,7 @@ def typed(mc, overrides):
 
 def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
-    cfg = typed(mc, [*TINY, TWO, "plots=true"])
+    cfg = typed(mc, [*TINY, TWO, *LOSSES, "plots=true"])
     first = mc.run(cfg)
     chunks = sorted(p.name for p in (tmp_path / "chunks").glob("*.npz"))
     assert len(chunks) == 2 * 3 and "lqr_000004-000004.npz" in chunks
@@ -43,18 +46,25 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
     assert not list(tmp_path.rglob("*.tmp"))
     saved = json.loads((tmp_path / "metrics.json").read_text())
-    assert saved == json.loads(json.dumps(first))
+    assert saved == mc.common._jsonable(first)  # infinite quantiles are written as null
     for name, s in saved["controllers"].items():
         assert s["runs"] == 5 and s["steps_per_run"] == 10, name
         assert s["compute_s"] > 0 and len(s["divergence_by_current_speed"]) == 3, name
         assert s["nonfinite_runs"] == 0 and s["fallbacks"] == {"shifted": 0, "trim": 0}, name
         assert sum(s["result_codes"].values()) == 5 * 10, name
-        worst = [w["error_max_m"] for w in s["worst"]]
-        assert worst == sorted(worst, reverse=True) and len(worst) == 3
-        assert s["position_error_max_m"]["max"] == worst[0]
+        # lost runs first (the earliest loss first), then the largest max error
+        assert [(w["run"], w["lost"]) for w in s["worst"]] == [(4, True), (3, True), (1, False)]
+        assert [w["lost_at_s"] for w in s["worst"]] == [0.2, pytest.approx(1.4), None]
+        assert 1.85 < s["worst"][1]["error_max_m"] < 1.9  # censored at the stop
+        assert s["lost"] == 2 and s["diverged"] == 3 and s["lost_m"] == 1.85, name
+        # a lost run is an infinite error in the quantiles: the median is run 1's peak
+        assert first["controllers"][name]["position_error_max_m"]["max"] == np.inf
+        assert s["position_error_max_m"]["max"] is None  # inf in metrics.json
+        assert s["position_error_max_m"]["q50"] == s["worst"][2]["error_max_m"]
         assert s["position_error_mean_m"]["q50"] <= s["position_error_max_m"]["q50"]
     assert saved["controllers"]["lqr"]["iterations_mean"] == 0
-    assert saved["controllers"]["nmpc_integral"]["result_codes"]["CONVERGED"] > 0
+    codes = saved["controllers"]["nmpc_integral"]["result_codes"]
+    assert codes["CONVERGED"] > 0 and codes["SKIPPED"] == (10 - 7) + (10 - 1)
     assert all(t["runs_computed"] == 5 for t in saved["timing"].values())
 
     # resume: only the missing chunk is computed, and the summary is the same
@@ -65,8 +75,8 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
     strip = lambda m: {k: {**s, "compute_s": None} for k, s in m["controllers"].items()}
     assert strip(again) == strip(first)  # the same numbers (the chunk's seconds differ)
 
-    # replay run 3 alone (a pair of copies: one vmapped group): the same numbers, bitwise
-    out = mc.run(typed(mc, [*TINY, TWO, "monte_carlo.replay=3", "plots=false"]))
+    # replay run 3 (lost) alone (a pair of copies: one vmapped group): the same numbers, bitwise
+    out = mc.run(typed(mc, [*TINY, TWO, *LOSSES, "monte_carlo.replay=3", "plots=false"]))
     for name, entry in out.items():
         assert entry["equal"], (name, entry["max_abs_difference"])
         assert entry["campaign_chunk"] == f"chunks/{name}_000002-000003.npz"
@@ -74,7 +84,7 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
 
     # a folder written with another config is refused, naming the folder key
     with pytest.raises(ValueError, match="^hydra.run.dir: .*another config"):
-        mc.run(typed(mc, [*TINY, TWO, "seed=1"]))
+        mc.run(typed(mc, [*TINY, TWO, *LOSSES, "seed=1"]))
 
 
 def test_replay_alone_through_closed_loop(mc, monkeypatch, tmp_path):
@@ -106,6 +116,7 @@ def test_the_default_campaign(mc):
     o = typed(mc, []).monte_carlo
     assert o.runs == 10_000 and o.controllers == ["nmpc", "nmpc_integral", "lqr"]
     assert o.current_speed == [0.0, 0.6] and o.mismatch == 0.2 and o.divergence_m == 10.0
+    assert o.lost_m == 50.0
     mc.validate(typed(mc, []))
 
 
@@ -120,6 +131,7 @@ def test_the_default_campaign(mc):
         ("monte_carlo.motor_time_constant=[-1,0]", "monte_carlo.motor_time_constant"),
         ("monte_carlo.pose_noise=[0,0]", "monte_carlo.pose_noise"),
         ("monte_carlo.divergence_m=0", "monte_carlo.divergence_m"),
+        ("monte_carlo.lost_m=5", "monte_carlo.lost_m"),  # below divergence_m
         ("monte_carlo.replay=10000", "monte_carlo.replay"),
     ],
 )
@@ -144,14 +156,24 @@ def test_a_nonfinite_run_is_an_infinite_error_not_a_nan(mc):
         command=np.full((B, K, 2), 50.0), decided=np.zeros((B, K, 2)),
         applied=np.zeros((B, K, 2)), cost=np.zeros((B, K)),
         result=np.zeros((B, K), int), fallback=np.zeros((B, K), int),
-        iterations=np.ones((B, K), int),
+        iterations=np.ones((B, K), int), stopped=np.zeros((B, K), bool),
     )  # fmt: skip
     fields["state"][1, K, 0] = np.nan  # at the last sample: in every statistic's window
     m = run_metrics(nj.Trajectory(**fields), 0.2, 10.0)
     assert list(m["nonfinite"]) == [False, True, False]
     assert list(m["diverged"]) == [False, True, False]
+    assert not m["lost"].any() and np.all(m["stop_step"] == -1)
     for key in ("error_mean", "error_max", "error_final", "error_mean_after_30s"):
         assert m[key][1] == np.inf and np.all(np.isfinite(m[key][[0, 2]])), key
+    # run 2 stopped at step 4: its record is samples 0 … 4, its steps 0 … 3
+    fields["stopped"][2, 4:] = True
+    fields["iterations"][2, 4:] = 0
+    fields["state"][2, 5:] = 1e6  # held states are outside the record: never counted
+    lost = run_metrics(nj.Trajectory(**fields), 0.2, 10.0)
+    e = np.hypot(*(fields["state"][2, :5, :2] - fields["eta_ref"][2, :5, :2]).T)
+    assert lost["lost"][2] and lost["stop_step"][2] == 4 and not lost["diverged"][2]
+    assert lost["error_max"][2] == e.max() and lost["error_final"][2] == e[-1]
+    assert lost["error_mean"][2] == pytest.approx(e.mean()) and lost["iterations_mean"][2] == 1
     from monte_carlo_summary import _quantiles
 
     q = _quantiles(m["error_mean"])
