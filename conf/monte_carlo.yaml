@@ -4,6 +4,8 @@
 #   python experiments/monte_carlo.py [key=value ...]
 #   python experiments/monte_carlo.py hydra.run.dir=<folder>                 # resume / extend
 #   python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.replay=<run>
+#   taskset -c K python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.shard=[K,2]
+#     (one per core, K = 0, 1; then once without shard for the summary)
 # The plant is drawn from monte_carlo.* (scenario.plant: only substeps is used); the current
 # group is unused (the current is drawn); the predictor is nominal and blind to the current.
 defaults:
@@ -37,6 +39,7 @@ monte_carlo:
   worst: 10
   histogram_bins: 60
   replay: null             # a run index: simulate it alone (same numbers as in the campaign)
+  shard: null              # [k, n]: compute only chunks j ≡ k (mod n), no summary (one process per core)
 seed: 0
 plots: true
 

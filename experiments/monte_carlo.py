@@ -5,6 +5,8 @@ lag, sensor noise and initial errors, for the NMPC without and with integral act
     python experiments/monte_carlo.py monte_carlo.runs=200          # a pilot
     python experiments/monte_carlo.py hydra.run.dir=<folder>        # resume: skips chunks done
     python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.replay=1234
+    taskset -c 0 python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.shard=[0,2] &
+    taskset -c 1 python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.shard=[1,2]
 
 Run i (0 ≤ i < runs) draws everything from its own key, k_i = fold_in(PRNGKey(seed), i),
 split into a draw key and a noise key: u = uniform(k_draw, (16,)) gives
@@ -28,6 +30,11 @@ the campaign's fingerprint (a hash of every config value that changes the number
 in the same folder skips every chunk file already there (and refuses a folder written with a
 different config), so an interrupted campaign resumes, and a larger `runs` extends one. One
 log line per chunk: runs done / total, seconds. The summary is built from the chunk files.
+Several processes may share one folder (one per core, or per machine on a shared disk):
+`monte_carlo.shard=[k, n]` computes only the chunks j with j mod n = k (of every controller),
+checks before each chunk that no other process has written it meanwhile, and writes no
+summary (its marker goes to shards/<k>_of_<n>/); once every shard is done, one run in the
+folder without a shard computes whatever is missing and sums up.
 
 Lost runs: a run whose true position error exceeds `lost_m` (default 50 m, five times the
 divergence threshold; null: never) is *lost* and stopped there by the closed loop's stop rule
@@ -111,6 +118,7 @@ class MonteCarloOptions:
     worst: int = 10  # worst runs listed per controller
     histogram_bins: int = 60
     replay: int | None = None  # a run index: simulate that run alone (see the module docstring)
+    shard: list[int] | None = None  # [k, n]: compute only the chunks j with j mod n = k
 
 
 @dataclasses.dataclass
@@ -195,6 +203,13 @@ def validate(cfg: MonteCarloConfig) -> None:
         "histogram_bins",
         "must be an integer ≥ 1",
         o.histogram_bins,
+    )
+    need(
+        o.shard is None
+        or (len(o.shard) == 2 and all(map(integer, o.shard)) and 0 <= o.shard[0] < o.shard[1]),
+        "shard",
+        "null or [k, n] with integers 0 ≤ k < n (this process computes chunks j ≡ k mod n)",
+        o.shard,
     )
     need(
         o.replay is None or (integer(o.replay) and 0 <= o.replay < o.runs),
@@ -373,7 +388,7 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
     the reporting keys) and of `CHUNK_FORMAT`, so a chunk file is reused only by the campaign
     (and the code version) that wrote it."""
     o = dataclasses.asdict(cfg.monte_carlo)
-    for key in ("runs", "controllers", "worst", "histogram_bins", "replay"):
+    for key in ("runs", "controllers", "worst", "histogram_bins", "replay", "shard"):
         o.pop(key)
     relevant = {
         "controller_name": name,
@@ -415,26 +430,37 @@ def load_chunk(path: pathlib.Path, expected: str) -> dict:
     return arrays
 
 
+def mine(o: MonteCarloOptions, j: int) -> bool:
+    """Whether chunk j is this process's (all of them without a shard)."""
+    return o.shard is None or j % o.shard[1] == o.shard[0]
+
+
 def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
-    """Compute every chunk not already in the folder; {controller: {"computed", "wall_s"}}."""
+    """Compute every chunk (of this shard) not already in the folder;
+    {controller: {"runs_computed", "wall_s"}}."""
     o = cfg.monte_carlo
     ranges = chunk_ranges(o)
     timing = {}
     for name in o.controllers:
         fp = fingerprint(cfg, name)
         todo = []
-        for a, b in ranges:
+        for j, (a, b) in enumerate(ranges):
             path = chunk_path(outdir, name, a, b)
             if path.exists():
                 load_chunk(path, fp)  # refuse another campaign's folder
-            else:
+            elif mine(o, j):
                 todo.append((a, b))
         log.info(
-            "%s: %d of %d chunks already in %s", name, len(ranges) - len(todo), len(ranges), outdir
-        )
+            "%s: %d of %d chunks already in %s, %d to compute%s", name,
+            sum(chunk_path(outdir, name, a, b).exists() for a, b in ranges), len(ranges), outdir,
+            len(todo), "" if o.shard is None else f" (shard {o.shard[0]} of {o.shard[1]})",
+        )  # fmt: skip
         t0 = time.perf_counter()
-        done = sum(b - a for a, b in ranges) - sum(b - a for a, b in todo)
+        computed = 0
         for a, b in todo:
+            if chunk_path(outdir, name, a, b).exists():  # another process wrote it meanwhile
+                load_chunk(chunk_path(outdir, name, a, b), fp)
+                continue
             tc = time.perf_counter()
             traj, d = simulate(cfg, s, name, range(a, b), pad_to=o.chunk_size)
             m = run_metrics(traj, cfg.sample_time, o.divergence_m)
@@ -447,14 +473,26 @@ def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
                 **{k: v for k, v in d.items()},
                 **m,
             )
-            done += b - a
+            computed += b - a
+            done = sum(
+                d - c for c, d in ranges if chunk_path(outdir, name, c, d).exists()
+            )  # by every process
             log.info(
                 "%s: %d/%d runs, chunk %.1f s, %.1f s in all",
                 name, done, o.runs, time.perf_counter() - tc, time.perf_counter() - t0,
             )  # fmt: skip
         wall = time.perf_counter() - t0
-        timing[name] = {"runs_computed": sum(b - a for a, b in todo), "wall_s": wall}
+        timing[name] = {"runs_computed": computed, "wall_s": wall}
     return timing
+
+
+def missing(cfg: MonteCarloConfig, outdir: pathlib.Path) -> int:
+    """The number of chunk files (over the controllers) not yet in the folder."""
+    return sum(
+        not chunk_path(outdir, name, a, b).exists()
+        for name in cfg.monte_carlo.controllers
+        for a, b in chunk_ranges(cfg.monte_carlo)
+    )
 
 
 def gather(cfg: MonteCarloConfig, outdir: pathlib.Path, name: str) -> dict:
@@ -520,6 +558,12 @@ def run(cfg: MonteCarloConfig) -> dict:
         return replay(cfg, outdir, s)
     log.info("%d runs × %s, %d samples each", o.runs, o.controllers, s.steps)
     timing = campaign(cfg, outdir, s)
+    if o.shard is not None:  # a shard only computes; a run without one sums up
+        left = missing(cfg, outdir)
+        for name, t in timing.items():
+            log.info("%s: %d runs computed in %.1f s", name, t["runs_computed"], t["wall_s"])
+        log.info("shard %s done; %d chunks missing in the folder; no summary", o.shard, left)
+        return {"timing": timing, "chunks_missing": left}
     per = {name: gather(cfg, outdir, name) for name in o.controllers}
     summary = {name: summarise(cfg, r, outdir, MISMATCH_FIELDS) for name, r in per.items()}
     for t in timing.values():
@@ -549,8 +593,14 @@ def run(cfg: MonteCarloConfig) -> dict:
 def marker_subfolder(cfg) -> str | None:
     """Where the run's `complete.json` goes: a replay is a run of its own that writes only
     into `replay/`, so it neither marks an interrupted campaign complete nor, if it fails,
-    removes a finished campaign's marker."""
-    return None if cfg.monte_carlo.replay is None else "replay"
+    removes a finished campaign's marker; a shard's goes to shards/<k>_of_<n>/ (the folder's
+    own marker comes with the summary, from a run without a shard)."""
+    o = cfg.monte_carlo
+    if o.replay is not None:
+        return "replay"
+    if o.shard is not None:
+        return f"shards/{o.shard[0]}_of_{o.shard[1]}"
+    return None
 
 
 @hydra.main(version_base=None, config_path="../conf", config_name="monte_carlo")

@@ -87,6 +87,28 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
         mc.run(typed(mc, [*TINY, TWO, *LOSSES, "seed=1"]))
 
 
+def test_shards_split_the_chunks_and_a_plain_run_sums_up(mc, monkeypatch, tmp_path):
+    """Two shards compute the chunks j ≡ 0, 1 (mod 2) and write no summary; a run without a
+    shard then computes nothing and gives the summary of an unsharded campaign."""
+    lqr = [*TINY, "monte_carlo.controllers=[lqr]", "plots=false"]
+    monkeypatch.chdir(tmp_path)
+    plain = mc.run(typed(mc, lqr))
+    for k in (0, 1):
+        sharded = tmp_path / "sharded"
+        sharded.mkdir(exist_ok=True)
+        monkeypatch.chdir(sharded)
+        out = mc.run(typed(mc, [*lqr, f"monte_carlo.shard=[{k},2]"]))
+        assert out["timing"]["lqr"]["runs_computed"] == (2 + 1 if k == 0 else 2)
+        assert out["chunks_missing"] == (1 if k == 0 else 0)
+        assert not (sharded / "metrics.json").exists()
+    assert mc.marker_subfolder(typed(mc, [*lqr, "monte_carlo.shard=[1,2]"])) == "shards/1_of_2"
+    summed = mc.run(typed(mc, lqr))
+    assert summed["timing"]["lqr"]["runs_computed"] == 0
+    strip = lambda m: {k: {**s, "compute_s": None} for k, s in m["controllers"].items()}
+    assert strip(summed) == json.loads(json.dumps(strip(plain)).replace(
+        str(tmp_path), str(tmp_path / "sharded")))  # fmt: skip
+
+
 def test_replay_alone_through_closed_loop(mc, monkeypatch, tmp_path):
     """With vectorize = 1 the campaign runs each run unbatched (lax.map), and the replay is a
     plain `closed_loop` of the run: bitwise the same."""
@@ -133,6 +155,8 @@ def test_the_default_campaign(mc):
         ("monte_carlo.divergence_m=0", "monte_carlo.divergence_m"),
         ("monte_carlo.lost_m=5", "monte_carlo.lost_m"),  # below divergence_m
         ("monte_carlo.replay=10000", "monte_carlo.replay"),
+        ("monte_carlo.shard=[2,2]", "monte_carlo.shard"),
+        ("monte_carlo.shard=[0]", "monte_carlo.shard"),
     ],
 )
 def test_bad_campaign_values_are_named(mc, override, key):
