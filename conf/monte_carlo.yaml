@@ -46,6 +46,8 @@ plots: true
 hydra:
   run:
     dir: outputs/monte_carlo/${now:%Y-%m-%d_%H-%M-%S}
+  # a replay's or a shard's Hydra files go to replay/.hydra or shards/<k>_of_<n>/.hydra
+  output_subdir: ${monte_carlo_hydra_subdir:${monte_carlo.replay},${monte_carlo.shard}}
   sweep:
     dir: outputs/multirun/monte_carlo/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}

@@ -86,7 +86,7 @@ import numpy as np
 import track  # experiments/track.py: main_guarded
 from hydra.core.config_store import ConfigStore
 from monte_carlo_summary import COLUMNS, histogram_figure, run_metrics, summarise, table_rows
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 import nmpc_jax as nj
 from nmpc_jax import plotting
@@ -590,17 +590,32 @@ def run(cfg: MonteCarloConfig) -> dict:
     return metrics
 
 
+def _side_folder(replay, shard) -> str | None:
+    """The subfolder of a replay or a shard run (None: the campaign's own run)."""
+    if replay is not None:
+        return "replay"
+    if shard is not None:
+        return f"shards/{shard[0]}_of_{shard[1]}"
+    return None
+
+
+def hydra_subdir(replay, shard) -> str:
+    """`hydra.output_subdir` (conf/monte_carlo.yaml): a replay or a shard keeps its Hydra
+    files (config, overrides, log) in its own subfolder, so it never overwrites the
+    campaign's .hydra/."""
+    side = _side_folder(replay, shard)
+    return ".hydra" if side is None else f"{side}/.hydra"
+
+
+OmegaConf.register_new_resolver("monte_carlo_hydra_subdir", hydra_subdir, replace=True)
+
+
 def marker_subfolder(cfg) -> str | None:
     """Where the run's `complete.json` goes: a replay is a run of its own that writes only
     into `replay/`, so it neither marks an interrupted campaign complete nor, if it fails,
     removes a finished campaign's marker; a shard's goes to shards/<k>_of_<n>/ (the folder's
     own marker comes with the summary, from a run without a shard)."""
-    o = cfg.monte_carlo
-    if o.replay is not None:
-        return "replay"
-    if o.shard is not None:
-        return f"shards/{o.shard[0]}_of_{o.shard[1]}"
-    return None
+    return _side_folder(cfg.monte_carlo.replay, cfg.monte_carlo.shard)
 
 
 @hydra.main(version_base=None, config_path="../conf", config_name="monte_carlo")

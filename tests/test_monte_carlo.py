@@ -230,3 +230,15 @@ def test_a_replay_never_touches_the_campaign_marker(mc, monkeypatch, tmp_path):
 def compose_cfg():
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         return compose(config_name="track")
+
+
+@pytest.mark.parametrize(
+    "overrides, subdir",
+    [([], ".hydra"), (["monte_carlo.replay=3"], "replay/.hydra"),
+     (["monte_carlo.shard=[1,2]"], "shards/1_of_2/.hydra")],
+)  # fmt: skip
+def test_a_replay_or_a_shard_keeps_its_hydra_files_apart(mc, overrides, subdir):
+    """Hydra's config/overrides of a replay or a shard never overwrite the campaign's."""
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        cfg = compose("monte_carlo", overrides=overrides, return_hydra_config=True)
+    assert cfg.hydra.output_subdir == subdir
