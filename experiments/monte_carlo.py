@@ -62,9 +62,10 @@ non-finite), `lost` (above), the count of each solver result code over the steps
 (MAX_ITERATIONS + MAX_EVALUATIONS steps), fallbacks (`nmpc_jax.Fallback`: steps where the
 controller used the shifted previous solution or the trims), validity violations and control
 effort. The summary (metrics.json, written last with complete.json, summary.md,
-histograms.png) has per controller the quantiles of the errors, the divergence, lost and
-non-finite fractions (also by current speed), the result-code and fallback totals and the
-worst runs (lost ones first, then the largest max error) with their keys and replay commands.
+histograms.png, by_current_speed.png) has per controller the quantiles of the errors, the
+divergence, lost and non-finite fractions (also by current speed), the result-code and
+fallback totals and the worst runs (lost ones first, then the largest max error) with their
+keys and replay commands.
 """
 
 from __future__ import annotations
@@ -85,7 +86,14 @@ import jax.numpy as jnp
 import numpy as np
 import track  # experiments/track.py: main_guarded
 from hydra.core.config_store import ConfigStore
-from monte_carlo_summary import COLUMNS, histogram_figure, run_metrics, summarise, table_rows
+from monte_carlo_summary import (
+    COLUMNS,
+    histogram_figure,
+    run_metrics,
+    speed_figure,
+    summarise,
+    table_rows,
+)
 from omegaconf import DictConfig, OmegaConf
 
 import nmpc_jax as nj
@@ -574,6 +582,9 @@ def run(cfg: MonteCarloConfig) -> dict:
     if cfg.plots:
         fig = histogram_figure(per, o.histogram_bins)
         common.write_figure(outdir / "histograms.png", fig, dpi=120)
+        plotting.plt.close(fig)
+        fig = speed_figure(summary)
+        common.write_figure(outdir / "by_current_speed.png", fig, dpi=120)
         plotting.plt.close(fig)
     metrics = {
         "runs": o.runs,

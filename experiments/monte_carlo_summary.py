@@ -114,7 +114,10 @@ def _quantiles(x: np.ndarray) -> dict:
     return out
 
 
-def _by_speed(runs: dict, speed_range, bins: int = 3) -> list[dict]:
+SPEED_BINS = 6  # equal bins of the current speed (0.1 m/s wide for the default 0–0.6 m/s)
+
+
+def _by_speed(runs: dict, speed_range, bins: int = SPEED_BINS) -> list[dict]:
     """The divergence and lost fractions in `bins` equal bins of the current speed [m/s]."""
     speed = np.hypot(runs["current"][:, 0], runs["current"][:, 1])
     edges = np.linspace(speed_range[0], speed_range[1], bins + 1)
@@ -194,6 +197,27 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
         "compute_s": float(runs["seconds"].sum()),
         "worst": worst,
     }
+
+
+def speed_figure(summary: dict):
+    """The divergence and lost fractions against the current speed, per controller."""
+    fig, ax = plotting.plt.subplots(figsize=(6.4, 3.8))
+    for k, (name, s) in enumerate(summary.items()):
+        bins = [b for b in s["divergence_by_current_speed"] if b["runs"]]
+        mid = [0.5 * sum(b["speed_m_s"]) for b in bins]
+        color = f"C{k}"
+        ax.plot(mid, [b["divergence_fraction"] for b in bins], "o-", color=color,
+                label=f"{name}: diverged (> {s['divergence_m']:g} m)")  # fmt: skip
+        if s["lost_m"] is not None:
+            ax.plot(mid, [b["lost_fraction"] for b in bins], "s--", color=color,
+                    label=f"{name}: lost (> {s['lost_m']:g} m)")  # fmt: skip
+    ax.set_xlabel("current speed [m/s]")
+    ax.set_ylabel("fraction of runs")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
 
 def histogram_figure(per: dict, bins: int):

@@ -42,14 +42,20 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
     first = mc.run(cfg)
     chunks = sorted(p.name for p in (tmp_path / "chunks").glob("*.npz"))
     assert len(chunks) == 2 * 3 and "lqr_000004-000004.npz" in chunks
-    for name in ("metrics.json", "summary.md", "summary.csv", "histograms.png"):
+    for name in (
+        "metrics.json",
+        "summary.md",
+        "summary.csv",
+        "histograms.png",
+        "by_current_speed.png",
+    ):
         assert (tmp_path / name).stat().st_size > 0, name
     assert not list(tmp_path.rglob("*.tmp"))
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert saved == mc.common._jsonable(first)  # infinite quantiles are written as null
     for name, s in saved["controllers"].items():
         assert s["runs"] == 5 and s["steps_per_run"] == 10, name
-        assert s["compute_s"] > 0 and len(s["divergence_by_current_speed"]) == 3, name
+        assert s["compute_s"] > 0 and len(s["divergence_by_current_speed"]) == 6, name
         assert s["nonfinite_runs"] == 0 and s["fallbacks"] == {"shifted": 0, "trim": 0}, name
         assert sum(s["result_codes"].values()) == 5 * 10, name
         # lost runs first (the earliest loss first), then the largest max error
