@@ -40,6 +40,7 @@ METRIC_KEYS = {
     "control_variation",
     "finite",
     "fallbacks",
+    "stopped_at_s",
     "iterations_mean",
     "iterations_max",
     "budget_hits",
