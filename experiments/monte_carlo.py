@@ -39,12 +39,14 @@ folder without a shard computes whatever is missing and sums up.
 Lost runs: a run whose true position error exceeds `lost_m` (default 50 m, five times the
 divergence threshold; null: never) is *lost* and stopped there by the closed loop's stop rule
 (`nmpc_jax.closed_loop`, `stop_error`): its later solves are skipped (SKIPPED steps) and its
-plant is held. A craft that far off its path is not coming back within the paper's run, and
-its solves (most of them 100-iteration budget hits) held its vmapped group in the solver loops
-for the rest of the run: in a 64-run pilot they were 3 in 4 of the batched loop's iterations.
-Runs that stay below `lost_m` are simulated to the end and are unaffected, bit for bit; a lost
-run's errors are censored at the stop, and the summary counts it as an infinite error in the
-error quantiles (it is worse than every run that was not lost; by how much is not simulated).
+plant is held. A craft that far off its path does not come back within the paper's run, and
+its solves are mostly 100-iteration budget hits: in a 64-run pilot the lost runs (13) took
+46 % of all BFGS iterations after they crossed 50 m, and half of the iterations of the
+batched loop vmapped in groups of 4. Runs that stay below `lost_m` are simulated to the end,
+and the rule changes nothing they do (the gated program equals the ungated one to rounding:
+tests/test_batch.py). A lost run's errors are censored at the stop, and the summary counts it
+as an infinite error in the error quantiles (it is worse than every run that was not lost; by
+how much is not simulated).
 
 Replay: `monte_carlo.replay=i` simulates run i alone from its key, with exactly the numbers of
 the campaign: with vectorize = 1 through `closed_loop` (the same unbatched program as each run
@@ -482,9 +484,9 @@ def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
                 **m,
             )
             computed += b - a
-            done = sum(
-                d - c for c, d in ranges if chunk_path(outdir, name, c, d).exists()
-            )  # by every process
+            done = sum(  # by every process sharing the folder
+                hi - lo for lo, hi in ranges if chunk_path(outdir, name, lo, hi).exists()
+            )
             log.info(
                 "%s: %d/%d runs, chunk %.1f s, %.1f s in all",
                 name, done, o.runs, time.perf_counter() - tc, time.perf_counter() - t0,
