@@ -16,10 +16,12 @@ import numpy as np
 from nmpc_jax.metrics import position_error
 
 _COLOURS = {"NMPC": "tab:blue", "LQR": "tab:red"}
+_OTHERS = ("tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 
 
 def _colour(label: str, i: int) -> str:
-    return _COLOURS.get(label, f"C{i + 2}")
+    """NMPC blue, LQR red, any other label the i-th colour of a list holding neither."""
+    return _COLOURS.get(label, _OTHERS[i % len(_OTHERS)])
 
 
 def trajectories_figure(runs: Mapping[str, object], title: str = ""):
