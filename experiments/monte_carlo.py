@@ -63,11 +63,11 @@ for the NMPC), `diverged` (max position error above `divergence_m`, default 10 m
 non-finite), `lost` (above), the count of each solver result code over the steps, budget hits
 (MAX_ITERATIONS + MAX_EVALUATIONS steps), fallbacks (`nmpc_jax.Fallback`: steps where the
 controller used the shifted previous solution or the trims), validity violations and control
-effort. The summary (metrics.json, written last with complete.json, summary.md,
-histograms.png, by_current_speed.png) has per controller the quantiles of the errors, the
-divergence, lost and non-finite fractions (also by current speed), the result-code and
-fallback totals and the worst runs (lost ones first, then the largest max error) with their
-keys and replay commands.
+effort. The summary (metrics.json, written last with complete.json, summary.md, figures
+histograms.png, by_current_speed.png, lost_by_current.png) has per controller the quantiles
+of the errors, the divergence, lost and non-finite fractions (also by current speed, and on a
+grid of speed × direction), the result-code and fallback totals and the worst runs (lost ones
+first, then the largest max error) with their keys and replay commands.
 """
 
 from __future__ import annotations
@@ -90,6 +90,7 @@ import track  # experiments/track.py: main_guarded
 from hydra.core.config_store import ConfigStore
 from monte_carlo_summary import (
     COLUMNS,
+    current_figure,
     histogram_figure,
     run_metrics,
     speed_figure,
@@ -587,6 +588,9 @@ def run(cfg: MonteCarloConfig) -> dict:
         plotting.plt.close(fig)
         fig = speed_figure(summary)
         common.write_figure(outdir / "by_current_speed.png", fig, dpi=120)
+        plotting.plt.close(fig)
+        fig = current_figure(summary)
+        common.write_figure(outdir / "lost_by_current.png", fig, dpi=120)
         plotting.plt.close(fig)
     metrics = {
         "runs": o.runs,

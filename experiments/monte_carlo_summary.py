@@ -132,6 +132,40 @@ def _by_speed(runs: dict, speed_range, bins: int = SPEED_BINS) -> list[dict]:
     return out
 
 
+SECTORS = 8  # sectors of the current's direction, 45° wide, the first centred on north
+
+
+def _by_current(runs: dict, speed_range, bins: int = SPEED_BINS) -> dict:
+    """The divergence and lost fractions on a grid of current speed (rows, equal bins) ×
+    direction (columns: the direction the current flows towards, from north through east,
+    sectors of 45° centred on 0°, 45°, …): {"speed_edges", "direction_centres_deg", "runs",
+    "divergence_fraction", "lost_fraction"} (fractions None where a cell has no run)."""
+    vx, vy = runs["current"][:, 0], runs["current"][:, 1]
+    speed = np.hypot(vx, vy)
+    width = 360.0 / SECTORS
+    sector = (np.floor((np.degrees(np.arctan2(vy, vx)) + 0.5 * width) / width) % SECTORS).astype(
+        int
+    )
+    edges = np.linspace(speed_range[0], speed_range[1], bins + 1)
+    row = np.clip(np.searchsorted(edges, speed, side="right") - 1, 0, bins - 1)
+    count = np.zeros((bins, SECTORS), int)
+    np.add.at(count, (row, sector), 1)
+
+    def fraction(flag):
+        hits = np.zeros((bins, SECTORS))
+        np.add.at(hits, (row, sector), flag.astype(float))
+        return [[hits[i, j] / count[i, j] if count[i, j] else None for j in range(SECTORS)]
+                for i in range(bins)]  # fmt: skip
+
+    return {
+        "speed_edges_m_s": edges.tolist(),
+        "direction_centres_deg": [width * j for j in range(SECTORS)],
+        "runs": count.tolist(),
+        "divergence_fraction": fraction(runs["diverged"]),
+        "lost_fraction": fraction(runs["lost"]),
+    }
+
+
 def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
     """The campaign's figures for one controller from its per-run arrays; each worst run
     with its replay command (add the campaign's own overrides, .hydra/overrides.yaml)."""
@@ -183,6 +217,7 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
         "lost_fraction": float(lost.mean()),
         "lost_at_s": _quantiles(runs["stop_step"][lost] * cfg.sample_time) if lost.any() else None,
         "divergence_by_current_speed": _by_speed(runs, o.current_speed),
+        "by_current_speed_and_direction": _by_current(runs, o.current_speed),
         "nonfinite_runs": int(runs["nonfinite"].sum()),
         "nonfinite_fraction": float(runs["nonfinite"].mean()),
         "result_codes": {nj.result_name(c): int(codes[c]) for c in range(N_CODES)},
@@ -217,6 +252,28 @@ def speed_figure(summary: dict):
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
+    return fig
+
+
+def current_figure(summary: dict, key: str = "lost_fraction"):
+    """Heat maps, one per controller, of `key` (lost or divergence fraction) over the current's
+    speed × direction grid (`_by_current`)."""
+    names = list(summary)
+    fig, axes = plotting.plt.subplots(
+        1, len(names), figsize=(3.0 * len(names) + 1.0, 3.2), squeeze=False, layout="constrained"
+    )
+    for ax, name in zip(axes[0], names):
+        grid = summary[name]["by_current_speed_and_direction"]
+        value = np.array([[np.nan if v is None else v for v in r] for r in grid[key]])
+        edges, dirs = grid["speed_edges_m_s"], grid["direction_centres_deg"]
+        im = ax.imshow(value, origin="lower", aspect="auto", vmin=0.0, vmax=1.0, cmap="viridis",
+                       extent=(-22.5, 360 - 22.5, edges[0], edges[-1]))  # fmt: skip
+        ax.set_xticks(dirs[::2], [f"{d:g}°" for d in dirs[::2]])
+        ax.set_title(name, fontsize=9)
+    axes[0][0].set_ylabel("current speed [m/s]")
+    fig.supxlabel("direction the current flows towards (from north, through east)", fontsize=9)
+    label = "lost fraction" if key == "lost_fraction" else "divergence fraction"
+    fig.colorbar(im, ax=axes[0].tolist(), label=label)
     return fig
 
 

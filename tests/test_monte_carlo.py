@@ -48,6 +48,7 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
         "summary.csv",
         "histograms.png",
         "by_current_speed.png",
+        "lost_by_current.png",
     ):
         assert (tmp_path / name).stat().st_size > 0, name
     assert not list(tmp_path.rglob("*.tmp"))
@@ -63,6 +64,11 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
         assert [w["lost_at_s"] for w in s["worst"]] == [0.2, pytest.approx(1.4), None]
         assert 1.85 < s["worst"][1]["error_max_m"] < 1.9  # censored at the stop
         assert s["lost"] == 2 and s["diverged"] == 3 and s["lost_m"] == 1.85, name
+        grid = s["by_current_speed_and_direction"]
+        assert np.sum(grid["runs"]) == 5 and len(grid["runs"]) == 6 and len(grid["runs"][0]) == 8
+        lost = [v for r in grid["lost_fraction"] for v in r if v is not None]
+        assert sum(n * f for n, f in zip(np.ravel(grid["runs"])[np.ravel(grid["runs"]) > 0],
+                                         lost)) == pytest.approx(2)  # fmt: skip
         # a lost run is an infinite error in the quantiles: the median is run 1's peak
         assert first["controllers"][name]["position_error_max_m"]["max"] == np.inf
         assert s["position_error_max_m"]["max"] is None  # inf in metrics.json
