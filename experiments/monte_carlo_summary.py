@@ -19,7 +19,6 @@ inf in summary.md and as null in metrics.json (JSON has no infinity).
 
 from __future__ import annotations
 
-import itertools
 import pathlib
 
 import numpy as np
@@ -117,18 +116,25 @@ def _quantiles(x: np.ndarray) -> dict:
 SPEED_BINS = 6  # equal bins of the current speed (0.1 m/s wide for the default 0–0.6 m/s)
 
 
-def _by_speed(runs: dict, speed_range, bins: int = SPEED_BINS) -> list[dict]:
-    """The divergence and lost fractions in `bins` equal bins of the current speed [m/s]."""
+def _speed_bins(runs: dict, speed_range, bins: int):
+    """The edges of `bins` equal bins of the current speed [m/s] and each run's bin (the top
+    edge belongs to the last bin)."""
     speed = np.hypot(runs["current"][:, 0], runs["current"][:, 1])
     edges = np.linspace(speed_range[0], speed_range[1], bins + 1)
+    return edges, np.clip(np.searchsorted(edges, speed, side="right") - 1, 0, bins - 1)
+
+
+def _by_speed(runs: dict, speed_range, bins: int = SPEED_BINS) -> list[dict]:
+    """The divergence and lost fractions in `bins` equal bins of the current speed [m/s]."""
+    edges, row = _speed_bins(runs, speed_range, bins)
     out = []
-    for lo, hi in itertools.pairwise(edges):
-        inside = (speed >= lo) & ((speed < hi) | (hi == edges[-1]))
+    for i in range(bins):
+        inside = row == i
         n = int(inside.sum())
         frac = float(runs["diverged"][inside].mean()) if n else None
         lost = float(runs["lost"][inside].mean()) if n else None
-        out.append({"speed_m_s": [float(lo), float(hi)], "runs": n, "divergence_fraction": frac,
-                    "lost_fraction": lost})  # fmt: skip
+        out.append({"speed_m_s": [float(edges[i]), float(edges[i + 1])], "runs": n,
+                    "divergence_fraction": frac, "lost_fraction": lost})  # fmt: skip
     return out
 
 
@@ -141,13 +147,10 @@ def _by_current(runs: dict, speed_range, bins: int = SPEED_BINS) -> dict:
     sectors of 45° centred on 0°, 45°, …): {"speed_edges", "direction_centres_deg", "runs",
     "divergence_fraction", "lost_fraction"} (fractions None where a cell has no run)."""
     vx, vy = runs["current"][:, 0], runs["current"][:, 1]
-    speed = np.hypot(vx, vy)
     width = 360.0 / SECTORS
-    sector = (np.floor((np.degrees(np.arctan2(vy, vx)) + 0.5 * width) / width) % SECTORS).astype(
-        int
-    )
-    edges = np.linspace(speed_range[0], speed_range[1], bins + 1)
-    row = np.clip(np.searchsorted(edges, speed, side="right") - 1, 0, bins - 1)
+    towards = np.degrees(np.arctan2(vy, vx)) + 0.5 * width
+    sector = (np.floor(towards / width) % SECTORS).astype(int)
+    edges, row = _speed_bins(runs, speed_range, bins)
     count = np.zeros((bins, SECTORS), int)
     np.add.at(count, (row, sector), 1)
 
