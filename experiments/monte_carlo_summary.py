@@ -36,8 +36,7 @@ N_FALLBACKS = 3  # nmpc_jax.Fallback codes 0 … 2
 
 def run_metrics(traj, sample_time: float, divergence_m: float) -> dict:
     """Per-run metrics of a batched Trajectory (numpy leaves with a leading axis B): arrays."""
-    state, ref = traj.state, traj.eta_ref
-    e = np.hypot(state[..., 0] - ref[..., 0], state[..., 1] - ref[..., 1])  # (B, K + 1)
+    e = nj.metrics.position_error(traj)  # (B, K + 1)
     B, K = traj.stopped.shape
     stopped = np.asarray(traj.stopped, bool)  # (B, K)
     live = ~stopped  # the steps whose solves ran
@@ -54,10 +53,9 @@ def run_metrics(traj, sample_time: float, divergence_m: float) -> dict:
     # a non-finite run counts as an infinite error in every statistic (never a NaN that
     # would turn every quantile of the campaign into NaN)
     e_finite = np.where(np.isfinite(e), e, np.inf)
-    err_max = np.where(record, e_finite, -np.inf).max(axis=1)
+    err_max = _masked_max(e_finite, record)
     after = record & (np.arange(K + 1)[None, :] >= settle)
-    dpsi = state[..., 2] - ref[..., 2]
-    heading = np.abs(np.pi - np.mod(np.pi - dpsi, 2 * np.pi))  # |wrap(ψ − ψ_c)| [rad]
+    heading = nj.metrics.heading_error(traj)  # |wrap(ψ − ψ_c)| [rad]
     heading = np.where(np.isfinite(heading), heading, np.inf)
     cmd, trim_next = traj.command, traj.trim_n[:, 1:]
     codes = np.stack([np.sum(traj.result == c, axis=1) for c in range(N_CODES)], axis=1)
@@ -72,9 +70,7 @@ def run_metrics(traj, sample_time: float, divergence_m: float) -> dict:
             after.any(axis=1), _masked_mean(e_finite, after), e_finite[np.arange(B), last]
         ),
         "error_max_after_30s": np.where(
-            after.any(axis=1),
-            np.where(after, e_finite, -np.inf).max(axis=1),
-            e_finite[np.arange(B), last],
+            after.any(axis=1), _masked_max(e_finite, after), e_finite[np.arange(B), last]
         ),
         "heading_error_mean": _masked_mean(heading, record),
         "nonfinite": bad,
@@ -94,6 +90,11 @@ def _masked_mean(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Row means of x over mask (B, M); an infinite entry inside the mask gives inf."""
     total = np.where(mask, x, 0.0).sum(axis=1)
     return total / np.maximum(mask.sum(axis=1), 1)
+
+
+def _masked_max(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Row maxima of x over mask (B, M) (−inf for an empty row)."""
+    return np.where(mask, x, -np.inf).max(axis=1)
 
 
 # ---------------------------------------------------------------------------------- summary

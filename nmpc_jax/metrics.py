@@ -26,14 +26,14 @@ from nmpc_jax.bfgs import Result
 
 
 def position_error(traj) -> np.ndarray:
-    """e_k: (K + 1,) [m]."""
-    d = np.asarray(traj.state)[:, :2] - np.asarray(traj.eta_ref)[:, :2]
-    return np.hypot(d[:, 0], d[:, 1])
+    """e_k: (K + 1,) [m] ((B, K + 1) for a batched Trajectory)."""
+    d = np.asarray(traj.state)[..., :2] - np.asarray(traj.eta_ref)[..., :2]
+    return np.hypot(d[..., 0], d[..., 1])
 
 
 def heading_error(traj) -> np.ndarray:
-    """|wrap(ψ − ψ_c)|: (K + 1,) [rad]."""
-    d = np.asarray(traj.state)[:, 2] - np.asarray(traj.eta_ref)[:, 2]
+    """|wrap(ψ − ψ_c)|: (K + 1,) [rad] ((B, K + 1) for a batched Trajectory)."""
+    d = np.asarray(traj.state)[..., 2] - np.asarray(traj.eta_ref)[..., 2]
     return np.abs(np.pi - np.mod(np.pi - d, 2 * np.pi))
 
 
