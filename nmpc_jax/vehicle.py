@@ -63,7 +63,10 @@ class Vehicle(NamedTuple):
         return self.I_z - self.N_rdot
 
 
-# The spec's surrogate DELFIMx (not identified data: see the README and conf/vehicle/delfimx.yaml).
+# The spec's surrogate DELFIMx, version 2 (not identified data: see the README and
+# conf/vehicle/delfimx.yaml). Version 2 changed l (0.75 → 1.0 m) and N_r (−420 → −350 N m s):
+# with version 1 the paper's §IV reference under the paper's current needs a reversed propeller
+# on part of the full circle.
 _DELFIMX = dict(
     m=400.0,
     I_z=326.0,
@@ -74,23 +77,35 @@ _DELFIMX = dict(
     X_uu=-23.1,
     Y_v=-926.0,
     Y_vv=-900.0,
-    N_r=-420.0,
+    N_r=-350.0,
     N_rr=-1200.0,
-    l=0.75,
+    l=1.0,
     k_T=4.6e-3,
     n_max=120.0,
     n_c_min=10.0,
     n_c_max=120.0,
     eps=1.2,
 )
+# Version 1 of the spec: the project's case of a reference the craft cannot fly.
+_DELFIMX_V1 = {**_DELFIMX, "N_r": -420.0, "l": 0.75}
 
-VEHICLES = {"delfimx": _DELFIMX}
+VEHICLES = {"delfimx": _DELFIMX, "delfimx_v1": _DELFIMX_V1}
 
 
 def delfimx() -> Vehicle:
-    """The documented surrogate of the DELFIMx catamaran (spec §3): m11 = 447, m22 = 560,
-    m33 = 489, top speed ≈ 2.38 m/s at n_c = n_max."""
+    """The documented surrogate of the DELFIMx catamaran, spec version 2 (§3): m11 = 447,
+    m22 = 560, m33 = 489, l = 1.0 m, N_r = −350 N m s, top speed ≈ 2.38 m/s at n_c = n_max.
+    Its trims (spec §5): (1 m/s, 0) → n = (50.648, 0); (1.5 m/s, −3 deg/s) → (75.641, −11.075);
+    (1 m/s, +1.6 deg/s) → (49.867, 10.033)."""
     return Vehicle(**_DELFIMX)
+
+
+def delfimx_v1() -> Vehicle:
+    """Version 1 of the surrogate (l = 0.75 m, N_r = −420 N m s), kept as the case of a
+    reference the craft cannot fly: under the paper's current, 289 of the 1666 samples of the
+    paper's current-aware reference need a reversed propeller. Its turning trims:
+    (1.5 m/s, −3 deg/s) → n = (74.138, −18.648); (1 m/s, +1.6 deg/s) → (47.994, 16.851)."""
+    return Vehicle(**_DELFIMX_V1)
 
 
 def vehicle_from_mapping(values: Mapping[str, float]) -> Vehicle:
@@ -143,7 +158,8 @@ def validate_vehicle(v: Vehicle) -> None:
 
 
 def load_vehicle(name: str) -> Vehicle:
-    """A named vehicle from the built-in table (`delfimx`). Raises ValueError for other names."""
+    """A named vehicle from the built-in table (`delfimx`, `delfimx_v1`). Raises ValueError for
+    other names."""
     if name not in VEHICLES:
         raise ValueError(
             f"vehicle.name: unknown vehicle {name!r}; known vehicles are {list(VEHICLES)}"

@@ -194,6 +194,25 @@ def test_current_aware_crabs_on_the_line(vehicle, ref):
     np.testing.assert_array_equal(aware.section, ref.section)
 
 
+@pytest.mark.parametrize(
+    "make, infeasible, max_ratio", [(nj.delfimx, 0, 0.611), (nj.delfimx_v1, 289, None)]
+)
+def test_paper_current_aware_reference_is_flyable_on_version_2_only(make, infeasible, max_ratio):
+    """Spec version note: under the paper's current, version 2 flies the whole current-aware
+    reference with max |n_d|/d(n_c) = 0.611; version 1 needs a reversed propeller on 289
+    samples."""
+    vehicle = make()
+    aware = nj.piecewise_reference(
+        vehicle, nj.paper_sections(), TS, 30, current=jnp.asarray(PAPER_CURRENT), current_aware=True
+    )
+    assert aware.time.shape == (1666,)  # the reference of the paper's runs, N = 30
+    assert int(jnp.sum(~aware.feasible)) == infeasible
+    if max_ratio is not None:
+        n_c, n_d = np.asarray(aware.n[:, 0]), np.asarray(aware.n[:, 1])
+        d = np.minimum(n_c, vehicle.n_max - n_c)
+        assert np.max(np.abs(n_d) / d) == pytest.approx(max_ratio, abs=1e-3)
+
+
 def test_current_aware_with_zero_current_is_the_plain_reference(vehicle, ref):
     aware = nj.piecewise_reference(
         vehicle, nj.paper_sections(), TS, N, current=jnp.zeros(3), current_aware=True

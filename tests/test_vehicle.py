@@ -14,11 +14,18 @@ def test_delfimx_derived_masses():
     assert (v.m11, v.m22, v.m33) == (447.0, 560.0, 489.0)
 
 
-def test_config_file_matches_builtin(repo_root):
-    with open(repo_root / "conf" / "vehicle" / "delfimx.yaml") as fh:
+@pytest.mark.parametrize("name", ["delfimx", "delfimx_v1"])
+def test_config_file_matches_builtin(repo_root, name):
+    with open(repo_root / "conf" / "vehicle" / f"{name}.yaml") as fh:
         values = yaml.safe_load(fh)
-    assert values.pop("name") == "delfimx"
-    assert nj.vehicle_from_mapping(values) == nj.delfimx()
+    assert values.pop("name") == name
+    assert nj.vehicle_from_mapping(values) == nj.load_vehicle(name) == getattr(nj, name)()
+
+
+def test_version_2_changes_only_the_arm_and_the_yaw_damping():
+    v2, v1 = nj.delfimx()._asdict(), nj.delfimx_v1()._asdict()
+    changed = {k: (v1[k], v2[k]) for k in v2 if v1[k] != v2[k]}
+    assert changed == {"N_r": (-420.0, -350.0), "l": (0.75, 1.0)}
 
 
 def test_top_speed_about_2_38():

@@ -1,6 +1,7 @@
 # The project's default vehicle: a documented SURROGATE of the DELFIMx catamaran, not identified
-# DELFIMx data (the paper does not publish its coefficients). Provenance of each number: README,
-# section "The default vehicle". SI units; these numbers must equal nmpc_jax.delfimx().
+# DELFIMx data (the paper does not publish its coefficients), version 2 of the project's spec
+# (l and N_r changed from version 1, which stays as conf/vehicle/delfimx_v1.yaml). Provenance of
+# each number: docs/vehicle.md. SI units; these numbers must equal nmpc_jax.delfimx().
 name: delfimx
 m: 400.0          # mass [kg]
 I_z: 326.0        # yaw inertia [kg m^2]
@@ -11,9 +12,9 @@ X_u: -0.5         # [N s/m]
 X_uu: -23.1       # [N s^2/m^2]
 Y_v: -926.0       # [N s/m]
 Y_vv: -900.0      # [N s^2/m^2]
-N_r: -420.0       # [N m s]
+N_r: -350.0       # [N m s] (version 2; yaw time constant m33/(-N_r) = 1.4 s)
 N_rr: -1200.0     # [N m s^2]
-l: 0.75           # half distance between the propellers [m]
+l: 1.0            # half distance between the propellers [m] (version 2)
 k_T: 4.6e-3       # thrust coefficient [N/(rad/s)^2]
 n_max: 120.0      # per-propeller speed limit [rad/s]
 n_c_min: 10.0     # minimum common mode [rad/s]
