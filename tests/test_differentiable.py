@@ -102,9 +102,15 @@ def run_unrolled(prob, x0, ref, options):
 
 
 def test_unrolled_reaches_the_minimiser(case):
+    """The unrolled iterations converge to the jitted solver's minimiser. The trial steps
+    start at 4 a_0 (expand = 2): with the default 10 trials of pure backtracking the search
+    stalls on this case (LINE_SEARCH_FAILED at iteration 38, J̄ = 88.25 against the minimum
+    48.90: no step in a_0 … a_0 β⁹ gives sufficient decrease); with 20 trials it passes that
+    point but needs more than 120 iterations (‖g‖∞ = 3e-4 at 120); starting the trials
+    longer, it converges in 50. A fixed-trial line search is the unrolled solve's limit."""
     prob, x0, ref, _ = case
     x0 = 0.2 * x0  # a small error: one minimiser (from larger ones the two may find others)
-    out = run_unrolled(prob, x0, ref, UnrolledOptions(iterations=120))
+    out = run_unrolled(prob, x0, ref, UnrolledOptions(iterations=120, trials=14, expand=2))
     sol = nj.bfgs_solve(prob, jnp.zeros((prob.horizon, 2)), x0, ref, TIGHT)
     assert float(jnp.max(jnp.abs(out.g))) < 1e-8
     np.testing.assert_allclose(out.x, sol.x, atol=1e-6)

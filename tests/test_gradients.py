@@ -50,11 +50,10 @@ def test_ad_adjoint_and_finite_differences_agree(horizon, integral, penalties):
         )
         J_ad, g_ad = nj.ad_value_and_gradient(prob, U, x0, ref)
         J_adj, g_adj = nj.adjoint_value_and_gradient(prob, U, x0, ref)
-        assert (
-            float(J_adj)
-            == float(J_ad)
-            == pytest.approx(float(nj.horizon_cost(prob, U, x0, ref)), rel=1e-14)
-        )
+        # three compiled programs of the same sum: equal to rounding, not bitwise
+        J = float(nj.horizon_cost(prob, U, x0, ref))
+        assert float(J_adj) == pytest.approx(J, rel=1e-14)
+        assert float(J_ad) == pytest.approx(J, rel=1e-14)
         if penalties:
             _, pen_grad = nj.box_penalty(
                 U[0], bounds.input_lower, bounds.input_upper, bounds.input_weight

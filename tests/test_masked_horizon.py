@@ -133,7 +133,7 @@ def test_vmap_over_active_horizons_matches_separate_runs():
     probs = jax.tree_util.tree_map(lambda v: actives if v is p1.active_horizon else v, p1)
     axes = jax.tree_util.tree_map(lambda v: 0 if v is p1.active_horizon else None, p1)
     J_tree = jax.vmap(nj.horizon_cost, in_axes=(axes, None, None, None))(probs, U, x0, ref)
-    np.testing.assert_array_equal(J_tree, Js)
+    np.testing.assert_allclose(J_tree, Js, rtol=1e-14, atol=0)  # other programs: rounding
 
 
 def test_a_new_active_horizon_does_not_recompile():
