@@ -15,7 +15,7 @@ one per horizon with the environment as is, and, for the first horizon, one per 
 (`taskset -c 0`, and XLA_FLAGS without Eigen's thread pool), which repeat the wall-clock runner
 and the cold solve (and the jitted scan for the first scenario). The parent collects the
 workers' results, prints Markdown tables and writes one JSON file.
-See benchmarks/README.md for what each figure means.
+See docs/benchmarks.md for what each figure means.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ that compiled code, thread pools and x64 mode never leak between measurements):
 
 Writes outputs/benchmarks/benchmark.json (benchmark_quick.json with --quick) and a .md with
 the tables; the JSON holds machine info, load averages, the config and every number.
-See benchmarks/README.md.
+See docs/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ trims recomputed for the current; `current_told`, the error model told it) it si
 NMPC (with the wall-clock runner, so the per-step solve times are real, unless
 `controller.realtime=false`) and the LQR from the scenario's initial state, prints a summary
 table and writes, in the run folder: metrics.json (per case and controller, definitions in
-`nmpc_jax.metrics` and the README), summary.md/.csv, trajectories.npz, and per case the figures
+`nmpc_jax.metrics` and docs/design.md), summary.md/.csv, trajectories.npz, and per case the figures
 <case>_trajectory.png, <case>_position_error.png, <case>_actuation.png and
 <case>_solve_time.png (like the paper's Fig. 2).
 """

@@ -86,7 +86,8 @@ def default_weights(
     """The project's defaults: `bryson_weights` with DEFAULT_SCALES and the Riccati terminal
     weight at the 1 m/s straight-line trim (P = 10 Q if no vehicle is given).
 
-    A documented starting point, not the paper's (unpublished) weights; see the README.
+    A documented starting point, not the paper's (unpublished) weights; see docs/design.md,
+    "Default weights".
     """
     if vehicle is None:
         return bryson_weights(integral, terminal="scaled")

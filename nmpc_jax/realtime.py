@@ -27,7 +27,7 @@ Threads: for one controller in real time, run the process pinned to one core
 (`taskset -c 0 python ...`). XLA's CPU thread pool costs more than it gains on operations
 this small; `python benchmarks/run.py --only threads` measures it against the default and
 against `XLA_FLAGS=--xla_cpu_multi_thread_eigen=false` (pinning was the faster on the 2-core
-benchmark machine; see the README's benchmark table).
+benchmark machine; see docs/benchmarks.md).
 """
 
 from __future__ import annotations

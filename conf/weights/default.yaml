@@ -1,4 +1,4 @@
-# The project's defaults (README, "Default weights"): Bryson scales (Q_jj = 1/scale²) and a
+# The project's defaults (docs/design.md, "Default weights"): Bryson scales (Q_jj = 1/scale²) and a
 # terminal P from the discrete Riccati equation at the first section's trim.
 nu: [0.5, 0.5, 0.2]        # ν_e: u, v [m/s], r [rad/s]
 eta: [1.0, 1.0, 0.5]       # η_e: x, y [m], ψ [rad]
