@@ -21,11 +21,11 @@ from nmpc_jax.error_model import (
 )
 from nmpc_jax.lqr import linearize, lqr_gain, solve_dare, trim_gain
 from nmpc_jax.metrics import tracking_metrics
-from nmpc_jax.nmpc import NMPC, ControlOutput, Fallback, NMPCState, bfgs_solve
+from nmpc_jax.nmpc import NMPC, Abort, ControlOutput, Fallback, NMPCState, bfgs_solve
 from nmpc_jax.plant import Plant, plant_step
 from nmpc_jax.plant import initial_state as plant_initial_state
 from nmpc_jax.problem import TrackingProblem, bryson_weights, default_weights
-from nmpc_jax.realtime import run_realtime
+from nmpc_jax.realtime import ABORT_POLICIES, run_realtime, slowed_clock
 from nmpc_jax.reference import (
     Reference,
     Section,
@@ -53,7 +53,9 @@ from nmpc_jax.vehicle import (
 )
 
 __all__ = [
+    "ABORT_POLICIES",
     "NMPC",
+    "Abort",
     "BFGSOptions",
     "Batched",
     "Bounds",
@@ -110,6 +112,7 @@ __all__ = [
     "saturate",
     "saturate_with_jacobian",
     "section_trims",
+    "slowed_clock",
     "smooth_saturation",
     "solve_dare",
     "stack_pytrees",

@@ -72,7 +72,7 @@ class LQRSwitching:
         zero = jnp.zeros((), jnp.int32)
         fallback = jnp.where(finite, Fallback.NONE, Fallback.TRIM).astype(jnp.int32)
         cost = 0.5 * x @ prob.weights.Q @ x
-        out = ControlOutput(decided, decided, zero, zero, zero, cost, fallback)
+        out = ControlOutput(decided, decided, zero, zero, zero, cost, fallback, zero)
         return state._replace(integral=integral, previous=decided), out
 
 

@@ -37,7 +37,10 @@ class Trajectory(NamedTuple):
     (K,) int; cost: (K,) the horizon cost at the solution; solve_time: (K,) wall time [s]
     (NaN where the run was a jitted scan, which cannot time its steps); fallback: (K,) int
     the controller's `nmpc_jax.nmpc.Fallback` code (0: its own solution, 1: the shifted
-    previous solution, 2: the trim input), nonzero where a solve failed; stopped: (K,) bool,
+    previous solution, 2: the trim input), nonzero where a solve failed; abort: (K,) int the
+    `nmpc_jax.nmpc.Abort` code of each step (0: not aborted; 1: the wall-clock runner aborted
+    the solve and sent the previous command again; 2: it aborted and sent the aborted
+    iterate's command; always 0 in the jitted closed loop, which has no clock); stopped: (K,) bool,
     True from the sample at which the stop rule ended the run (module docstring; all False
     without one): state k + 1 repeats state k there and step k's solve was skipped.
     """
@@ -56,6 +59,7 @@ class Trajectory(NamedTuple):
     cost: jax.Array
     solve_time: jax.Array
     fallback: jax.Array
+    abort: jax.Array
     stopped: jax.Array
 
 
@@ -98,6 +102,7 @@ def _closed_loop(controller, plant: Plant, ref, s0, key, steps: int, sample_time
         cost=outs.cost,
         solve_time=jnp.full(steps, jnp.nan, dtype=s0.dtype),
         fallback=outs.fallback,
+        abort=outs.abort,
         stopped=stopped,
     )
 

@@ -9,7 +9,9 @@ Definitions (per run of K samples, t_k = k T_s):
   distance from the trim input of the sample they act on (a steady trim costs nothing);
 - control variation: the mean of ‖n_cmd,k − n_cmd,k−1‖ [rad/s] (how much the actuators move);
 - solver statistics over the steps: iterations, budget hits (any result other than CONVERGED),
-  and the wall time per step where it was measured;
+  and, where the steps were timed (the wall-clock runner), the wall time per step, the aborts
+  (steps whose solve the runner aborted at its budget, `Trajectory.abort` ≠ 0) and
+  `aborts_kept` (those of them that sent the previous command again, `Abort.KEEP`);
 - fallbacks: steps where the controller did not use its own solution (`Trajectory.fallback`
   ≠ 0: a failed solve, see `nmpc_jax.nmpc.Fallback`).
 
@@ -23,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from nmpc_jax.bfgs import Result
+from nmpc_jax.nmpc import Abort
 
 
 def position_error(traj) -> np.ndarray:
@@ -71,11 +74,14 @@ def tracking_metrics(traj, sample_time: float, settle_time: float = 30.0, solver
         )
         times = np.asarray(traj.solve_time)[live]
         if np.all(np.isfinite(times)):
+            abort = np.asarray(traj.abort)[live]
             out.update(
                 solve_time_mean_s=float(times.mean()),
                 solve_time_median_s=float(np.median(times)),
                 solve_time_p99_s=float(np.percentile(times, 99)),
                 solve_time_max_s=float(times.max()),
+                aborts=int(np.sum(abort != Abort.NONE)),
+                aborts_kept=int(np.sum(abort == Abort.KEEP)),
             )
     return out
 

@@ -26,7 +26,13 @@ fly) does not wind it up.
 
 Budget: inside jit, `options.max_iterations` / `max_evaluations` bound each solve (deterministic);
 a solve that hits them still uses its last iterate (counted as a budget hit). The wall-clock
-runner in `nmpc_jax.realtime` instead aborts, keeps the previous command and resumes.
+runner in `nmpc_jax.realtime` instead aborts the solve at its time budget and tells `finish`
+what to send (an `Abort` code, chosen by the runner's abort policy): KEEP, the previous
+command n_{k−1} once more (the paper's rule), or ITERATE, the aborted iterate's command
+n_c,k+1 + û_0 (what `finish` without abort gives on the same solver state). Either way the
+aborted iterate is stored, so the next sample's warm start resumes from it, and the step's
+result is MAX_ITERATIONS. KEEP is never applied with a non-finite previous command: it then
+falls back to ITERATE (`ControlOutput.abort` records the code applied).
 
 Fallbacks (`Fallback`, the `fallback` code of every step). The solution is rejected when the
 solve *failed*: its result is NONFINITE (the cost or gradient at the warm start, or the error
@@ -112,11 +118,22 @@ class Fallback:
     TRIM = 2  #: the shifted solution is not finite either: the window's trim inputs
 
 
+class Abort:
+    """Integer codes of how a wall-clock solve ended: the `abort` argument of `NMPC.finish`
+    (what the runner asks for) and `ControlOutput.abort` / `Trajectory.abort` (what was
+    applied). See the module docstring."""
+
+    NONE = 0  #: not aborted: the solve converged or spent its iteration budget (also False)
+    KEEP = 1  #: aborted at the time budget; the previous command n_{k−1} is sent again (True)
+    ITERATE = 2  #: aborted at the time budget; the aborted iterate's command is sent
+
+
 class ControlOutput(NamedTuple):
     """What a controller returns at one step. command: (2,) the modes sent to the actuators;
     decided: (2,) the controller's own variable (before the intrinsic saturation); iterations,
     result, evaluations: solver statistics (zero for the LQR); cost: () the horizon cost the
-    solver reports (NaN/inf where it failed); fallback: () int32 `Fallback` code."""
+    solver reports (NaN/inf where it failed); fallback: () int32 `Fallback` code; abort: ()
+    int32 `Abort` code (NONE unless the wall-clock runner aborted the solve)."""
 
     command: jax.Array
     decided: jax.Array
@@ -125,6 +142,7 @@ class ControlOutput(NamedTuple):
     evaluations: jax.Array
     cost: jax.Array
     fallback: jax.Array
+    abort: jax.Array
 
 
 class Prepared(NamedTuple):
@@ -232,9 +250,15 @@ class NMPC:
         )
         return prepared._replace(solver=solver)
 
-    def finish(self, state: NMPCState, prepared: Prepared, abort=False):
-        """Decide the command from the (possibly unfinished) solve; with abort=True keep the
-        previous command (the wall-clock runner's rule) but keep the iterate for the warm start.
+    def finish(self, state: NMPCState, prepared: Prepared, abort=Abort.NONE):
+        """Decide the command from the (possibly unfinished) solve.
+
+        abort: () int `Abort` code (a bool works: False is NONE, True is KEEP). NONE: the
+        decided command is n_k = n_c,k+1 + û_0 of the iterate U. An abort by the wall clock
+        (any other code) marks the result MAX_ITERATIONS and still stores U for the next
+        warm start; KEEP decides n_k = n_{k−1} (`state.previous`) where that is finite, else
+        (and for ITERATE) n_c,k+1 + û_0 as without abort. `ControlOutput.abort` is the code
+        applied (NONE, KEEP, or ITERATE where KEEP found no finite previous command).
 
         A failed solve falls back to the shifted previous solution, then to the trims (the
         module docstring gives the rule); the code is returned in `ControlOutput.fallback`.
@@ -258,8 +282,11 @@ class NMPC:
         commands = jnp.select(
             [fallback == Fallback.NONE, fallback == Fallback.SHIFTED], [solved, shifted], trims
         )
-        keep = abort & jnp.all(jnp.isfinite(state.previous))
+        code = jnp.asarray(abort).astype(jnp.int32)
+        aborted = code != Abort.NONE
+        keep = (code == Abort.KEEP) & jnp.all(jnp.isfinite(state.previous))
         decided = jnp.where(keep, state.previous, commands[0])
+        applied = jnp.where(aborted, jnp.where(keep, Abort.KEEP, Abort.ITERATE), Abort.NONE)
         integral = integrate_position_error(
             state.integral,
             prepared.eta_e,
@@ -275,10 +302,11 @@ class NMPC:
             command=saturate(prob.vehicle, decided),
             decided=decided,
             iterations=sol.iterations,
-            result=jnp.where(abort, Result.MAX_ITERATIONS, sol.result),
+            result=jnp.where(aborted, Result.MAX_ITERATIONS, sol.result),
             evaluations=sol.stats.evaluations,
             cost=sol.cost,
             fallback=fallback,
+            abort=applied.astype(jnp.int32),
         )
         return new, out
 

@@ -3,9 +3,33 @@
 Each sample the solver is advanced in jitted chunks of `chunk` BFGS iterations. When the
 solve converges (or spends its iteration budget) its command is used. When the wall-clock
 budget (default 1.25 T_s, the vehicle's rule) runs out first, the solve is aborted: the
-previous command is kept, and the aborted iterate is saved so that the next sample's warm
-start resumes from where it stopped. The wall time of every step (error state, warm start,
-iterations and decision) is recorded.
+aborted iterate is saved so that the next sample's warm start resumes from where it stopped,
+and the abort policy says which command is sent (`NMPC.finish`'s `Abort` code):
+
+    keep       the previous command n_{k−1} again, at every abort (the paper's rule, kept for
+               the reproduction)
+    iterate    the aborted iterate's command n_c,k+1 + û_0, the same as `finish` without abort
+               on that solver state (finite by construction, and by the line search's
+               sufficient decrease never costlier than the warm start, whose first command is
+               the previous plan's û_1: with no progress at all it follows the previous plan)
+    keep_once  keep on the first abort of a run of consecutive aborts, the iterate from the
+               second on (one slow solve changes nothing; a run of them cannot freeze the
+               command)
+
+With a non-finite previous command every policy sends the iterate. Why `iterate` is the
+default: under `keep`, once a few solves overrun the command stays frozen, the error grows,
+every following solve is harder and overruns too, and the craft is lost (a budget below the
+machine's typical solve time aborts every step); the iterate's command follows the plan
+however few iterations fitted. Measured on the paper's scenario (docs/realtime_stress.md):
+`iterate` tracks at the generous budget's error down to the tightest budget, `keep` is lost
+below ~1 ms on the 2-core machine, and `keep_once` gains nothing measurable over `iterate`.
+
+`Trajectory.abort` records, per step, whether the solve was aborted and which command was
+sent (the `Abort` code applied); `Trajectory.result` marks aborted solves as MAX_ITERATIONS
+(a budget hit). The wall time of every step (error state, warm start, iterations and decision)
+is recorded. `slowed_clock` scales the clock, to simulate a computer `slowdown` times slower:
+every interval the runner measures, and so every comparison with the budget and the recorded
+solve times, is multiplied by `slowdown`.
 
 This is a Python loop over samples around jitted pieces, so its timings include dispatch;
 `closed_loop` is the deterministic, fully jitted alternative (a fixed iteration budget, no
@@ -16,7 +40,8 @@ clock). A sample costs one jitted call when its solve is done within the first c
             the command acting now; used as they are when the solve is done
     (otherwise more chunks of `NMPC.iterate`, each ending with a host check of `done` and
     the clock, then)
-    end:    `NMPC.finish` (abort if the budget ran out) and the plant step
+    end:    `NMPC.finish` (with the policy's `Abort` code if the budget ran out) and the
+            plant step
 
 The measurement and the plant step are computed inside these calls, so the recorded wall
 time also holds their (small) computation. The controller, plant and reference are
@@ -33,6 +58,7 @@ benchmark machine; see the README's benchmark table).
 from __future__ import annotations
 
 import functools
+import math
 import time
 from collections.abc import Callable
 
@@ -41,7 +67,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.closed_loop import Trajectory, resolve_steps
-from nmpc_jax.nmpc import NMPC
+from nmpc_jax.nmpc import NMPC, Abort
 from nmpc_jax.plant import Plant, measure, plant_step
 
 
@@ -51,8 +77,8 @@ def _start(treedef, leaves, state, s, key, k, n, acting, ts):
     key, sub = jax.random.split(key)
     y = measure(plant, s, sub)
     prepared = controller.iterate(controller.prepare(state, y, ref, k), n)
-    # what `_end` gives when this first chunk finished the solve (abort = False)
-    new_state, out = controller.finish(state, prepared, jnp.asarray(False))
+    # what `_end` gives when this first chunk finished the solve (not aborted)
+    new_state, out = controller.finish(state, prepared, jnp.asarray(Abort.NONE, jnp.int32))
     return prepared, y, key, (new_state, out, plant_step(plant, s, acting, ts))
 
 
@@ -67,6 +93,49 @@ def _end(treedef, leaves, state, prepared, abort, s, acting, ts):
     controller, plant, _ = jax.tree_util.tree_unflatten(treedef, leaves)
     state, out = controller.finish(state, prepared, abort)
     return state, out, plant_step(plant, s, acting, ts)
+
+
+ABORT_POLICIES = ("iterate", "keep_once", "keep")
+DEFAULT_ABORT_POLICY = "iterate"
+# the most consecutive aborts that keep the previous command; later ones send the iterate
+_KEPT_IN_A_ROW = {"iterate": 0, "keep_once": 1, "keep": math.inf}
+
+
+def check_abort_policy(abort_policy) -> str:
+    """`abort_policy` if it is one of ABORT_POLICIES (ValueError naming it otherwise)."""
+    if not isinstance(abort_policy, str) or abort_policy not in ABORT_POLICIES:
+        raise ValueError(
+            f"abort_policy: unknown option {abort_policy!r}; allowed: {list(ABORT_POLICIES)}"
+        )
+    return abort_policy
+
+
+def abort_code(abort_policy: str, overruns: int) -> int:
+    """The `Abort` code the runner asks `NMPC.finish` for when a solve is aborted as the
+    `overruns`-th (≥ 1) of consecutive aborted solves: KEEP while overruns ≤ the policy's
+    limit (iterate: 0, keep_once: 1, keep: ∞), else ITERATE."""
+    if overruns < 1:
+        raise ValueError(f"overruns: must be ≥ 1 for an aborted solve, got {overruns}")
+    limit = _KEPT_IN_A_ROW[check_abort_policy(abort_policy)]
+    return Abort.KEEP if overruns <= limit else Abort.ITERATE
+
+
+def slowed_clock(
+    slowdown: float, clock: Callable[[], float] = time.perf_counter
+) -> Callable[[], float]:
+    """A clock for `run_realtime` that simulates a computer `slowdown` times slower: it reads
+    slowdown · clock(), so every interval t₁ − t₀ the runner measures (and compares with its
+    budget, and records as `solve_time`) is multiplied by `slowdown`. slowdown: finite, > 0
+    (1: the clock itself)."""
+    ok = isinstance(slowdown, (int, float, np.integer, np.floating)) and not isinstance(
+        slowdown, bool
+    )
+    if not ok or not (math.isfinite(slowdown) and slowdown > 0):
+        raise ValueError(f"slowdown: must be a finite number > 0, got {slowdown!r}")
+    if slowdown == 1:
+        return clock
+    factor = float(slowdown)
+    return lambda: factor * clock()
 
 
 def _device_leaves(tree):
@@ -86,12 +155,17 @@ def run_realtime(
     budget: float | None = None,
     chunk: int = 2,
     clock: Callable[[], float] = time.perf_counter,
+    abort_policy: str = DEFAULT_ABORT_POLICY,
 ) -> Trajectory:
     """Simulate like `closed_loop`, but with a wall-clock budget [s] per solve.
 
-    budget: seconds per sample (default 1.25 T_s); chunk ≥ 1: iterations per jitted call.
-    Returns a Trajectory whose `solve_time` holds the measured wall time of each step and
-    whose `result` marks aborted solves as MAX_ITERATIONS (a budget hit).
+    budget: seconds per sample (default 1.25 T_s); chunk ≥ 1: iterations per jitted call;
+    clock: seconds, read at the start of a step, before each further chunk and at its end
+    (`slowed_clock` simulates a slower computer); abort_policy: one of ABORT_POLICIES, the
+    command sent when the budget aborts a solve (module docstring; default `iterate`).
+    Returns a Trajectory whose `solve_time` holds the measured wall time of each step, whose
+    `result` marks aborted solves as MAX_ITERATIONS (a budget hit) and whose `abort` holds
+    the `Abort` code applied at each step.
     """
     prob = controller.problem
     ts = float(prob.sample_time)
@@ -100,12 +174,13 @@ def run_realtime(
         raise ValueError(f"budget: must be ≥ 0 s, got {budget}")
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise ValueError(f"chunk: must be an integer ≥ 1, got {chunk!r}")
+    check_abort_policy(abort_policy)
     steps = resolve_steps(controller, ref, steps)
     key = jax.random.PRNGKey(0) if key is None else key
     chunk_arr = jnp.asarray(chunk, jnp.int32)
     treedef, leaves = _device_leaves((controller, plant, ref))
     ts_arr = jax.device_put(ts)
-    go, stop = jax.device_put(np.bool_(False)), jax.device_put(np.bool_(True))
+    codes = {c: jax.device_put(np.int32(c)) for c in (Abort.NONE, Abort.KEEP, Abort.ITERATE)}
     ks = [jax.device_put(np.int32(k)) for k in range(steps)]  # the sample indices, uploaded once
 
     state = controller.init(ref, None)
@@ -113,14 +188,15 @@ def run_realtime(
     s = jnp.asarray(s0)
     rows = {name: [] for name in ("state", "y", "command", "decided", "applied", "iterations",
                                   "result", "evaluations", "cost", "solve_time")}  # fmt: skip
-    rows["fallback"] = []
+    rows["fallback"], rows["abort"] = [], []
     # Compile every jitted piece before the clock runs: one untimed call of each on the first
     # sample's arguments (results discarded), so no compile lands inside a timed step (the
     # first sample whose solve needs a second chunk would otherwise compile `_iterate` and
     # `_end` and abort on the budget).
     warm, _, _, _ = _start(treedef, leaves, state, s, key, ks[0], chunk_arr, acting, ts_arr)
     warm = _iterate(treedef, leaves, warm, chunk_arr)
-    jax.block_until_ready(_end(treedef, leaves, state, warm, go, s, acting, ts_arr))
+    jax.block_until_ready(_end(treedef, leaves, state, warm, codes[Abort.NONE], s, acting, ts_arr))
+    overruns = 0  # consecutive aborted solves, up to this step
     for k in range(steps):
         start = clock()
         prepared, y, key, ended = _start(
@@ -134,10 +210,10 @@ def run_realtime(
                 break
             prepared = _iterate(treedef, leaves, prepared, chunk_arr)
             first = False
+        overruns = 0 if done else overruns + 1
         if not (done and first):
-            ended = _end(
-                treedef, leaves, state, prepared, stop if not done else go, s, acting, ts_arr
-            )
+            code = Abort.NONE if done else abort_code(abort_policy, overruns)
+            ended = _end(treedef, leaves, state, prepared, codes[code], s, acting, ts_arr)
         state, out, nxt = ended
         jax.block_until_ready(out)
         rows["solve_time"].append(clock() - start)
@@ -149,6 +225,7 @@ def run_realtime(
                             ("evaluations", out.evaluations), ("cost", out.cost)):  # fmt: skip
             rows[name].append(value)
         rows["fallback"].append(out.fallback)
+        rows["abort"].append(out.abort)
     stack = {name: np.stack([np.asarray(v) for v in vals]) for name, vals in rows.items()}
     return Trajectory(
         time=ref.time[: steps + 1],
@@ -165,5 +242,6 @@ def run_realtime(
         cost=jnp.asarray(stack["cost"]),
         solve_time=jnp.asarray(stack["solve_time"]),
         fallback=jnp.asarray(stack["fallback"]),
+        abort=jnp.asarray(stack["abort"]),
         stopped=jnp.zeros(steps, bool),  # the wall-clock runner has no stop rule
     )

@@ -45,7 +45,8 @@ METRIC_KEYS = {
     "iterations_max",
     "budget_hits",
 }
-TIMING_KEYS = {"solve_time_mean_s", "solve_time_median_s", "solve_time_p99_s", "solve_time_max_s"}
+TIMING_KEYS = {"solve_time_mean_s", "solve_time_median_s", "solve_time_p99_s", "solve_time_max_s",
+               "aborts", "aborts_kept"}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +154,9 @@ def test_realtime_with_a_huge_budget_matches_closed_loop(ctrl, plant, ref, s0, t
 def test_realtime_with_no_budget_keeps_the_previous_command(ctrl, plant, ref, s0):
     ticks = itertools.count()
     clock = lambda: float(next(ticks))  # 1 s per reading: every check is over budget
-    rt = nj.run_realtime(ctrl, plant, ref, s0, steps=15, budget=0.0, chunk=1, clock=clock)
+    rt = nj.run_realtime(
+        ctrl, plant, ref, s0, steps=15, budget=0.0, chunk=1, clock=clock, abort_policy="keep"
+    )
     first = nj.saturate(ctrl.problem.vehicle, ref.n[0])
     np.testing.assert_array_equal(rt.decided, np.broadcast_to(ref.n[0], (15, 2)))
     np.testing.assert_array_equal(rt.command, np.broadcast_to(first, (15, 2)))
@@ -161,7 +164,9 @@ def test_realtime_with_no_budget_keeps_the_previous_command(ctrl, plant, ref, s0
     assert np.all(np.asarray(rt.result) == nj.Result.MAX_ITERATIONS)
     np.testing.assert_array_equal(rt.iterations, np.ones(15))  # one chunk of one iteration
     np.testing.assert_array_equal(rt.solve_time, np.full(15, 2.0))  # start, check, end
-    assert nj.tracking_metrics(rt, TS)["budget_hits"] == 15
+    np.testing.assert_array_equal(rt.abort, np.full(15, nj.Abort.KEEP))
+    m = nj.tracking_metrics(rt, TS)
+    assert m["budget_hits"] == m["aborts"] == m["aborts_kept"] == 15
 
 
 def test_bad_realtime_arguments(ctrl, plant, ref, s0):
