@@ -18,6 +18,7 @@ from omegaconf import MISSING, OmegaConf
 
 import nmpc_jax as nj
 from nmpc_jax.problem import DEFAULT_SCALES
+from nmpc_jax.realtime import DEFAULT_ABORT_POLICY
 
 GRADIENTS = ("adjoint", "ad")
 TAILS = ("repeat", "trim")
@@ -77,6 +78,8 @@ class ControllerConfig:
     realtime: bool = True  # wall-clock runner (real solve times) instead of the jitted scan
     budget: float | None = None  # wall-clock budget per step [s]; null: 1.25 T_s
     chunk: int = 2  # BFGS iterations per jitted call of the wall-clock runner
+    abort_policy: str = DEFAULT_ABORT_POLICY  # command on a budget abort: iterate|keep_once|keep
+    slowdown: float = 1.0  # the runner's measured times × slowdown (simulates a slower computer)
     baseline: bool = True  # with kind=nmpc: also run the LQR baseline (same Q, R)
 
 
@@ -258,6 +261,8 @@ def validate(cfg: TrackConfig) -> None:
         c.budget,
     )
     integer("controller.chunk", c.chunk, 1)
+    choice("controller.abort_policy", c.abort_policy, nj.ABORT_POLICIES)
+    number("controller.slowdown", c.slowdown, "> 0 (1: this computer)", lambda v: v > 0)
     s = cfg.solver
     integer("solver.max_iterations", s.max_iterations, 1)
     integer("solver.max_evaluations", s.max_evaluations, 2)

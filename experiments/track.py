@@ -48,11 +48,15 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
     for name, controller in config.build_controllers(cfg, vehicle, case).items():
         t0 = time.perf_counter()
         if name == "nmpc" and c.realtime:
-            # compile outside the timed loop: one warm-up step
-            nj.run_realtime(controller, plant, ref, s0, key, steps=1, budget=c.budget)
-            traj = nj.run_realtime(
-                controller, plant, ref, s0, key, steps=steps, budget=c.budget, chunk=c.chunk
+            timed = dict(
+                budget=c.budget,
+                chunk=c.chunk,
+                abort_policy=c.abort_policy,
+                clock=nj.slowed_clock(c.slowdown),
             )
+            # compile outside the timed loop: one warm-up step
+            nj.run_realtime(controller, plant, ref, s0, key, steps=1, **timed)
+            traj = nj.run_realtime(controller, plant, ref, s0, key, steps=steps, **timed)
         else:
             traj = nj.closed_loop(controller, plant, ref, s0, key, steps=steps)
         jax.block_until_ready(traj)
@@ -63,8 +67,9 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
 
 COLUMNS = ["case", "controller", "position_error_mean_m", "position_error_max_m",
            "position_error_mean_after_30s_m", "heading_error_mean_rad", "validity_violations",
-           "control_effort", "iterations_mean", "iterations_max", "budget_hits",
-           "solve_time_median_s", "solve_time_p99_s", "solve_time_max_s"]  # fmt: skip
+           "control_effort", "iterations_mean", "iterations_max", "budget_hits", "aborts",
+           "aborts_kept", "solve_time_median_s", "solve_time_p99_s",
+           "solve_time_max_s"]  # fmt: skip
 
 
 def run(cfg: config.TrackConfig) -> dict:

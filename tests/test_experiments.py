@@ -153,6 +153,8 @@ def test_unknown_key_fails_at_composition(modules, name):
     "override, key",
     [
         ("controller.horizon=0", "controller.horizon"),
+        ("controller.abort_policy=hold", "controller.abort_policy"),
+        ("controller.slowdown=0", "controller.slowdown"),
         ("current.modes=[nowhere]", "current.modes"),
         ("scenario.plant.mismatch=1.5", "scenario.plant.mismatch"),
         ("scenario.sections=[]", "scenario.sections"),

@@ -11,4 +11,8 @@ integral_gate: 2.0        # anti-windup: integrate only while the position error
 realtime: true            # wall-clock runner (real solve times); false: the jitted scan
 budget: null              # wall-clock budget per step [s]; null: 1.25 T_s
 chunk: 2                  # BFGS iterations per jitted call of the wall-clock runner
+abort_policy: iterate     # command sent when the budget aborts a solve: iterate (the aborted
+                          # iterate's) | keep_once (keep on the first abort in a row) | keep
+                          # (the previous command, the paper's rule); docs/realtime_stress.md
+slowdown: 1.0             # the runner's measured times × slowdown: simulates a slower computer
 baseline: true            # also run the LQR gain-switching baseline
