@@ -19,9 +19,10 @@ is the NMPC row of
 so the runner's jitted pieces compile once. The runs are timing-sensitive: each row records
 the machine's 1-minute load average (`os.getloadavg`) when it started.
 
-Outputs in the run folder: stress.csv / stress.md (one row per case, policy and budget; also
-printed), metrics.json ({"machine": …, "runs": rows}), stress.png (mean position error after
-30 s and budget hits against the budget, log x axis, one line per policy, one column of
+Outputs in the run folder: stress.csv (one row per case, policy and budget: every metric of
+`nmpc_jax.tracking_metrics`, the load and the track.py command), stress.md (its main columns;
+also printed), metrics.json ({"machine": …, "runs": rows}), stress.png (mean position error
+after 30 s and budget hits against the budget, log x axis, one line per policy, one column of
 panels per case) and, last, complete.json.
 """
 
@@ -227,7 +228,8 @@ def run(cfg: StressConfig) -> dict:
         rows += simulate_case(cfg, case)
         machine["load_end"] = list(os.getloadavg())
         common.write_json(outdir / "metrics.json", {"machine": machine, "runs": rows})
-    md = common.write_table(rows, outdir / "stress.csv", outdir / "stress.md", COLUMNS)
+    common.write_table(rows, outdir / "stress.csv", None)  # every field, the command included
+    md = common.write_table(rows, None, outdir / "stress.md", COLUMNS)
     if cfg.plots:
         slow = cfg.controller.slowdown
         title = "Abort policies against the budget" + (

@@ -11,18 +11,21 @@ and the abort policy says which command is sent (`NMPC.finish`'s `Abort` code):
     iterate    the aborted iterate's command n_c,k+1 + û_0, the same as `finish` without abort
                on that solver state (finite by construction, and by the line search's
                sufficient decrease never costlier than the warm start, whose first command is
-               the previous plan's û_1: with no progress at all it follows the previous plan)
+               the previous plan's û_1 for the same interval [k+1, k+2): with no progress at
+               all it follows the previous plan)
     keep_once  keep on the first abort of a run of consecutive aborts, the iterate from the
                second on (one slow solve changes nothing; a run of them cannot freeze the
                command)
 
 With a non-finite previous command every policy sends the iterate. Why `iterate` is the
 default: under `keep`, once a few solves overrun the command stays frozen, the error grows,
-every following solve is harder and overruns too, and the craft is lost (a budget below the
-machine's typical solve time aborts every step); the iterate's command follows the plan
-however few iterations fitted. Measured on the paper's scenario (docs/realtime_stress.md):
-`iterate` tracks at the generous budget's error down to the tightest budget, `keep` is lost
-below ~1 ms on the 2-core machine, and `keep_once` gains nothing measurable over `iterate`.
+every following solve is harder and overruns too, and the craft is lost (then nearly every
+step aborts); the iterate's command follows the plan however few iterations fitted.
+Measured on the paper's scenario without current (docs/realtime_stress.md,
+`experiments/stress.py`, 2-core machine, typical solve 0.6 ms):
+the mean error after 30 s is 0.044 m at 250 ms; `iterate` keeps 0.044–0.050 m down to
+0.5 ms, `keep` is lost (27–110 m) at 2 ms and below, and `keep_once` tracks like `iterate`
+(within the noise) but keeps up to hundreds of stale commands and has a larger initial error.
 
 `Trajectory.abort` records, per step, whether the solve was aborted and which command was
 sent (the `Abort` code applied); `Trajectory.result` marks aborted solves as MAX_ITERATIONS
