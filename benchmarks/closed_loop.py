@@ -253,7 +253,7 @@ def bench_cold(horizon: int) -> dict:
     import numpy as np
 
     import nmpc_jax as nj
-    from nmpc_jax.nmpc import measured_error_state
+    from nmpc_jax.controller import measured_error_state
 
     # the predictor is blind to the current, so the problem is the same in both scenarios
     _, nmpc, _, ref, s0 = _setup(horizon, "no_current")

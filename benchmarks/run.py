@@ -104,7 +104,7 @@ def _paper_solve_problem(nmpc, ref, s0):
     """(x0, window) that the controller sees at k = 0 from the paper's initial state."""
     import jax.numpy as jnp
 
-    from nmpc_jax.nmpc import measured_error_state
+    from nmpc_jax.controller import measured_error_state
     from nmpc_jax.reference import horizon_window
 
     state = nmpc.init(ref, None)
@@ -122,7 +122,7 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
 
     import nmpc_jax as nj
     from nmpc_jax.plant import measure, plant_step
-    from nmpc_jax.realtime import _device_leaves
+    from nmpc_jax.realtime import device_leaves
 
     # float32: built in float64 (the Riccati terminal weight needs it), then every floating
     # leaf cast to float32; x64 stays on, and the dtype of the results is recorded as a check
@@ -138,9 +138,9 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     key = jax.random.PRNGKey(cfg.seed)
 
     # the closed-loop scan: compile (1st − 2nd call) and mean per step
-    from nmpc_jax.closed_loop import _closed_loop
+    from nmpc_jax.closed_loop import closed_loop_unchecked
 
-    loop = jax.jit(_closed_loop, static_argnames="steps")
+    loop = jax.jit(closed_loop_unchecked, static_argnames="steps")
     ts = jnp.asarray(cfg.sample_time, dtype)
     t0 = time.perf_counter()
     traj = jax.block_until_ready(loop(nmpc, plant, ref, s0, key, steps, ts))
@@ -158,7 +158,7 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     }
 
     # the same step, one jitted call per sample, timed call by call
-    treedef, leaves = _device_leaves((nmpc, plant, ref))
+    treedef, leaves = device_leaves((nmpc, plant, ref))
 
     @jax.jit
     def step(leaves, carry, k):
@@ -225,8 +225,8 @@ def worker_gradients(horizons, repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from nmpc_jax.adjoint import _adjoint
-    from nmpc_jax.rollout import _cost
+    from nmpc_jax.adjoint import adjoint_unchecked
+    from nmpc_jax.rollout import cost_unchecked
 
     rows = []
     for n in horizons:
@@ -235,8 +235,8 @@ def worker_gradients(horizons, repeats: int) -> dict:
         prob = nmpc.problem
         U = 0.1 * jnp.ones((n, 2))
         fns = {
-            "adjoint": lambda p, U, x, w: _adjoint(p, U, x, w),
-            "ad": lambda p, U, x, w: jax.value_and_grad(_cost, argnums=1)(p, U, x, w),
+            "adjoint": lambda p, U, x, w: adjoint_unchecked(p, U, x, w),
+            "ad": lambda p, U, x, w: jax.value_and_grad(cost_unchecked, argnums=1)(p, U, x, w),
         }
         row = {"horizon": n}
         operands = (prob, U, x0, window)

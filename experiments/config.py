@@ -17,10 +17,11 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
 import nmpc_jax as nj
+from nmpc_jax.objective import OBJECTIVES
 from nmpc_jax.problem import DEFAULT_SCALES
 from nmpc_jax.realtime import DEFAULT_ABORT_POLICY
 
-GRADIENTS = ("adjoint", "ad")
+GRADIENTS = tuple(OBJECTIVES)
 TAILS = ("repeat", "trim")
 KINDS = ("nmpc", "lqr")
 MODES = ("blind", "aware", "told")

@@ -24,7 +24,7 @@ def eta_error_figure(time, errors: Mapping[str, np.ndarray], title: str = ""):
     for i, (label, e) in enumerate(errors.items()):
         e = np.asarray(e)
         for j, ax in enumerate(axes):
-            ax.plot(t, scale[j] * e[:, j], color=plotting._colour(label, i), lw=1.0, label=label)
+            ax.plot(t, scale[j] * e[:, j], color=plotting.colour(label, i), lw=1.0, label=label)
     for ax, name in zip(axes, names):
         ax.axhline(0.0, color="0.5", lw=0.8)
         ax.set_ylabel(name)
@@ -42,7 +42,7 @@ def solve_times_figure(runs: Mapping[str, object], sample_time: float, title: st
     for i, (label, tr) in enumerate(runs.items()):
         t = np.asarray(tr.time)[1:]
         ms = 1e3 * np.asarray(tr.solve_time)
-        ax.semilogy(t, ms, ".", ms=2, color=plotting._colour(label, i), label=label)
+        ax.semilogy(t, ms, ".", ms=2, color=plotting.colour(label, i), label=label)
     ax.axhline(1.25e3 * sample_time, color="k", ls="--", lw=1, label="1.25 $T_s$")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("wall time per step [ms]")

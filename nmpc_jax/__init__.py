@@ -6,10 +6,11 @@ documented surrogate, not identified DELFIMx data.
 """
 
 from nmpc_jax.adjoint import adjoint_gradient, adjoint_value_and_gradient
-from nmpc_jax.baseline import LQRSwitching
+from nmpc_jax.baseline import LQRState, LQRSwitching
 from nmpc_jax.batch import Batched, batched_closed_loop, broadcast, stack_pytrees
 from nmpc_jax.bfgs import BFGSOptions, Result, Solution, result_name
 from nmpc_jax.closed_loop import Trajectory, closed_loop
+from nmpc_jax.controller import Abort, Controller, ControlOutput, Fallback
 from nmpc_jax.cost import Bounds, Weights, box_penalty, stage_cost, terminal_cost, unbounded
 from nmpc_jax.error_model import (
     StageReference,
@@ -21,7 +22,7 @@ from nmpc_jax.error_model import (
 )
 from nmpc_jax.lqr import linearize, lqr_gain, solve_dare, trim_gain
 from nmpc_jax.metrics import tracking_metrics
-from nmpc_jax.nmpc import NMPC, Abort, ControlOutput, Fallback, NMPCState, bfgs_solve
+from nmpc_jax.nmpc import NMPC, NMPCState, bfgs_solve
 from nmpc_jax.plant import Plant, plant_step
 from nmpc_jax.plant import initial_state as plant_initial_state
 from nmpc_jax.problem import TrackingProblem, bryson_weights, default_weights
@@ -37,6 +38,7 @@ from nmpc_jax.reference import (
 )
 from nmpc_jax.rollout import ad_gradient, ad_value_and_gradient, horizon_cost, rollout
 from nmpc_jax.saturation import saturate, saturate_with_jacobian, smooth_saturation
+from nmpc_jax.solver import Solver
 from nmpc_jax.trim import InfeasibleTrimError, Trim, trim, trim_unchecked
 from nmpc_jax.vehicle import (
     Vehicle,
@@ -60,8 +62,10 @@ __all__ = [
     "Batched",
     "Bounds",
     "ControlOutput",
+    "Controller",
     "Fallback",
     "InfeasibleTrimError",
+    "LQRState",
     "LQRSwitching",
     "NMPCState",
     "Plant",
@@ -69,6 +73,7 @@ __all__ = [
     "Result",
     "Section",
     "Solution",
+    "Solver",
     "StageReference",
     "TrackingProblem",
     "Trajectory",

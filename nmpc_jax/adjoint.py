@@ -36,12 +36,12 @@ import jax.numpy as jnp
 from nmpc_jax.cost import stage_cost, terminal_cost
 from nmpc_jax.error_model import StageReference, error_step_jacobian
 from nmpc_jax.problem import TrackingProblem
-from nmpc_jax.rollout import _rollout, _stage_pairs, check_shapes, stage_masks
+from nmpc_jax.rollout import check_shapes, rollout_unchecked, stage_masks, stage_pairs
 
 
 def _stage_derivatives(prob: TrackingProblem, X, U, ref: StageReference):
     """(∂L̄_i/∂x_i: (N, n_x), ∂L̄_i/∂u_i: (N, 2), A_i: (N, n_x, n_x)) at x_i = X[i], i < N."""
-    now, _ = _stage_pairs(ref)
+    now, _ = stage_pairs(ref)
     _, dl_dx, dl_du = jax.vmap(stage_cost, in_axes=(None, None, 0, 0))(
         prob.weights, prob.bounds, X[:-1], U
     )
@@ -62,10 +62,12 @@ def _sweep(lam_n, forcing, A):
     return lam_next  # row i holds λ_{i+1}
 
 
-def _adjoint(prob: TrackingProblem, U, x0, ref: StageReference):
+def adjoint_unchecked(prob: TrackingProblem, U, x0, ref: StageReference):
+    """(J̄, ∂J̄/∂U: (N, 2)) by the sweep, without the shape checks or the `jit` of
+    `adjoint_value_and_gradient`: the building block inside other traced code (the solvers)."""
     if prob.active_horizon is not None:
         return _masked_adjoint(prob, U, x0, ref)
-    X, cost = _rollout(prob, U, x0, ref)
+    X, cost = rollout_unchecked(prob, U, x0, ref)
     _, lam_n = terminal_cost(prob.weights, prob.bounds, X[-1])
     dl_dx, dl_du, A = _stage_derivatives(prob, X, U, ref)
     lam_next = _sweep(lam_n, dl_dx, A)
@@ -73,7 +75,7 @@ def _adjoint(prob: TrackingProblem, U, x0, ref: StageReference):
 
 
 def _masked_adjoint(prob: TrackingProblem, U, x0, ref: StageReference):
-    X, cost = _rollout(prob, U, x0, ref)
+    X, cost = rollout_unchecked(prob, U, x0, ref)
     index, w, active = stage_masks(prob)
     t = index == active  # t_i for i < N; t_N = [N_a = N]
     # ∂F̄/∂x at x_{N_a} = x_N (the rollout holds the state past N_a)
@@ -91,7 +93,7 @@ def adjoint_value_and_gradient(prob: TrackingProblem, U, x0, ref: StageReference
     """(J̄, ∂J̄/∂U: (N, 2)) from one forward rollout and the backward Hamiltonian sweep
     (padded problem: the masked sweep, rows i ≥ N_a zero)."""
     check_shapes(prob, U, x0, ref)
-    return _adjoint(prob, U, x0, ref)
+    return adjoint_unchecked(prob, U, x0, ref)
 
 
 @jax.jit

@@ -15,24 +15,32 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from nmpc_jax._pytree import register_frozen
-from nmpc_jax.lqr import trim_gain
-from nmpc_jax.nmpc import (
+from nmpc_jax.controller import (
     ControlOutput,
     Fallback,
-    NMPCState,
     integrate_position_error,
     measured_error_state,
 )
+from nmpc_jax.lqr import trim_gain
 from nmpc_jax.problem import TrackingProblem
+from nmpc_jax.pytree import frozen_pytree
 from nmpc_jax.reference import Reference
 from nmpc_jax.trim import Trim
 
 
+class LQRState(NamedTuple):
+    """integral: (2,) x_i; previous: (2,) the command decided at the last step."""
+
+    integral: jax.Array
+    previous: jax.Array
+
+
+@frozen_pytree
 @dataclasses.dataclass(frozen=True)
 class LQRSwitching:
     """problem: the error model and weights (its horizon is unused); gains: (S, 2, n_x), one per
@@ -49,14 +57,11 @@ class LQRSwitching:
         gains = jnp.stack([trim_gain(problem, t).K for t in trims])
         return cls(problem, gains, **kw)
 
-    def init(self, ref: Reference, previous=None) -> NMPCState:
-        dtype = ref.n.dtype
+    def init(self, ref: Reference, previous=None) -> LQRState:
         previous = ref.n[0] if previous is None else jnp.asarray(previous)
-        return NMPCState(
-            jnp.zeros((1, 2), dtype), jnp.zeros((1, 1), dtype), jnp.zeros(2, dtype), previous
-        )
+        return LQRState(jnp.zeros(2, ref.n.dtype), previous)
 
-    def step(self, state: NMPCState, y, ref: Reference, k, active=True):
+    def step(self, state: LQRState, y, ref: Reference, k, active=True):
         """One step of u = −K_s x (`active` is accepted for the closed loop's stop rule and
         ignored: the LQR has no solve to skip)."""
         del active
@@ -74,6 +79,3 @@ class LQRSwitching:
         cost = 0.5 * x @ prob.weights.Q @ x
         out = ControlOutput(decided, decided, zero, zero, zero, cost, fallback, zero)
         return state._replace(integral=integral, previous=decided), out
-
-
-register_frozen(LQRSwitching, ("problem", "gains", "integral_limit", "integral_gate"))

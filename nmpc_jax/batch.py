@@ -51,7 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.closed_loop import Trajectory, _closed_loop, check_stop_error, resolve_steps
+from nmpc_jax.closed_loop import Trajectory, check_stop_error, closed_loop_unchecked, resolve_steps
 
 BATCH_AXIS = "batch"
 
@@ -173,7 +173,7 @@ def _run_chunk(
     mesh=None,
     stop_error=None,
 ) -> Trajectory:
-    """`_closed_loop` over the batched leaves (leading axis: the chunk): a vmap, or a
+    """`closed_loop_unchecked` over the batched leaves (leading axis: the chunk): a vmap, or a
     `lax.map` over groups of `vectorize` vmapped runs; with a mesh, each device runs its own
     slice of the chunk (`shard_map`), so its while loops never wait for another device's."""
 
@@ -185,7 +185,7 @@ def _run_chunk(
             if spec.key_impl is not None:
                 key = jax.random.wrap_key_data(key, impl=spec.key_impl)
             ts = controller.problem.sample_time if sample_time is None else sample_time
-            return _closed_loop(controller, plant, ref, s0, key, steps, ts, stop_error)
+            return closed_loop_unchecked(controller, plant, ref, s0, key, steps, ts, stop_error)
 
         size = jax.tree_util.tree_leaves(batched)[0].shape[0]
         if vectorize is None or vectorize >= size:

@@ -98,6 +98,19 @@ class BFGSOptions(NamedTuple):
     first_step: float = 1.0
     approx_wolfe: float = 100.0
 
+    # The solver interface (`nmpc_jax.solver.Solver`): these options are the BFGS solver.
+    def init(self, fun: ObjectiveFn, x0: Array, args: Any, H0: Array | None = None) -> BFGSState:
+        """`bfgs_init`: evaluate ``fun`` at ``x0``."""
+        return bfgs_init(fun, x0, args, H0)
+
+    def run(self, fun: ObjectiveFn, state: BFGSState, args: Any, max_iterations=None) -> BFGSState:
+        """`bfgs_run` with these options: up to ``max_iterations`` more iterations."""
+        return bfgs_run(fun, state, args, self, max_iterations)
+
+    def solution(self, state: BFGSState) -> Solution:
+        """`bfgs_solution`: the state as a `Solution`."""
+        return bfgs_solution(state)
+
 
 class BFGSState(NamedTuple):
     """Solver state (a pytree; under ``vmap`` every leaf gets a leading batch axis).
@@ -142,6 +155,11 @@ class Solution(NamedTuple):
     result: Array
     stats: BFGSStats
     inverse_hessian: Array
+
+    @property
+    def U(self) -> Array:
+        """The minimiser under the tracking problem's name, U*: (N, 2) (the array ``x``)."""
+        return self.x
 
 
 def _i32(v):

@@ -63,7 +63,11 @@ class Trajectory(NamedTuple):
     stopped: jax.Array
 
 
-def _closed_loop(controller, plant: Plant, ref, s0, key, steps: int, sample_time, stop_error=None):
+def closed_loop_unchecked(
+    controller, plant: Plant, ref, s0, key, steps: int, sample_time, stop_error=None
+):
+    """The closed loop's `lax.scan` (`closed_loop` without its checks and its `jit`): a building
+    block for batched loops and differentiable objectives; returns the `Trajectory`."""
     ctrl0 = controller.init(ref, None)
     first = ref.n[0]
     gated = stop_error is not None  # static: None traces the ungated program
@@ -118,7 +122,7 @@ def resolve_steps(controller, ref, steps: int | None) -> int:
     return steps
 
 
-_closed_loop_jit = jax.jit(_closed_loop, static_argnames="steps")
+_closed_loop_jit = jax.jit(closed_loop_unchecked, static_argnames="steps")
 
 
 def check_stop_error(stop_error):

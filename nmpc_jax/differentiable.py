@@ -32,10 +32,10 @@ so by the implicit function theorem
     p̄ = −(∂²J̄/∂p∂U) w,   ∇²_UU J̄ · w = v,
 
 solved by conjugate gradients on Hessian-vector products (`jax.jvp` of the AD gradient of
-`rollout._cost`) and one vector-Jacobian product of that gradient. The cost does not depend on
-the number of solver iterations; the result is exact only at a stationary point, so its error
-shrinks with the solver's tolerance. The warm start U0 gets no cotangent (at a minimiser U*
-does not depend on it).
+`rollout.cost_unchecked`) and one vector-Jacobian product of that gradient. The cost does not
+depend on the number of solver iterations; the result is exact only at a stationary point, so
+its error shrinks with the solver's tolerance. The warm start U0 gets no cotangent (at a
+minimiser U* does not depend on it).
 """
 
 from __future__ import annotations
@@ -47,11 +47,12 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from nmpc_jax._pytree import register_frozen
 from nmpc_jax.bfgs import BFGSState, Result, inverse_update
-from nmpc_jax.nmpc import _OBJECTIVES, NMPC, NMPCState
+from nmpc_jax.nmpc import NMPC, NMPCState
+from nmpc_jax.objective import objective
+from nmpc_jax.pytree import frozen_pytree, static
 from nmpc_jax.reference import Reference
-from nmpc_jax.rollout import _cost
+from nmpc_jax.rollout import cost_unchecked
 
 MODES = ("unrolled", "implicit")
 
@@ -179,7 +180,7 @@ def unrolled_run(fun, value, state: BFGSState, args, options: UnrolledOptions = 
     a `lax.scan`, reverse-differentiable in `state` and `args`.
 
     fun(x, args) -> (f, g) and value(x, args) -> f are static callables (e.g. the NMPC's
-    objective and `rollout._cost`); state: a `BFGSState` from `bfgs_init`. A state that
+    objective and `rollout.cost_unchecked`); state: a `BFGSState` from `bfgs_init`. A state that
     reaches ‖g‖_∞ < grad_tol is frozen; `result` is CONVERGED if ‖g‖_∞ < grad_tol at the end,
     else MAX_ITERATIONS.
     """
@@ -196,7 +197,7 @@ def unrolled_run(fun, value, state: BFGSState, args, options: UnrolledOptions = 
 
 def _grad_u(args, U):
     prob, x0, ref = args
-    return jax.grad(_cost, argnums=1)(prob, U, x0, ref)
+    return jax.grad(cost_unchecked, argnums=1)(prob, U, x0, ref)
 
 
 def _cg(hvp, v, options: ImplicitOptions):
@@ -252,6 +253,7 @@ def _stop_float(tree):
     return jax.tree_util.tree_map(stop, tree)
 
 
+@frozen_pytree
 @dataclasses.dataclass(frozen=True)
 class DifferentiableNMPC:
     """The NMPC (`nmpc_jax.NMPC`) with a solve that reverse-mode AD can differentiate.
@@ -260,13 +262,13 @@ class DifferentiableNMPC:
     mode (static): "implicit" (the NMPC's own solve to its tolerance, differentiated at the
     solution by `implicit_solution`) or "unrolled" (`unrolled_run` from the warm start);
     unrolled, implicit (static): their options. In "implicit" mode the forward computation
-    is exactly `nmpc.step`'s. A controller pytree for `closed_loop` / `_closed_loop`.
+    is exactly `nmpc.step`'s. A controller pytree for `closed_loop` / `closed_loop_unchecked`.
     """
 
     nmpc: NMPC
-    mode: str = "implicit"
-    unrolled: UnrolledOptions = UnrolledOptions()
-    implicit: ImplicitOptions = ImplicitOptions()
+    mode: str = static("implicit")
+    unrolled: UnrolledOptions = static(UnrolledOptions())
+    implicit: ImplicitOptions = static(ImplicitOptions())
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -303,7 +305,7 @@ class DifferentiableNMPC:
             # n_c, through which `finish` forms the commands n_c + U*) and η_e keep theirs
             prepared = prepared._replace(solver=solved.solver._replace(x=U))
         else:
-            fun = _OBJECTIVES[nmpc.gradient]
+            fun = objective(nmpc.gradient)
             solver = unrolled_run(fun, _value, prepared.solver, prepared.args, self.unrolled)
             if active is not True:  # a stopped run keeps its skipped (warm-start) state
                 on = jnp.asarray(active, bool)
@@ -316,7 +318,4 @@ class DifferentiableNMPC:
 
 def _value(U, args):
     prob, x0, ref = args
-    return _cost(prob, U, x0, ref)
-
-
-register_frozen(DifferentiableNMPC, ("nmpc",), ("mode", "unrolled", "implicit"))
+    return cost_unchecked(prob, U, x0, ref)

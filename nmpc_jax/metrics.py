@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from nmpc_jax.bfgs import Result
-from nmpc_jax.nmpc import Abort
+from nmpc_jax.controller import Abort
 
 
 def position_error(traj) -> np.ndarray:

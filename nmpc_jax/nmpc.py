@@ -51,49 +51,44 @@ not finite) and the integral state stay finite, so one bad step never poisons th
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+import functools
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from nmpc_jax._pytree import register_frozen
-from nmpc_jax.adjoint import _adjoint
-from nmpc_jax.bfgs import BFGSOptions, BFGSState, Result, bfgs_init, bfgs_run, bfgs_solution
-from nmpc_jax.error_model import tracking_error
+from nmpc_jax.bfgs import BFGSOptions, Result, bfgs_init, bfgs_run, bfgs_solution
+from nmpc_jax.controller import (
+    Abort,
+    ControlOutput,
+    Fallback,
+    integrate_position_error,
+    measured_error_state,
+)
+from nmpc_jax.objective import objective
 from nmpc_jax.problem import TrackingProblem
+from nmpc_jax.pytree import frozen_pytree, static
 from nmpc_jax.reference import Reference, horizon_window
-from nmpc_jax.rollout import _cost, check_shapes, stage_masks
+from nmpc_jax.rollout import check_shapes, stage_masks
 from nmpc_jax.saturation import saturate
+from nmpc_jax.solver import Solver
 
-GRADIENTS = ("adjoint", "ad")
 TAILS = ("repeat", "trim")
 
 
-def _adjoint_objective(U, args):
-    prob, x0, ref = args
-    return _adjoint(prob, U, x0, ref)
-
-
-def _ad_objective(U, args):
-    prob, x0, ref = args
-    return jax.value_and_grad(_cost, argnums=1)(prob, U, x0, ref)
-
-
-_OBJECTIVES = {"adjoint": _adjoint_objective, "ad": _ad_objective}
-
-
+@functools.partial(jax.jit, static_argnames="gradient")
 def bfgs_solve(
     prob: TrackingProblem, U0, x0, ref, options=BFGSOptions(), *, gradient="adjoint", H0=None
 ):
     """Minimise the horizon cost J̄(U) from U0: (N, 2) with BFGS and a strong-Wolfe line search.
 
     gradient: "adjoint" (the Hamiltonian sweep, default) or "ad" (reverse-mode AD).
-    Returns `nmpc_jax.bfgs.Solution` with x = U*: (N, 2). Jittable (`gradient` is static).
+    Returns `nmpc_jax.bfgs.Solution` with U = x = U*: (N, 2). Jitted (`gradient` is static, the
+    problem's static fields are part of its pytree structure): the first call with new shapes
+    compiles, later calls reuse the executable; it composes with an outer `jit`/`vmap`.
     """
-    if gradient not in _OBJECTIVES:
-        raise ValueError(f"gradient: unknown option {gradient!r}; allowed: {list(GRADIENTS)}")
+    fun = objective(gradient)
     check_shapes(prob, U0, x0, ref)
-    fun = _OBJECTIVES[gradient]
     state = bfgs_init(fun, U0, (prob, x0, ref), H0)
     return bfgs_solution(bfgs_run(fun, state, (prob, x0, ref), options))
 
@@ -109,78 +104,44 @@ class NMPCState(NamedTuple):
     previous: jax.Array
 
 
-class Fallback:
-    """Integer codes of `ControlOutput.fallback` / `Trajectory.fallback` (see the module
-    docstring for when each is used)."""
-
-    NONE = 0  #: the solver's solution is used
-    SHIFTED = 1  #: the solve failed: the previous solution shifted one stage (the warm start)
-    TRIM = 2  #: the shifted solution is not finite either: the window's trim inputs
-
-
-class Abort:
-    """Integer codes of how a wall-clock solve ended: the `abort` argument of `NMPC.finish`
-    (what the runner asks for) and `ControlOutput.abort` / `Trajectory.abort` (what was
-    applied). See the module docstring."""
-
-    NONE = 0  #: not aborted: the solve converged or spent its iteration budget (also False)
-    KEEP = 1  #: aborted at the time budget; the previous command n_{k−1} is sent again (True)
-    ITERATE = 2  #: aborted at the time budget; the aborted iterate's command is sent
-
-
-class ControlOutput(NamedTuple):
-    """What a controller returns at one step. command: (2,) the modes sent to the actuators;
-    decided: (2,) the controller's own variable (before the intrinsic saturation); iterations,
-    result, evaluations: solver statistics (zero for the LQR); cost: () the horizon cost the
-    solver reports (NaN/inf where it failed); fallback: () int32 `Fallback` code; abort: ()
-    int32 `Abort` code (NONE unless the wall-clock runner aborted the solve)."""
-
-    command: jax.Array
-    decided: jax.Array
-    iterations: jax.Array
-    result: jax.Array
-    evaluations: jax.Array
-    cost: jax.Array
-    fallback: jax.Array
-    abort: jax.Array
-
-
 class Prepared(NamedTuple):
-    """A solve set up at one step, before the iterations run (see `nmpc_jax.realtime`)."""
+    """A solve set up at one step, before the iterations run (see `nmpc_jax.realtime`): the
+    solver's state (`nmpc_jax.solver`), its objective's args (problem, x0, window), and η_e."""
 
-    solver: BFGSState
+    solver: Any
     args: tuple
     eta_e: jax.Array
 
 
+@frozen_pytree
 @dataclasses.dataclass(frozen=True)
 class NMPC:
-    """The controller. problem: the predictor; options: the solver's stop rules and budget;
-    integral_limit: anti-windup clip of x_i [m s]; gradient, tail, keep_hessian, frozen
-    (the paper's frozen current trim instead of the preview) are static choices."""
+    """The controller (the `nmpc_jax.controller.Controller` interface). problem: the
+    predictor; options: the solver, any `nmpc_jax.solver.Solver` (default: BFGS with the
+    paper's stop rule and budget, `BFGSOptions`); integral_limit: anti-windup clip of x_i
+    [m s]; integral_gate: the position error [m] below which x_i integrates; gradient (the
+    objective, `nmpc_jax.objective`), tail, keep_hessian, frozen (the paper's frozen current
+    trim instead of the preview) are static choices."""
 
     problem: TrackingProblem
-    options: BFGSOptions = BFGSOptions()
+    options: Solver = BFGSOptions()
     integral_limit: float = float("inf")
     integral_gate: float = float("inf")
-    gradient: str = "adjoint"
-    tail: str = "repeat"
-    keep_hessian: bool = False
-    frozen: bool = False
+    gradient: str = static("adjoint")
+    tail: str = static("repeat")
+    keep_hessian: bool = static(False)
+    frozen: bool = static(False)
 
     def __post_init__(self):
-        if self.gradient not in GRADIENTS:
-            raise ValueError(
-                f"controller.gradient: unknown option {self.gradient!r}; allowed: {list(GRADIENTS)}"
-            )
+        objective(self.gradient, "controller.gradient")
         if self.tail not in TAILS:
             raise ValueError(
                 f"controller.tail: unknown option {self.tail!r}; allowed: {list(TAILS)}"
             )
-        if isinstance(self.options.max_iterations, int) and self.options.max_iterations < 1:
+        budget = getattr(self.options, "max_iterations", None)
+        if isinstance(budget, int) and budget < 1:
             raise ValueError(
-                f"solver.max_iterations: the budget must allow at least one iteration, got "
-                f"{self.options.max_iterations}"
+                f"solver.max_iterations: the budget must allow at least one iteration, got {budget}"
             )
         for name in ("integral_limit", "integral_gate"):
             value = getattr(self, name)
@@ -211,7 +172,7 @@ class NMPC:
         else:
             U0, H0 = self._padded_warm_start(state, window)
         args = (prob, x0, window)
-        solver = bfgs_init(_OBJECTIVES[self.gradient], U0, args, H0)
+        solver = self.options.init(objective(self.gradient), U0, args, H0)
         if active is not True:  # the default keeps the ungated program as it is
             skip = ~jnp.asarray(active, bool)
             solver = solver._replace(
@@ -245,8 +206,8 @@ class NMPC:
 
     def iterate(self, prepared: Prepared, max_iterations=None) -> Prepared:
         """Run up to max_iterations more iterations (all that the budget allows if None)."""
-        solver = bfgs_run(
-            _OBJECTIVES[self.gradient], prepared.solver, prepared.args, self.options, max_iterations
+        solver = self.options.run(
+            objective(self.gradient), prepared.solver, prepared.args, max_iterations
         )
         return prepared._replace(solver=solver)
 
@@ -264,7 +225,7 @@ class NMPC:
         module docstring gives the rule); the code is returned in `ControlOutput.fallback`.
         """
         prob = self.problem
-        sol = bfgs_solution(prepared.solver)
+        sol = self.options.solution(prepared.solver)
         _, _, window = prepared.args
         trims = window.n[1:]
         solved = sol.x + trims
@@ -324,21 +285,6 @@ class NMPC:
         return self.finish(state, self.iterate(self.prepare(state, y, ref, k, active)))
 
 
-def measured_error_state(integral: bool, state: NMPCState, y, ref: Reference, k):
-    """x_k: (n_x,) from the measurement y = [η, ν_r]: (6,) at sample k, and η_e: (3,)."""
-    nu_e, eta_e = tracking_error(y[:3], y[3:6], ref.eta[k], ref.nu[k])
-    parts = [nu_e, eta_e] + ([state.integral] if integral else [])
-    return jnp.concatenate([*parts, state.previous - ref.n[k]]), eta_e
-
-
-def integrate_position_error(x_i, eta_e, sample_time, limit, gate):
-    """x_i + T_s Π η_e while ‖Π η_e‖ < gate (else x_i), clipped to ±limit: (2,)."""
-    pos = eta_e[:2]
-    active = jnp.linalg.norm(pos) < jnp.asarray(gate, pos.dtype)
-    limit = jnp.asarray(limit, pos.dtype)
-    return jnp.clip(x_i + jnp.where(active, sample_time * pos, jnp.zeros_like(pos)), -limit, limit)
-
-
 def _shift_inverse_hessian(H):
     """Drop the first stage's block, move the rest up, identity (scaled to the mean diagonal)
     for the new last stage."""
@@ -364,10 +310,3 @@ def _shift_padded_inverse_hessian(H, w):
     both = kept[:, None] & kept[None, :]
     eye = jnp.eye(n, dtype=H.dtype)
     return jnp.where(both, shifted, scale * eye)
-
-
-register_frozen(
-    NMPC,
-    ("problem", "options", "integral_limit", "integral_gate"),
-    ("gradient", "tail", "keep_hessian", "frozen"),
-)

@@ -18,13 +18,14 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from nmpc_jax._pytree import register_frozen
 from nmpc_jax.integrators import rk4
+from nmpc_jax.pytree import frozen_pytree, static
 from nmpc_jax.vehicle import Vehicle, plant_vector_field, propeller_modes, propeller_speeds
 
 PLANT_STATE_DIM = 8
 
 
+@frozen_pytree
 @dataclasses.dataclass(frozen=True)
 class Plant:
     """vehicle: the true craft; current ν_f: (3,); motor_time_constant τ ≥ 0 [s];
@@ -36,7 +37,7 @@ class Plant:
     motor_time_constant: float = 0.0
     pose_noise: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros(3))
     velocity_noise: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros(3))
-    substeps: int = 4
+    substeps: int = static(4)
 
     def __post_init__(self):
         if (
@@ -60,13 +61,6 @@ class Plant:
         tau = float(self.motor_time_constant)
         if not tau >= 0.0:
             raise ValueError(f"plant.motor_time_constant: must be ≥ 0 s, got {tau}")
-
-
-register_frozen(
-    Plant,
-    ("vehicle", "current", "motor_time_constant", "pose_noise", "velocity_noise"),
-    ("substeps",),
-)
 
 
 class PlantStep(NamedTuple):

@@ -19,7 +19,7 @@ _COLOURS = {"NMPC": "tab:blue", "LQR": "tab:red"}
 _OTHERS = ("tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 
 
-def _colour(label: str, i: int) -> str:
+def colour(label: str, i: int) -> str:
     """NMPC blue, LQR red, any other label the i-th colour of a list holding neither."""
     return _COLOURS.get(label, _OTHERS[i % len(_OTHERS)])
 
@@ -32,8 +32,8 @@ def trajectories_figure(runs: Mapping[str, object], title: str = ""):
     ax.plot(ref[:, 1], ref[:, 0], "k--", lw=1.2, label="reference")
     for i, (label, tr) in enumerate(runs.items()):
         s = np.asarray(tr.state)
-        ax.plot(s[:, 1], s[:, 0], color=_colour(label, i), lw=1.3, label=label)
-        ax.plot(s[0, 1], s[0, 0], "o", color=_colour(label, i), ms=4)
+        ax.plot(s[:, 1], s[:, 0], color=colour(label, i), lw=1.3, label=label)
+        ax.plot(s[0, 1], s[0, 0], "o", color=colour(label, i), ms=4)
     ax.set_xlabel("y (east) [m]")
     ax.set_ylabel("x (north) [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -49,7 +49,7 @@ def position_error_figure(runs: Mapping[str, object], title: str = ""):
     fig, ax = plt.subplots(figsize=(8.0, 3.2))
     for i, (label, tr) in enumerate(runs.items()):
         ax.plot(
-            np.asarray(tr.time), position_error(tr), color=_colour(label, i), lw=1.1, label=label
+            np.asarray(tr.time), position_error(tr), color=colour(label, i), lw=1.1, label=label
         )
     _mark_joins(ax, next(iter(runs.values())))
     ax.set_xlabel("t [s]")
@@ -69,7 +69,7 @@ def actuation_figure(runs: Mapping[str, object], title: str = ""):
     for i, (ax, (label, tr)) in enumerate(zip(axes[:, 0], runs.items())):
         t = np.asarray(tr.time)[1:]
         cmd = np.asarray(tr.command)
-        ax.plot(t, cmd[:, 0], color=_colour(label, i), lw=1.1, label="$n_c$")
+        ax.plot(t, cmd[:, 0], color=colour(label, i), lw=1.1, label="$n_c$")
         ax.plot(t, cmd[:, 1], color="tab:green", lw=1.1, label="$n_d$")
         ax.fill_between(t, cmd[:, 0], -cmd[:, 0], color="0.85", label="valid: $|n_d| \\leq n_c$")
         bad = np.abs(cmd[:, 1]) > cmd[:, 0]

@@ -26,9 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax._pytree import register_frozen
 from nmpc_jax.cost import Bounds, Weights, check_bounds, check_spd
 from nmpc_jax.error_model import state_dim as _state_dim
+from nmpc_jax.pytree import frozen_pytree, static
 from nmpc_jax.vehicle import Vehicle, validate_vehicle
 
 INPUT_DIM = 2
@@ -98,6 +98,7 @@ def _is_concrete(tree) -> bool:
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
 
 
+@frozen_pytree
 @dataclasses.dataclass(frozen=True)
 class TrackingProblem:
     """The finite-horizon tracking problem of paper §III.
@@ -113,9 +114,9 @@ class TrackingProblem:
     """
 
     vehicle: Vehicle
-    horizon: int = 30
+    horizon: int = static(30)
     sample_time: float = 0.2
-    integral: bool = True
+    integral: bool = static(True)
     weights: Weights | None = None
     bounds: Bounds | None = None
     current: jax.Array | None = None
@@ -193,10 +194,3 @@ def _check_active(value, horizon: int) -> jax.Array:
     if not 1 <= int(a) <= horizon:
         raise ValueError(f"active_horizon: must be in [1, horizon = {horizon}], got {int(a)}")
     return jnp.asarray(a, dtype=jnp.int32)
-
-
-register_frozen(
-    TrackingProblem,
-    ("vehicle", "sample_time", "weights", "bounds", "current", "active_horizon"),
-    ("horizon", "integral"),
-)

@@ -70,7 +70,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.closed_loop import Trajectory, resolve_steps
-from nmpc_jax.nmpc import NMPC, Abort
+from nmpc_jax.controller import Abort
+from nmpc_jax.nmpc import NMPC
 from nmpc_jax.plant import Plant, measure, plant_step
 
 
@@ -141,7 +142,7 @@ def slowed_clock(
     return lambda: factor * clock()
 
 
-def _device_leaves(tree):
+def device_leaves(tree):
     """(treedef, leaves as device arrays): Python numbers become weakly typed arrays, as jit
     would make them at every call."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
@@ -181,7 +182,7 @@ def run_realtime(
     steps = resolve_steps(controller, ref, steps)
     key = jax.random.PRNGKey(0) if key is None else key
     chunk_arr = jnp.asarray(chunk, jnp.int32)
-    treedef, leaves = _device_leaves((controller, plant, ref))
+    treedef, leaves = device_leaves((controller, plant, ref))
     ts_arr = jax.device_put(ts)
     codes = {c: jax.device_put(np.int32(c)) for c in (Abort.NONE, Abort.KEEP, Abort.ITERATE)}
     ks = [jax.device_put(np.int32(k)) for k in range(steps)]  # the sample indices, uploaded once

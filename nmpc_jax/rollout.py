@@ -33,7 +33,7 @@ from nmpc_jax.error_model import StageReference, error_step
 from nmpc_jax.problem import TrackingProblem
 
 
-def _stage_pairs(ref: StageReference):
+def stage_pairs(ref: StageReference):
     """(ref_i, ref_{i+1}) for i < N, each with leading axis N."""
     now = jax.tree_util.tree_map(lambda a: a[:-1], ref)
     nxt = jax.tree_util.tree_map(lambda a: a[1:], ref)
@@ -91,8 +91,10 @@ def _stage_costs(prob: TrackingProblem, X, U):
     return values
 
 
-def _rollout(prob: TrackingProblem, U, x0, ref: StageReference):
-    """(X: (N + 1, n_x), J̄: ()); with `prob.active_horizon` the padded rollout and cost."""
+def rollout_unchecked(prob: TrackingProblem, U, x0, ref: StageReference):
+    """(X: (N + 1, n_x), J̄: ()); with `prob.active_horizon` the padded rollout and cost. No
+    shape checks and no `jit` (those are `rollout`'s and `horizon_cost`'s): the building block
+    inside other traced code."""
     if prob.active_horizon is not None:
         return _masked_rollout(prob, U, x0, ref)
     X = _states(prob, U, x0, ref)
@@ -135,18 +137,19 @@ def rollout(prob: TrackingProblem, U, x0, ref: StageReference):
     """X: (N + 1, n_x), the predicted error states x_0 … x_N (padded problem: x_0 … x_{N_a},
     then x_{N_a} repeated)."""
     check_shapes(prob, U, x0, ref)
-    return _rollout(prob, U, x0, ref)[0]
+    return rollout_unchecked(prob, U, x0, ref)[0]
 
 
 @jax.jit
 def horizon_cost(prob: TrackingProblem, U, x0, ref: StageReference):
     """J̄(U): the scalar horizon cost (padded problem: that of the first N_a stages)."""
     check_shapes(prob, U, x0, ref)
-    return _rollout(prob, U, x0, ref)[1]
+    return rollout_unchecked(prob, U, x0, ref)[1]
 
 
-def _cost(prob, U, x0, ref):
-    return _rollout(prob, U, x0, ref)[1]
+def cost_unchecked(prob, U, x0, ref):
+    """J̄(U) as `horizon_cost` computes it, without its shape checks and its `jit`."""
+    return rollout_unchecked(prob, U, x0, ref)[1]
 
 
 @jax.jit
@@ -154,7 +157,7 @@ def ad_value_and_gradient(prob: TrackingProblem, U, x0, ref: StageReference):
     """(J̄, ∂J̄/∂U: (N, 2)) by reverse-mode AD through the rollout scan (padded problem: rows
     i ≥ N_a are zero)."""
     check_shapes(prob, U, x0, ref)
-    return jax.value_and_grad(_cost, argnums=1)(prob, U, x0, ref)
+    return jax.value_and_grad(cost_unchecked, argnums=1)(prob, U, x0, ref)
 
 
 @jax.jit

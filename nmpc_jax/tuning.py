@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.closed_loop import Trajectory, _closed_loop
+from nmpc_jax.closed_loop import Trajectory, closed_loop_unchecked
 from nmpc_jax.cost import Weights, check_spd
 from nmpc_jax.error_model import wrap_angle
 from nmpc_jax.identification import replace_leaves
@@ -157,8 +157,9 @@ def closed_loop_objective(
 ):
     """(ℓ: () the mean loss over the scenarios, per-scenario losses: (B,)).
 
-    Each scenario runs `closed_loop`'s core (`_closed_loop`, a `lax.scan` of `steps` samples)
-    with `plant`'s current replaced by the scenario's; the runs are batched with `jax.vmap`.
+    Each scenario runs `closed_loop`'s core (`closed_loop_unchecked`, a `lax.scan` of `steps`
+    samples) with `plant`'s current replaced by the scenario's; the runs are batched with
+    `jax.vmap`.
     Differentiable with respect to every float leaf of controller, plant, ref and scenarios
     wherever the controller's step is (use `DifferentiableNMPC` for the NMPC). Not jitted:
     jit the caller (`steps` static).
@@ -168,7 +169,7 @@ def closed_loop_objective(
 
     def one(current, s0):
         p = replace_leaves(plant, current=current)
-        traj = _closed_loop(controller, p, ref, s0, key, steps, sample_time)
+        traj = closed_loop_unchecked(controller, p, ref, s0, key, steps, sample_time)
         return tracking_loss(traj, loss)
 
     losses = jax.vmap(one)(scenarios.current, scenarios.s0)

@@ -17,8 +17,8 @@ from nmpc_jax.differentiable import (
     implicit_solution,
     unrolled_run,
 )
-from nmpc_jax.nmpc import _OBJECTIVES
-from nmpc_jax.rollout import _cost
+from nmpc_jax.objective import OBJECTIVES
+from nmpc_jax.rollout import cost_unchecked
 from nmpc_jax.tuning import (
     Scenarios,
     closed_loop_objective,
@@ -32,7 +32,7 @@ TIGHT = nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-12, max_iterations=500, max_eva
 
 def value(U, args):
     prob, x0, ref = args
-    return _cost(prob, U, x0, ref)
+    return cost_unchecked(prob, U, x0, ref)
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +96,7 @@ def test_implicit_step_differentiates_through_the_trims():
 
 def run_unrolled(prob, x0, ref, options):
     args = (prob, x0, ref)
-    fun = _OBJECTIVES["adjoint"]
+    fun = OBJECTIVES["adjoint"]
     return unrolled_run(fun, value, bfgs_init(fun, jnp.zeros((prob.horizon, 2)), args), args,
                         options)  # fmt: skip
 

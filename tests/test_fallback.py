@@ -2,17 +2,14 @@
 a predictor cost that is NaN in part of the domain, a zero budget, NaN measurements and a
 non-finite previous solution. The closed loop must never carry a NaN forward."""
 
-import importlib
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax.nmpc import Fallback
-
-nmpc_module = importlib.import_module("nmpc_jax.nmpc")
+from nmpc_jax.controller import Fallback
+from nmpc_jax.objective import OBJECTIVES
 
 N = 5
 TS = 0.2
@@ -66,8 +63,7 @@ def nan_band(U, args):
 def test_a_cost_nan_in_part_of_the_domain_falls_back_to_the_shifted_solution(
     monkeypatch, prob, plant, ref, s0
 ):
-    monkeypatch.setattr(nmpc_module, "GRADIENTS", (*nmpc_module.GRADIENTS, "nan_band"))
-    monkeypatch.setitem(nmpc_module._OBJECTIVES, "nan_band", nan_band)
+    monkeypatch.setitem(OBJECTIVES, "nan_band", nan_band)
     ctrl = nj.NMPC(prob, TIGHT, gradient="nan_band")
     traj = nj.closed_loop(ctrl, plant, ref, s0, steps=STEPS)
     assert_finite(traj)

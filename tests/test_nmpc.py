@@ -16,7 +16,7 @@ from helpers import random_case
 
 import nmpc_jax as nj
 from nmpc_jax.bfgs import bfgs_minimize
-from nmpc_jax.nmpc import integrate_position_error
+from nmpc_jax.controller import integrate_position_error
 
 N = 8
 TS = 0.2
@@ -104,6 +104,23 @@ def test_solution_is_stationary_and_improves_on_u0(case):
     np.testing.assert_allclose(g, sol.grad, rtol=0, atol=1e-12)
     assert float(sol.cost) < float(nj.horizon_cost(prob, U0, x0, ref))
     assert sol.x.shape == (N, 2) and sol.inverse_hessian.shape == (2 * N, 2 * N)
+
+
+def test_direct_bfgs_solve_compiles_once(prob, monkeypatch):
+    """`bfgs_solve` is jitted inside: a second direct call with new values (same shapes)
+    reuses the executable — its Python body, which checks the shapes, is not run again —
+    and `U` is the solution."""
+    calls = []
+    check = nj.nmpc.check_shapes
+    monkeypatch.setattr(nj.nmpc, "check_shapes", lambda *a: calls.append(1) or check(*a))
+    prob = prob.replace(horizon=3)  # a problem no other test compiled
+    ref = nj.constant_reference(prob, nj.trim(prob.vehicle, 1.2, 0.0))
+    x0 = jnp.zeros(prob.state_dim).at[4].set(1.0)
+    first = nj.bfgs_solve(prob, jnp.zeros((3, 2)), x0, ref)
+    second = nj.bfgs_solve(prob, jnp.ones((3, 2)), 0.5 * x0, ref)
+    assert len(calls) == 1
+    assert second.U is second.x and second.U.shape == (3, 2)
+    assert float(jnp.max(jnp.abs(first.U - second.U))) > 0
 
 
 def test_ad_and_adjoint_gradients_give_the_same_solution():

@@ -12,13 +12,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from nmpc_jax.adjoint import _adjoint
+from nmpc_jax.adjoint import adjoint_unchecked
 
 
 @jax.jit
 def value_and_grad(prob, U, x0, window):
     """(J̄, ∂J̄/∂U: (N, 2)) by the adjoint sweep, jitted: scipy calls it from Python."""
-    return _adjoint(prob, U, x0, window)
+    return adjoint_unchecked(prob, U, x0, window)
 
 
 def scipy_bfgs(prob, U0, x0, window, gtol: float = 1e-5, maxiter: int = 1000):
@@ -38,14 +38,14 @@ def scipy_bfgs(prob, U0, x0, window, gtol: float = 1e-5, maxiter: int = 1000):
 
 
 @jax.custom_vjp
-def _cost(U, args):
+def cost_unchecked(U, args):
     prob, x0, window = args
-    return _adjoint(prob, U, x0, window)[0]
+    return adjoint_unchecked(prob, U, x0, window)[0]
 
 
 def _cost_fwd(U, args):
     prob, x0, window = args
-    f, g = _adjoint(prob, U, x0, window)
+    f, g = adjoint_unchecked(prob, U, x0, window)
     return f, (g, args)
 
 
@@ -54,7 +54,7 @@ def _cost_bwd(res, ct):
     return ct * g, jax.tree_util.tree_map(jnp.zeros_like, args)
 
 
-_cost.defvjp(_cost_fwd, _cost_bwd)
+cost_unchecked.defvjp(_cost_fwd, _cost_bwd)
 
 
 @functools.partial(jax.jit, static_argnames="memory")
@@ -62,7 +62,7 @@ def optax_lbfgs(prob, U0, x0, window, gtol, max_iterations, memory: int = 10):
     """optax.lbfgs (zoom line search) from U0 until ‖∂J̄/∂U‖∞ < gtol or max_iterations;
     returns (U*, J̄, iterations). The objective and its gradient are ours (adjoint)."""
     args = (prob, x0, window)
-    fn = lambda U: _cost(U, args)  # noqa: E731
+    fn = lambda U: cost_unchecked(U, args)  # noqa: E731
     opt = optax.lbfgs(memory_size=memory)
     vg = optax.value_and_grad_from_state(fn)
 
