@@ -19,7 +19,7 @@ that compiled code, thread pools and x64 mode never leak between measurements):
 - gradients: one J̄ + ∂J̄/∂U evaluation, AD against the adjoint sweep, N = 30 … 200
   (per call including dispatch, and per evaluation inside a jitted loop).
 - batched: `batched_closed_loop` throughput (step-solves/s) at B = 1, 64, 1024, from the
-  reference (zero initial error), currents on a grid (benchmarks/batched.py).
+  reference (zero initial error), currents on a grid.
 - peers: CasADi + IPOPT (exact Hessian, warm started from its shifted solution), scipy BFGS
   and optax L-BFGS on our cost and gradient, and our BFGS: a cold solve, and the closed loop's
   sequence of problems (x0_k, window_k of our closed loop, each solver warm started from its
@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import pathlib
 import shutil
@@ -74,13 +75,38 @@ def _median_s(fn, repeats):
 # ------------------------------------------------------------------------------ workers
 
 
+def default_config(horizon: int):
+    """The main job's default config (conf/track.yaml with its default groups, composed with
+    Hydra's compose API and typed as `config.TrackConfig`), with controller.horizon = N, the
+    blind paper cases only and no LQR baseline."""
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import config  # experiments/config.py (registers the schema)
+    from hydra import compose, initialize_config_dir
+
+    overrides = [
+        f"controller.horizon={horizon}",
+        "controller.baseline=false",
+        "current=paper_pair",
+        "current.modes=[blind]",
+    ]
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        cfg = config.to_object(compose(config_name="track", overrides=overrides))
+    config.validate(cfg)
+    return cfg
+
+
 def _setup(horizon: int):
     """(cfg, nmpc, plant, ref, s0) of the paper's no-current case, as experiments/track.py
-    builds them (benchmarks/closed_loop.py's default config)."""
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import closed_loop as cl  # benchmarks/closed_loop.py
+    builds them."""
+    cfg = default_config(horizon)
+    import config  # experiments/config.py, on sys.path since default_config
 
-    return cl._setup(horizon, "no_current")
+    case = {c.name: c for c in config.cases(cfg)}["no_current"]
+    vehicle = config.build_vehicle(cfg.vehicle)
+    ref = config.build_reference(cfg, vehicle, case)
+    nmpc = config.build_controllers(cfg, vehicle, case)["nmpc"]
+    plant = config.build_plant(cfg, vehicle, case)
+    return cfg, nmpc, plant, ref, config.build_initial_state(cfg, plant, ref)
 
 
 def _cast(tree, dtype):
@@ -263,17 +289,111 @@ def worker_gradients(horizons, repeats: int) -> dict:
     return {"rows": rows}
 
 
+GRID_RADIUS = 0.2  # m/s: the batched runs' currents fill the disc ‖ν_f‖ ≤ 0.2 m/s
+SECOND_CALL_BELOW_S = 10.0  # a batch whose first call ran < 10 s is timed by a second call
+COMPILE_EVENTS = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+)
+
+
+class CompileClock:
+    """Sums jax's compile-stage durations while `active`."""
+
+    def __init__(self):
+        import jax
+
+        self.total, self.active = 0.0, False
+
+        def listener(event, duration, **_):
+            if self.active and event in COMPILE_EVENTS:
+                self.total += duration
+
+        jax.monitoring.register_event_duration_secs_listener(listener)
+
+    def start(self):
+        self.total, self.active = 0.0, True
+
+    def stop(self) -> float:
+        self.active = False
+        return self.total
+
+
+def current_grid(size: int):
+    """(size, 3) plant currents filling the disc ‖ν_f‖ ≤ GRID_RADIUS evenly: a sunflower (Vogel)
+    grid, point k at radius R √((k + ½)/B) and angle k × 137.5°; deterministic, nonzero."""
+    import numpy as np
+
+    k = np.arange(size)
+    radius = GRID_RADIUS * np.sqrt((k + 0.5) / size)
+    angle = k * math.pi * (3.0 - math.sqrt(5.0))
+    return np.stack([radius * np.cos(angle), radius * np.sin(angle), np.zeros(size)], axis=1)
+
+
+def bench_batch(clock, nmpc, vehicle, ref, s0, size: int, steps: int, mode: str) -> dict:
+    """Step-solves per second of `batched_closed_loop` for B = size runs (currents on the grid,
+    start on the reference): `mode` vmap (one vmap over the batch) or map (`lax.map`, each run
+    at its own pace). The run time is a second call's when the first call's run part took
+    < SECOND_CALL_BELOW_S, else the first call's wall time less its compile time."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    import nmpc_jax as nj
+
+    plants = nj.stack_pytrees(
+        [nj.Plant(vehicle, current=jnp.asarray(c)) for c in current_grid(size)]
+    )
+    s0b = jnp.broadcast_to(s0, (size, s0.shape[0]))
+    vectorize = 1 if mode == "map" else None
+
+    def call():
+        return nj.batched_closed_loop(nmpc, plants, ref, s0b, steps=steps, vectorize=vectorize)
+
+    clock.start()
+    t0 = time.perf_counter()
+    traj = call()
+    first = time.perf_counter() - t0
+    compile_s = clock.stop()
+    run_s, timed = first - compile_s, "1st − compile"
+    if run_s < SECOND_CALL_BELOW_S:
+        t0 = time.perf_counter()
+        traj = call()
+        run_s, timed = time.perf_counter() - t0, "2nd"
+    it = np.asarray(traj.iterations)
+    return {
+        "batch": size,
+        "steps": steps,
+        "mode": mode,
+        "first_call_s": first,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "timed": timed,
+        "step_solves_per_s": size * steps / run_s,
+        "ms_per_step_solve": 1e3 * run_s / (size * steps),
+        "iterations_mean": float(it.mean()),
+        "iterations_batch_max_mean": float(it.max(axis=0).mean()),
+        "not_converged": int(np.sum(np.asarray(traj.result) != nj.Result.CONVERGED)),
+    }
+
+
 def worker_batched(batches, steps: int) -> dict:
-    import batched as bt  # benchmarks/batched.py
     import jax
 
+    import nmpc_jax as nj
+
     jax.config.update("jax_enable_x64", True)
-    clock = bt.CompileClock()
-    vehicle, ref, nmpc, _, s0 = bt.build(30, "reference")
+    clock = CompileClock()
+    vehicle = nj.delfimx()
+    sections = nj.paper_sections()
+    ref = nj.piecewise_reference(vehicle, sections, 0.2, horizon=30)
+    prob = nj.TrackingProblem(vehicle=vehicle, horizon=30, sample_time=0.2)
+    nmpc = nj.NMPC(prob, nj.BFGSOptions(), integral_limit=10.0, integral_gate=2.0)
+    s0 = nj.plant_initial_state(nj.Plant(vehicle), ref.eta[0], ref.nu[0], ref.n[0])
     rows = []
     for mode in ("vmap", "map"):
         for size in batches:
-            row = bt.bench_one(clock, nmpc, vehicle, ref, s0, size, steps, mode, 64)
+            row = bench_batch(clock, nmpc, vehicle, ref, s0, size, steps, mode)
             rows.append(row)
             print(f"batched {mode} B={size}: {row['step_solves_per_s']:.0f}/s", file=sys.stderr)
     return {"rows": rows, "steps": steps}

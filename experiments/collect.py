@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import pathlib
 import re
@@ -55,6 +54,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import yaml
 from hydra.core.override_parser.overrides_parser import OverridesParser
+
+from nmpc_jax.checks import is_number
 
 DEFAULT_METRICS = (
     "position_error_mean_m",
@@ -206,11 +207,7 @@ class Collection:
 
     def numeric(self, key: str) -> bool:
         values = [r[key] for r in self.rows if r.get(key) is not None]
-        return bool(values) and all(_is_number(v) for v in values)
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        return bool(values) and all(is_number(v) for v in values)
 
 
 def collect(roots: Sequence[pathlib.Path], partial: bool = False) -> Collection:
@@ -284,13 +281,13 @@ def _label(group: Row, label_keys: Sequence[str]) -> str:
 def metric_figure(col: Collection, metric: str, x_keys: Sequence[str], title: str):
     """`metric` against each of `x_keys` (one panel each), one line per combination of the
     other swept keys (controller as line style, the rest as colour)."""
-    with_metric = [r for r in col.rows if _is_number(r.get(metric))]
+    with_metric = [r for r in col.rows if is_number(r.get(metric))]
     fig, axes = plt.subplots(
         1, len(x_keys), figsize=(5.6 * len(x_keys) + 1.8, 4.2), squeeze=False, sharey=True
     )
     for ax, x in zip(axes[0], x_keys):
         numeric_x = col.numeric(x)
-        rows = [r for r in with_metric if _is_number(r.get(x)) or not numeric_x]
+        rows = [r for r in with_metric if is_number(r.get(x)) or not numeric_x]
         keys = col.swept([*col.label_keys, *col.override_keys])
         keys = _drop_redundant(rows, [k for k in keys if k != x])
         style_key = next((k for k in ("controller", "metrics.controller") if k in keys), None)
@@ -412,7 +409,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.x and len(x_keys) < len(args.x):
             missing = sorted(set(args.x) - set(x_keys))
             print(f"--x: no column {', '.join(missing)}", file=sys.stderr)
-        present = {k for k in col.metric_keys if any(_is_number(r.get(k)) for r in col.rows)}
+        present = {k for k in col.metric_keys if any(is_number(r.get(k)) for r in col.rows)}
         if args.metric:
             metrics = [m for m in args.metric if m in present]
             for m in sorted(set(args.metric) - present):

@@ -22,6 +22,7 @@ import contextlib
 import csv
 import io
 import json
+import logging
 import math
 import os
 import pathlib
@@ -32,6 +33,10 @@ from typing import Any
 import numpy as np
 
 PathLike = str | os.PathLike
+
+# jax logs at INFO that it found no TPU library on every start; Hydra's job logging shows INFO,
+# so every run began with that line. Only its warnings and errors are worth a run's log.
+logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)
 
 # A cell formatter for `markdown_table`: a format spec such as ".2e", or a callable.
 Formatter = str | Callable[[Any], str]

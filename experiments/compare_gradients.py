@@ -67,6 +67,8 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 import nmpc_jax as nj
+from nmpc_jax.checks import is_int, is_number
+from nmpc_jax.checks import require as need
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after selecting the Agg backend
@@ -137,24 +139,12 @@ class CompareGradientsConfig:
 ConfigStore.instance().store(name="compare_gradients_schema", node=CompareGradientsConfig)
 
 
-def _is_int(x) -> bool:
-    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
-
-
-def _is_real(x) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
-
-
 def validate(cfg: CompareGradientsConfig) -> None:
     """Raise ValueError naming the first key whose value is out of range."""
 
-    def need(ok: bool, key: str, rule: str, got: Any) -> None:
-        if not ok:
-            raise ValueError(f"{key}: {rule}, got {got!r}")
-
     need(len(cfg.horizons) > 0, "horizons", "must list at least one horizon", cfg.horizons)
     for n in cfg.horizons:
-        need(_is_int(n) and n >= 1, "horizons", "every entry must be an integer ≥ 1", n)
+        need(is_int(n) and n >= 1, "horizons", "every entry must be an integer ≥ 1", n)
     need(
         len(set(cfg.horizons)) == len(cfg.horizons),
         "horizons",
@@ -175,13 +165,13 @@ def validate(cfg: CompareGradientsConfig) -> None:
         "entries must be distinct",
         cfg.integral,
     )
-    need(_is_int(cfg.n_samples) and cfg.n_samples >= 1, "n_samples", "must be ≥ 1", cfg.n_samples)
-    need(_is_int(cfg.seed) and 0 <= cfg.seed < 2**32, "seed", "must be in [0, 2^32)", cfg.seed)
-    need(_is_int(cfg.repeats) and cfg.repeats >= 1, "repeats", "must be ≥ 1", cfg.repeats)
-    need(_is_int(cfg.warmup) and cfg.warmup >= 0, "warmup", "must be ≥ 0", cfg.warmup)
+    need(is_int(cfg.n_samples) and cfg.n_samples >= 1, "n_samples", "must be ≥ 1", cfg.n_samples)
+    need(is_int(cfg.seed) and 0 <= cfg.seed < 2**32, "seed", "must be in [0, 2^32)", cfg.seed)
+    need(is_int(cfg.repeats) and cfg.repeats >= 1, "repeats", "must be ≥ 1", cfg.repeats)
+    need(is_int(cfg.warmup) and cfg.warmup >= 0, "warmup", "must be ≥ 0", cfg.warmup)
 
     def positive(key: str, x) -> None:
-        need(_is_real(x) and math.isfinite(x) and x > 0, key, "must be a finite number > 0", x)
+        need(is_number(x) and x > 0, key, "must be a finite number > 0", x)
 
     positive("sample_time", cfg.sample_time)
     positive("control_scale", cfg.control_scale)
@@ -189,8 +179,7 @@ def validate(cfg: CompareGradientsConfig) -> None:
     if cfg.fd_relative_step is not None:
         positive("fd_relative_step", cfg.fd_relative_step)
     need(
-        len(cfg.predictor_current) == 3
-        and all(_is_real(c) and math.isfinite(c) for c in cfg.predictor_current),
+        len(cfg.predictor_current) == 3 and all(is_number(c) for c in cfg.predictor_current),
         "predictor_current",
         "must be 3 finite numbers [V_fx, V_fy, 0] in m/s",
         cfg.predictor_current,
@@ -200,7 +189,7 @@ def validate(cfg: CompareGradientsConfig) -> None:
         positive(f"reference.{key}", getattr(r, key))
     for key in ("yaw_rate_1_deg", "yaw_rate_2_deg"):
         x = getattr(r, key)
-        need(_is_real(x) and math.isfinite(x), f"reference.{key}", "must be a finite number", x)
+        need(is_number(x), f"reference.{key}", "must be a finite number", x)
 
 
 def as_config(cfg: CompareGradientsConfig | DictConfig | dict) -> CompareGradientsConfig:

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
 
 import jax.numpy as jnp
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
 import nmpc_jax as nj
+from nmpc_jax.checks import is_int, is_number
+from nmpc_jax.checks import require as need
 from nmpc_jax.objective import OBJECTIVES
 from nmpc_jax.problem import DEFAULT_SCALES
 from nmpc_jax.realtime import DEFAULT_ABORT_POLICY
@@ -52,17 +53,16 @@ class VehicleConfig:
     eps: float = MISSING
 
 
-@dataclasses.dataclass
-class SolverConfig:
-    """`nmpc_jax.BFGSOptions`: the paper's stop rule |ΔJ̄| < cost_tol and the budget."""
-
-    cost_tol: float = 1e-2
-    grad_tol: float = 1e-8
-    max_iterations: int = 100
-    max_evaluations: int = 1000
-    c1: float = 1e-4
-    c2: float = 0.9
-    max_linesearch_steps: int = 20
+# `nmpc_jax.BFGSOptions` as a structured config: its fields, types and defaults, read from the
+# options class itself (the paper's stop rule |ΔJ̄| < cost_tol, the budget, the line search).
+SolverConfig = dataclasses.make_dataclass(
+    "SolverConfig",
+    [
+        (name, type(default), dataclasses.field(default=default))
+        for name, default in nj.BFGSOptions()._asdict().items()
+    ],
+)
+SolverConfig.__doc__ = "The fields of `nmpc_jax.BFGSOptions` (conf/solver/<name>.yaml)."
 
 
 @dataclasses.dataclass
@@ -181,29 +181,17 @@ def to_object(cfg) -> TrackConfig:
 # ------------------------------------------------------------------------------ validation
 
 
-def _is_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def validate(cfg: TrackConfig) -> None:
     """Raise ValueError naming the first key whose value has the wrong type or is out of range
     (one line: "<key>: <rule>, got <value>"). Checks every number, list, name and flag, the
     vehicle's physical ranges and that every section's trim can be flown (a config built
     without Hydra, whose types nobody checked, is caught here too)."""
 
-    def need(ok: bool, key: str, rule: str, got: Any) -> None:
-        if not ok:
-            raise ValueError(f"{key}: {rule}, got {got!r}")
-
     def integer(key: str, value, low: int) -> None:
-        need(_is_int(value) and value >= low, key, f"must be an integer ≥ {low}", value)
+        need(is_int(value) and value >= low, key, f"must be an integer ≥ {low}", value)
 
     def number(key: str, value, rule: str, ok=lambda v: True) -> None:
-        need(_is_number(value) and ok(value), key, f"must be a finite number {rule}", value)
+        need(is_number(value) and ok(value), key, f"must be a finite number {rule}", value)
 
     def flag(key: str, value) -> None:
         need(isinstance(value, bool), key, "must be true or false", value)
@@ -220,7 +208,7 @@ def validate(cfg: TrackConfig) -> None:
         need(
             isinstance(value, (list, tuple))
             and len(value) == size
-            and all(_is_number(v) for v in value),
+            and all(is_number(v) for v in value),
             key,
             f"must be a list of {size} finite numbers",
             value,
@@ -229,7 +217,7 @@ def validate(cfg: TrackConfig) -> None:
 
     def numbers(key: str, value) -> None:
         need(
-            isinstance(value, (list, tuple)) and all(_is_number(v) for v in value),
+            isinstance(value, (list, tuple)) and all(is_number(v) for v in value),
             key,
             "must be a list of finite numbers",
             value,
@@ -256,7 +244,7 @@ def validate(cfg: TrackConfig) -> None:
         c.integral_gate,
     )
     need(
-        c.budget is None or (_is_number(c.budget) and c.budget >= 0),
+        c.budget is None or (is_number(c.budget) and c.budget >= 0),
         "controller.budget",
         "must be ≥ 0 s or null",
         c.budget,
@@ -272,6 +260,8 @@ def validate(cfg: TrackConfig) -> None:
     number("solver.c1", s.c1, "in (0, 1) (strong Wolfe: 0 < c1 < c2 < 1)", lambda v: 0 < v < 1)
     number("solver.c2", s.c2, f"in (c1 = {s.c1}, 1) (strong Wolfe)", lambda v: s.c1 < v < 1)
     integer("solver.max_linesearch_steps", s.max_linesearch_steps, 1)
+    number("solver.first_step", s.first_step, "> 0", lambda v: v > 0)
+    number("solver.approx_wolfe", s.approx_wolfe, "≥ 0 (0: pure strong Wolfe)", lambda v: v >= 0)
     w = cfg.weights
     for key, size in (("nu", 3), ("eta", 3), ("integral", 2), ("delay", 2), ("input", 2)):
         vector(f"weights.{key}", getattr(w, key), size, lambda v: v > 0, "scales must be > 0")
@@ -310,7 +300,7 @@ def validate(cfg: TrackConfig) -> None:
             "standard deviations must be ≥ 0",
         )
     need(
-        sc.duration is None or (_is_number(sc.duration) and sc.duration >= cfg.sample_time),
+        sc.duration is None or (is_number(sc.duration) and sc.duration >= cfg.sample_time),
         "scenario.duration",
         "must be ≥ sample_time or null",
         sc.duration,
@@ -350,7 +340,7 @@ def _validate_vehicle(vcfg: VehicleConfig):
     not a finite number (a MISSING field, "???", included)."""
     fields = {k: v for k, v in dataclasses.asdict(vcfg).items() if k != "name"}
     for name, value in fields.items():
-        if not _is_number(value):
+        if not is_number(value):
             raise ValueError(f"vehicle.{name}: must be a finite number, got {value!r}")
     return build_vehicle(vcfg)
 
@@ -451,16 +441,7 @@ def build_problem(cfg: TrackConfig, vehicle, case: Case, trims):
 
 
 def build_options(cfg: TrackConfig):
-    s = cfg.solver
-    return nj.BFGSOptions(
-        cost_tol=s.cost_tol,
-        grad_tol=s.grad_tol,
-        max_iterations=s.max_iterations,
-        max_evaluations=s.max_evaluations,
-        c1=s.c1,
-        c2=s.c2,
-        max_linesearch_steps=s.max_linesearch_steps,
-    )
+    return nj.BFGSOptions(**dataclasses.asdict(cfg.solver))
 
 
 def build_nmpc(cfg: TrackConfig, prob):

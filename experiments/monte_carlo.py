@@ -79,6 +79,7 @@ import logging
 import math
 import pathlib
 import time
+import zipfile
 
 import common  # experiments/common.py
 import config  # experiments/config.py
@@ -102,6 +103,7 @@ from omegaconf import DictConfig, OmegaConf
 import nmpc_jax as nj
 from nmpc_jax import plotting
 from nmpc_jax.batch import Batched
+from nmpc_jax.checks import require
 
 log = logging.getLogger(__name__)
 
@@ -146,8 +148,7 @@ def validate(cfg: MonteCarloConfig) -> None:
     o = cfg.monte_carlo
 
     def need(ok, key, rule, got):
-        if not ok:
-            raise ValueError(f"monte_carlo.{key}: {rule}, got {got!r}")
+        require(ok, f"monte_carlo.{key}", rule, got)
 
     def integer(value):
         return isinstance(value, int) and not isinstance(value, bool)
@@ -429,10 +430,22 @@ def chunk_path(outdir: pathlib.Path, name: str, start: int, stop: int) -> pathli
     return outdir / "chunks" / f"{name}_{start:06d}-{stop - 1:06d}.npz"
 
 
+class CorruptChunkError(ValueError):
+    """A chunk file that cannot be read back (truncated, not an npz, no fingerprint)."""
+
+
 def load_chunk(path: pathlib.Path, expected: str) -> dict:
-    with np.load(path) as data:
-        arrays = {k: data[k] for k in data.files}
-    got = str(arrays.pop("fingerprint"))
+    """The arrays of a chunk file written by this campaign's config (`expected` fingerprint).
+    Raises CorruptChunkError naming the file if it cannot be read, ValueError if another
+    config wrote it."""
+    try:
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+        got = str(arrays.pop("fingerprint"))
+    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise CorruptChunkError(
+            f"hydra.run.dir: {path} is not a readable chunk file ({type(err).__name__}: {err})"
+        ) from None
     if got != expected:
         raise ValueError(
             f"hydra.run.dir: {path} was written by a campaign with another config "
@@ -458,8 +471,14 @@ def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
         for j, (a, b) in enumerate(ranges):
             path = chunk_path(outdir, name, a, b)
             if path.exists():
-                load_chunk(path, fp)  # refuse another campaign's folder
-            elif mine(o, j):
+                try:
+                    load_chunk(path, fp)  # refuse another campaign's folder
+                    continue
+                except CorruptChunkError as err:  # e.g. a disk filled up: recompute it
+                    aside = path.with_name(path.name + ".corrupt")
+                    path.replace(aside)
+                    log.warning("%s; set aside as %s, to be computed again", err, aside.name)
+            if mine(o, j):
                 todo.append((a, b))
         log.info(
             "%s: %d of %d chunks already in %s, %d to compute%s", name,

@@ -64,9 +64,9 @@ COLUMNS = [
     "iterations_mean",
     "iterations_max",
     "budget_hits",
-    "solve_time_median_s",
-    "solve_time_p99_s",
-    "solve_time_max_s",
+    "solve_time_median_ms",
+    "solve_time_p99_ms",
+    "solve_time_max_ms",
     "run_wall_time_s",
 ]
 
@@ -161,7 +161,7 @@ def run(cfg: config.TrackConfig) -> dict:
         }
         log.info("%s: %.1f s (with compiles)", name, wall)
         metrics[name], trajs[name], errors[name] = m, traj, eta_e
-        rows.append({"run": name, **m})
+        rows.append(track.summary_row(m, run=name))
         fields = ("time", "state", "eta_ref", "command", "applied", "solve_time", "iterations")
         for field in fields:
             arrays[f"{name}/{field}"] = np.asarray(getattr(traj, field))

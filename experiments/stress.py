@@ -43,6 +43,7 @@ from omegaconf import DictConfig
 
 import nmpc_jax as nj
 from nmpc_jax import plotting
+from nmpc_jax.checks import is_number
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +84,7 @@ def validate(cfg: StressConfig) -> None:
     if not (
         isinstance(budgets, (list, tuple))
         and budgets
-        and all(config._is_number(b) and b >= 0 for b in budgets)
+        and all(is_number(b) and b >= 0 for b in budgets)
     ):
         raise ValueError(f"stress.budgets: a non-empty list of budgets ≥ 0 s, got {budgets!r}")
     policies = s.policies

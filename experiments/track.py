@@ -68,8 +68,17 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
 COLUMNS = ["case", "controller", "position_error_mean_m", "position_error_max_m",
            "position_error_mean_after_30s_m", "heading_error_mean_rad", "validity_violations",
            "control_effort", "iterations_mean", "iterations_max", "budget_hits", "aborts",
-           "aborts_kept", "solve_time_median_s", "solve_time_p99_s",
-           "solve_time_max_s"]  # fmt: skip
+           "aborts_kept", "solve_time_median_ms", "solve_time_p99_ms",
+           "solve_time_max_ms"]  # fmt: skip
+# the summary table's solve times in milliseconds (metrics.json keeps seconds, as its keys say)
+MS_FIELDS = ("solve_time_mean_s", "solve_time_median_s", "solve_time_p99_s", "solve_time_max_s")
+
+
+def summary_row(metrics: dict, **labels) -> dict:
+    """One row of a summary.md/.csv: the labels (e.g. case=…, controller=…), the metrics, and
+    the solve times in ms (`*_ms`)."""
+    ms = {f[:-2] + "_ms": 1e3 * metrics[f] for f in MS_FIELDS if metrics.get(f) is not None}
+    return {**labels, **metrics, **ms}
 
 
 def run(cfg: config.TrackConfig) -> dict:
@@ -82,7 +91,7 @@ def run(cfg: config.TrackConfig) -> dict:
         results = simulate(cfg, case)
         metrics[case.name] = {name: m for name, (_, m) in results.items()}
         for name, (traj, m) in results.items():
-            rows.append({"case": case.name, "controller": name, **m})
+            rows.append(summary_row(m, case=case.name, controller=name))
             for field in ("time", "state", "eta_ref", "command", "applied", "solve_time"):
                 arrays[f"{case.name}/{name}/{field}"] = np.asarray(getattr(traj, field))
         common.write_json(outdir / "metrics.json", metrics)  # after each case: nothing lost

@@ -47,6 +47,7 @@ from omegaconf import DictConfig
 
 import nmpc_jax as nj
 from nmpc_jax import plotting
+from nmpc_jax.checks import require as need
 from nmpc_jax.differentiable import MODES, DifferentiableNMPC, UnrolledOptions
 from nmpc_jax.tuning import (
     LossWeights,
@@ -119,10 +120,6 @@ class NonFiniteGradient(ValueError):
 
 def validate(cfg: TuneConfig) -> None:
     """Raise ValueError naming the first key out of range."""
-
-    def need(ok, key, rule, got):
-        if not ok:
-            raise ValueError(f"{key}: {rule}, got {got!r}")
 
     need(cfg.sample_time > 0, "sample_time", "must be > 0 s", cfg.sample_time)
     need(cfg.horizon >= 1, "horizon", "must be an integer ≥ 1", cfg.horizon)

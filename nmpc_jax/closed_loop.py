@@ -36,9 +36,9 @@ class Trajectory(NamedTuple):
     (K, 2) the modes the propellers turned at during [k, k+1); iterations, result, evaluations:
     (K,) int; cost: (K,) the horizon cost at the solution; solve_time: (K,) wall time [s]
     (NaN where the run was a jitted scan, which cannot time its steps); fallback: (K,) int
-    the controller's `nmpc_jax.nmpc.Fallback` code (0: its own solution, 1: the shifted
+    the controller's `nmpc_jax.controller.Fallback` code (0: its own solution, 1: the shifted
     previous solution, 2: the trim input), nonzero where a solve failed; abort: (K,) int the
-    `nmpc_jax.nmpc.Abort` code of each step (0: not aborted; 1: the wall-clock runner aborted
+    `nmpc_jax.controller.Abort` code of each step (0: not aborted; 1: the wall-clock runner aborted
     the solve and sent the previous command again; 2: it aborted and sent the aborted
     iterate's command; always 0 in the jitted closed loop, which has no clock); stopped: (K,) bool,
     True from the sample at which the stop rule ended the run (module docstring; all False

@@ -1,7 +1,8 @@
 """Closed-loop metrics: tracking errors, actuation validity and effort, solver statistics.
 
 Definitions (per run of K samples, t_k = k T_s):
-- position error e_k = ‖p_k − p_c,k‖ [m] (inertial), over k = 0 … K;
+- position error e_k = ‖p_k − p_c,k‖ [m] (inertial), over k = 0 … K; the `_after_30s` figures
+  over the samples from t = settle_time (30 s) on, or over the last sample of a shorter run;
 - heading error |wrap(ψ_k − ψ_c,k)| [rad];
 - validity violations: samples whose *commanded* modes break |n_d| ≤ n_c (a reversed
   propeller asked for; the NMPC's saturated commands never do);
@@ -13,7 +14,7 @@ Definitions (per run of K samples, t_k = k T_s):
   (steps whose solve the runner aborted at its budget, `Trajectory.abort` ≠ 0) and
   `aborts_kept` (those of them that sent the previous command again, `Abort.KEEP`);
 - fallbacks: steps where the controller did not use its own solution (`Trajectory.fallback`
-  ≠ 0: a failed solve, see `nmpc_jax.nmpc.Fallback`).
+  ≠ 0: a failed solve, see `nmpc_jax.controller.Fallback`).
 
 A run ended by the closed loop's stop rule (`Trajectory.stopped`, at sample k_s) is measured
 over its record only: the errors over samples 0 … k_s, the per-step figures over steps

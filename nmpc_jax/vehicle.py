@@ -25,6 +25,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from nmpc_jax.checks import require
+
 
 class Vehicle(NamedTuple):
     """Physical parameters of the 3-DOF catamaran. Every field is a pytree leaf (SI units).
@@ -138,8 +140,7 @@ def validate_vehicle(v: Vehicle) -> None:
     first field out of range."""
 
     def need(cond: bool, field: str, rule: str, value: float) -> None:
-        if not cond:
-            raise ValueError(f"vehicle.{field}: must be {rule}, got {value}")
+        require(cond, f"vehicle.{field}", f"must be {rule}", value)
 
     need(v.m > 0, "m", "> 0", v.m)
     need(v.I_z > 0, "I_z", "> 0", v.I_z)

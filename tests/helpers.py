@@ -6,6 +6,24 @@ import numpy as np
 
 import nmpc_jax as nj
 
+_COMPILES = {"n": 0}
+
+
+def _count_compiles(event, duration, **kwargs):
+    if event == "/jax/core/compile/backend_compile_duration":
+        _COMPILES["n"] += 1
+
+
+jax.monitoring.register_event_duration_secs_listener(_count_compiles)
+
+
+def compile_count() -> int:
+    """XLA compilations so far in this process, from jax.monitoring's public compile event (a
+    check built on it cannot vanish with a private API). Prepare every argument first: eager
+    operations compile too."""
+    return _COMPILES["n"]
+
+
 # Typical magnitudes of each error-state entry, for drawing random states.
 STATE_SCALE = {True: [0.3, 0.1, 0.05, 2.0, 2.0, 0.5, 3.0, 3.0, 10.0, 10.0],
                False: [0.3, 0.1, 0.05, 2.0, 2.0, 0.5, 10.0, 10.0]}  # fmt: skip

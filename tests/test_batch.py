@@ -229,10 +229,17 @@ CHILD = textwrap.dedent(
 )
 
 
+SHARDED_TEST = "test_sharded_over_two_host_devices_equals_unsharded"
+
+
 @pytest.fixture(scope="module", autouse=True)
-def sharded_child():
+def sharded_child(request):
     """The sharded run needs 2 host devices, i.e. XLA_FLAGS before jax starts: a child
-    process, started with the module so that it runs while the other tests do."""
+    process, started with the module so that it runs while the other tests do — only when
+    the sharded test is among the selected ones (not under a `-k` that leaves it out)."""
+    if not any(item.name == SHARDED_TEST for item in request.session.items):
+        yield None
+        return
     env = dict(os.environ)
     flags = env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     env.update(XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize
+from helpers import compile_count
 
 from nmpc_jax.bfgs import (
     BFGSOptions,
@@ -230,13 +231,12 @@ def test_new_args_and_options_do_not_recompile():
     A, b = spd_problem(seed=1)
     sol1 = jitted(counted, jnp.zeros(6), (A, b), TIGHT)
     n_traced = traces["n"]
-    n_cached = jitted._cache_size() if hasattr(jitted, "_cache_size") else None
     assert n_traced > 0
     A2, b2 = spd_problem(seed=2)
-    sol2 = jitted(counted, jnp.ones(6), (A2, b2), TIGHT._replace(grad_tol=1e-10))
-    assert traces["n"] == n_traced
-    if n_cached is not None:
-        assert jitted._cache_size() == n_cached
+    x0, options = jnp.ones(6), TIGHT._replace(grad_tol=1e-10)
+    compiled = compile_count()
+    sol2 = jitted(counted, x0, (A2, b2), options)
+    assert traces["n"] == n_traced and compile_count() == compiled
     np.testing.assert_allclose(sol1.x, np.linalg.solve(A, b), rtol=1e-8, atol=0.0)
     np.testing.assert_allclose(sol2.x, np.linalg.solve(A2, b2), rtol=1e-8, atol=0.0)
 

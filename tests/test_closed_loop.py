@@ -10,18 +10,17 @@ solves.
 """
 
 import dataclasses
-import importlib
 import itertools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import compile_count
 
 import nmpc_jax as nj
 
 # `nmpc_jax.closed_loop` the attribute is the function; the module holds the jitted scan.
-closed_loop_module = importlib.import_module("nmpc_jax.closed_loop")
 
 N = 8
 TS = 0.2
@@ -179,9 +178,6 @@ def test_bad_realtime_arguments(ctrl, plant, ref, s0):
 
 
 def test_new_values_do_not_recompile(ctrl, plant, ref, s0, traj):
-    jit = closed_loop_module._closed_loop_jit
-    before = jit._cache_size()
-    assert before >= 1
     w = ctrl.problem.weights
     other = dataclasses.replace(
         ctrl,
@@ -192,10 +188,12 @@ def test_new_values_do_not_recompile(ctrl, plant, ref, s0, traj):
     noisy = dataclasses.replace(
         plant, current=jnp.array([0.1, 0.1, 0.0]), pose_noise=jnp.array([0.05, 0.05, 0.01])
     )
-    a = nj.closed_loop(other, noisy, ref, s0, key=jax.random.PRNGKey(1), steps=STEPS)
-    b = nj.closed_loop(other, noisy, ref, s0, key=jax.random.PRNGKey(1), steps=STEPS)
-    c = nj.closed_loop(ctrl, noisy, ref, s0, key=jax.random.PRNGKey(2), steps=STEPS)
-    assert jit._cache_size() == before
+    k1, k2 = jax.random.PRNGKey(1), jax.random.PRNGKey(2)
+    compiled = compile_count()  # `traj` (the fixture) compiled this loop's program
+    a = nj.closed_loop(other, noisy, ref, s0, key=k1, steps=STEPS)
+    b = nj.closed_loop(other, noisy, ref, s0, key=k1, steps=STEPS)
+    c = nj.closed_loop(ctrl, noisy, ref, s0, key=k2, steps=STEPS)
+    assert compile_count() == compiled
     np.testing.assert_array_equal(a.state, b.state)  # the key fixes the noise
     assert float(jnp.max(jnp.abs(a.measured - a.state[:-1, :6]))) > 0.0
     assert float(jnp.max(jnp.abs(a.state - traj.state))) > 1e-3

@@ -92,6 +92,16 @@ def test_track_tiny_run(modules, monkeypatch, tmp_path):
     assert (tmp_path / "summary.md").read_text().count("\n") == 2 + 4
 
 
+def test_summary_rows_give_solve_times_in_ms(modules):
+    track = modules("track")
+    m = {"solve_time_median_s": 0.0012, "solve_time_max_s": None, "budget_hits": 3}
+    row = track.summary_row(m, case="current", controller="nmpc")
+    assert row["solve_time_median_ms"] == pytest.approx(1.2)
+    assert "solve_time_max_ms" not in row  # no value: no column value
+    assert row["solve_time_median_s"] == 0.0012 and row["budget_hits"] == 3
+    assert list(row)[:2] == ["case", "controller"] and row["case"] == "current"
+
+
 def test_sea_trial_tiny_run(modules, monkeypatch, tmp_path):
     sea_trial = modules("sea_trial")
     cfg = typed_config("sea_trial", [*TINY, "controller.realtime=true", "plots=true"])

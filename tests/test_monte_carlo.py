@@ -87,6 +87,19 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
     strip = lambda m: {k: {**s, "compute_s": None} for k, s in m["controllers"].items()}
     assert strip(again) == strip(first)  # the same numbers (the chunk's seconds differ)
 
+    # a truncated chunk file is named, set aside and computed again, not a raw zip error
+    path = tmp_path / "chunks" / "lqr_000000-000001.npz"
+    path.write_bytes(path.read_bytes()[:100])
+    fp = mc.fingerprint(cfg, "lqr")
+    with pytest.raises(mc.CorruptChunkError, match=r"^hydra.run.dir: .*lqr_000000-000001.npz"):
+        mc.load_chunk(path, fp)
+    mended = mc.run(cfg)
+    assert {k: t["runs_computed"] for k, t in mended["timing"].items()} == {
+        "nmpc_integral": 0, "lqr": 2,
+    }  # fmt: skip
+    assert (tmp_path / "chunks" / "lqr_000000-000001.npz.corrupt").is_file()
+    assert strip(mended) == strip(first)
+
     # replay run 3 (lost) alone (a pair of copies: one vmapped group): the same numbers, bitwise
     out = mc.run(typed(mc, [*TINY, TWO, *LOSSES, "monte_carlo.replay=3", "plots=false"]))
     for name, entry in out.items():

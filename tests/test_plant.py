@@ -153,11 +153,13 @@ def test_bad_plant_fields_raise_naming_the_field(vehicle, kwargs, match):
         nj.Plant(vehicle, **kwargs)
 
 
-def test_more_substeps_converge(vehicle):
-    """RK4: the pose after a transient changes by O(h⁴) with the sub-steps."""
+def test_more_substeps_converge_at_fourth_order(vehicle):
+    """RK4: halving the sub-step divides the change of the end state by 2⁴ = 16 (Richardson:
+    (x_h − x_{h/2}) / (x_{h/2} − x_{h/4}) → 2^p; a third-order method would give 8). Measured
+    17.3 with 2, 4, 8 sub-steps of the 0.2 s sample (1 sub-step is not yet asymptotic: 10)."""
     s0 = jnp.array([0.0, 0.0, 0.0, 0.5, 0.1, -0.05, 0.0, 0.0])
     n = jnp.array([90.0, 20.0])
-    ends = [simulate(nj.Plant(vehicle, substeps=m), s0, n, 10)[0][-1] for m in (1, 2, 4)]
-    d1 = float(jnp.max(jnp.abs(ends[0] - ends[2])))
-    d2 = float(jnp.max(jnp.abs(ends[1] - ends[2])))
-    assert d2 < d1 / 8 and d2 < 1e-4
+    ends = [simulate(nj.Plant(vehicle, substeps=m), s0, n, 10)[0][-1] for m in (2, 4, 8)]
+    coarse = float(jnp.max(jnp.abs(ends[0] - ends[1])))
+    fine = float(jnp.max(jnp.abs(ends[1] - ends[2])))
+    assert 13.0 < coarse / fine < 21.0 and fine < 1e-7

@@ -6,3 +6,5 @@ max_evaluations: 1000
 c1: 1.0e-4
 c2: 0.9
 max_linesearch_steps: 20
+first_step: 1.0
+approx_wolfe: 100.0
