@@ -20,9 +20,15 @@ from nmpc_jax.error_model import (
     tracking_error,
     wrap_angle,
 )
+from nmpc_jax.estimator import CurrentEKF, EKFState
 from nmpc_jax.lqr import linearize, lqr_gain, solve_dare, trim_gain
 from nmpc_jax.metrics import tracking_metrics
 from nmpc_jax.nmpc import NMPC, NMPCState, bfgs_solve
+from nmpc_jax.online_reference import (
+    AwareStages,
+    current_aware_reference,
+    current_aware_stages,
+)
 from nmpc_jax.plant import Plant, plant_step
 from nmpc_jax.plant import initial_state as plant_initial_state
 from nmpc_jax.problem import TrackingProblem, bryson_weights, default_weights
@@ -38,6 +44,7 @@ from nmpc_jax.reference import (
 )
 from nmpc_jax.rollout import ad_gradient, ad_value_and_gradient, horizon_cost, rollout
 from nmpc_jax.saturation import saturate, saturate_with_jacobian, smooth_saturation
+from nmpc_jax.sensors import SUITES, Sensors, measurement_model
 from nmpc_jax.solver import Solver
 from nmpc_jax.trim import InfeasibleTrimError, Trim, trim, trim_unchecked
 from nmpc_jax.vehicle import (
@@ -57,12 +64,16 @@ from nmpc_jax.vehicle import (
 __all__ = [
     "ABORT_POLICIES",
     "NMPC",
+    "SUITES",
     "Abort",
+    "AwareStages",
     "BFGSOptions",
     "Batched",
     "Bounds",
     "ControlOutput",
     "Controller",
+    "CurrentEKF",
+    "EKFState",
     "Fallback",
     "InfeasibleTrimError",
     "LQRState",
@@ -72,6 +83,7 @@ __all__ = [
     "Reference",
     "Result",
     "Section",
+    "Sensors",
     "Solution",
     "Solver",
     "StageReference",
@@ -92,6 +104,8 @@ __all__ = [
     "bryson_weights",
     "closed_loop",
     "constant_reference",
+    "current_aware_reference",
+    "current_aware_stages",
     "default_weights",
     "delfimx",
     "delfimx_v1",
@@ -102,6 +116,7 @@ __all__ = [
     "linearize",
     "load_vehicle",
     "lqr_gain",
+    "measurement_model",
     "paper_sections",
     "perturb_vehicle",
     "piecewise_reference",

@@ -14,6 +14,17 @@ batched solver loops, which then wait only for the runs still flying) and the pl
 s_{k+1} = s_k, applied modes 0. `Trajectory.stopped` marks those samples; samples 0 … k_s are
 the run's record (e_{k_s} > stop_error is its last, censored, error). Without `stop_error`
 (None, the default) the program is the ungated one.
+
+Sensors and estimator (optional, both None by default: the measurement is
+`nmpc_jax.plant.measure`, y = [η, ν_r], and the controller reads it). `sensors`
+(`nmpc_jax.sensors.Sensors`) replaces the measurement by its suite's (`paper` or `gnss`).
+With an `estimator` (`nmpc_jax.estimator.CurrentEKF`) each sample k runs, before the
+controller: the filter's update with y_k (skipped, and flagged, where y_k is not finite); the
+reference window k … k + N re-trimmed for the current estimate V̂_f,k
+(`nmpc_jax.online_reference.current_aware_reference`, N the controller problem's horizon);
+the controller fed y = [η̂, ν̂_r] and that reference; then, after it, the filter's prediction
+to k + 1 with the command acting during [k, k+1). `Trajectory.eta_ref` and `trim_n` then hold
+the online, current-aware pose (crab heading) and trim input of each sample.
 """
 
 from __future__ import annotations
@@ -24,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nmpc_jax.online_reference import current_aware_reference
 from nmpc_jax.plant import Plant, measure, plant_step
 
 
@@ -43,6 +55,12 @@ class Trajectory(NamedTuple):
     iterate's command; always 0 in the jitted closed loop, which has no clock); stopped: (K,) bool,
     True from the sample at which the stop rule ended the run (module docstring; all False
     without one): state k + 1 repeats state k there and step k's solve was skipped.
+
+    With an estimator (module docstring; None without one): estimate: (K, 8) the filter's
+    posterior ẑ_k = [η̂, ν̂_r, V̂_fx, V̂_fy] at sample k, after its update with y_k;
+    estimate_var: (K, 8) the diagonal of its covariance; skipped: (K,) bool, True where the
+    update was skipped (a non-finite measurement); reference_feasible: (K,) bool, False where
+    the online trim of sample k was projected (the craft cannot fly it under V̂_f).
     """
 
     time: jax.Array
@@ -61,41 +79,88 @@ class Trajectory(NamedTuple):
     fallback: jax.Array
     abort: jax.Array
     stopped: jax.Array
+    estimate: jax.Array | None = None
+    estimate_var: jax.Array | None = None
+    skipped: jax.Array | None = None
+    reference_feasible: jax.Array | None = None
 
 
 def closed_loop_unchecked(
-    controller, plant: Plant, ref, s0, key, steps: int, sample_time, stop_error=None
+    controller,
+    plant: Plant,
+    ref,
+    s0,
+    key,
+    steps: int,
+    sample_time,
+    stop_error=None,
+    sensors=None,
+    estimator=None,
 ):
     """The closed loop's `lax.scan` (`closed_loop` without its checks and its `jit`): a building
     block for batched loops and differentiable objectives; returns the `Trajectory`."""
     ctrl0 = controller.init(ref, None)
     first = ref.n[0]
     gated = stop_error is not None  # static: None traces the ungated program
+    estimated = estimator is not None  # static too
+    if estimated:
+        horizon = controller.problem.horizon
+        est0 = estimator.init(jnp.zeros(6, s0.dtype))
+    else:
+        est0 = None
 
     def body(carry, k):
-        s, ctrl, acting, key, live = carry
+        s, ctrl, acting, key, live, prior = carry
         key, sub = jax.random.split(key)
-        y = measure(plant, s, sub)
+        if sensors is None:
+            y = measure(plant, s, sub)
+        else:
+            y = sensors.measure(s, plant.current, sub)
+        ref_k, extra = ref, ()
+        y_ctrl = y
+        if estimated:
+            prior = jax.tree_util.tree_map(
+                lambda a, b: jnp.where(k == 0, a, b), estimator.init(y), prior
+            )
+            post, skipped = estimator.update(prior, y)
+            ref_k, stages = current_aware_reference(
+                estimator.vehicle, ref, k, horizon, post.mean[6:8]
+            )
+            y_ctrl = post.mean[:6]
+            extra = (post.mean, jnp.diag(post.cov), skipped, stages.feasible[0],
+                     stages.eta[:2], stages.n[:2])  # fmt: skip
         if gated:
             e = jnp.hypot(s[0] - ref.eta[k, 0], s[1] - ref.eta[k, 1])
             live = live & (e <= stop_error)  # a NaN error stops the run too
-            ctrl, out = controller.step(ctrl, y, ref, k, active=live)
+            ctrl, out = controller.step(ctrl, y_ctrl, ref_k, k, active=live)
         else:
-            ctrl, out = controller.step(ctrl, y, ref, k)
+            ctrl, out = controller.step(ctrl, y_ctrl, ref_k, k)
         nxt = plant_step(plant, s, acting, sample_time)
         state, applied = nxt.state, nxt.applied
         if gated:
             state = jnp.where(live, state, s)
             applied = jnp.where(live, applied, jnp.zeros_like(applied))
-        return (state, ctrl, out.command, key, live), (state, y, out, applied, ~live)
+        if estimated:
+            prior = estimator.predict(post, acting)
+        carry = (state, ctrl, out.command, key, live, prior)
+        return carry, (state, y, out, applied, ~live, extra)
 
-    init = (s0, ctrl0, first, key, jnp.ones((), bool))
-    _, (states, ys, outs, applied, stopped) = jax.lax.scan(body, init, jnp.arange(steps))
+    init = (s0, ctrl0, first, key, jnp.ones((), bool), est0)
+    _, (states, ys, outs, applied, stopped, extra) = jax.lax.scan(body, init, jnp.arange(steps))
+    records = {}
+    eta_ref, trim_n = ref.eta[: steps + 1], ref.n[: steps + 1]
+    if estimated:
+        mean, var, skipped, feasible, eta_w, n_w = extra
+        eta_ref = jnp.concatenate([eta_w[:, 0], eta_w[-1:, 1]])
+        trim_n = jnp.concatenate([n_w[:, 0], n_w[-1:, 1]])
+        records = dict(
+            estimate=mean, estimate_var=var, skipped=skipped, reference_feasible=feasible
+        )
     return Trajectory(
         time=ref.time[: steps + 1],
         state=jnp.concatenate([s0[None], states]),
-        eta_ref=ref.eta[: steps + 1],
-        trim_n=ref.n[: steps + 1],
+        eta_ref=eta_ref,
+        trim_n=trim_n,
         measured=ys,
         command=outs.command,
         decided=outs.decided,
@@ -108,6 +173,7 @@ def closed_loop_unchecked(
         fallback=outs.fallback,
         abort=outs.abort,
         stopped=stopped,
+        **records,
     )
 
 
@@ -137,6 +203,26 @@ def check_stop_error(stop_error):
     return float(stop_error)
 
 
+def check_sensors(controller, sensors, estimator) -> None:
+    """ValueError unless the sensors, the estimator and the controller fit together: a `gnss`
+    suite needs an estimator (the controllers read [η, ν_r]); the estimator's suite must be
+    the sensors' (`paper` without sensors); an estimator needs a controller with a `problem`."""
+    suite = "paper" if sensors is None else sensors.suite
+    if estimator is None:
+        if suite != "paper":
+            raise ValueError(
+                f"sensors.suite: the {suite!r} suite does not measure ν_r, which the controller "
+                "reads: it needs an estimator"
+            )
+        return
+    if estimator.suite != suite:
+        raise ValueError(
+            f"estimator.suite: {estimator.suite!r} does not match the sensors' suite {suite!r}"
+        )
+    if not hasattr(controller, "problem"):
+        raise ValueError("estimator: the controller needs a `problem` (its horizon N)")
+
+
 def closed_loop(
     controller,
     plant: Plant,
@@ -146,18 +232,26 @@ def closed_loop(
     steps: int | None = None,
     sample_time=None,
     stop_error: float | None = None,
+    sensors=None,
+    estimator=None,
 ):
     """Simulate `steps` samples (default: all the reference has, K) from plant state s0: (8,).
 
     The command acting during the first sample is the trim input of sample 0. `sample_time`
     defaults to the controller problem's. stop_error: None (default) or a position error [m]
-    beyond which the run stops (module docstring). Jitted (compiled once per controller
-    structure, `steps` and whether there is a stop rule); `jax.vmap` it over plants,
-    controllers' leaves, initial states or keys.
+    beyond which the run stops (module docstring). sensors: None (`plant.measure`) or a
+    `Sensors` suite; estimator: None or a `CurrentEKF`, run before the controller with the
+    reference re-trimmed online for its current estimate (module docstring). Jitted
+    (compiled once per controller structure, `steps`, whether there is a stop rule, the
+    sensors' suite and the estimator's static fields); `jax.vmap` it over plants, controllers'
+    leaves, initial states or keys.
     """
     steps = resolve_steps(controller, ref, steps)
     stop_error = check_stop_error(stop_error)
     if sample_time is None:
         sample_time = controller.problem.sample_time
     key = jax.random.PRNGKey(0) if key is None else key
-    return _closed_loop_jit(controller, plant, ref, s0, key, steps, sample_time, stop_error)
+    check_sensors(controller, sensors, estimator)
+    return _closed_loop_jit(
+        controller, plant, ref, s0, key, steps, sample_time, stop_error, sensors, estimator
+    )
