@@ -1,7 +1,7 @@
 # The main job: the paper's §IV simulations, NMPC (N = 30) against LQR gain switching.
 #   python experiments/track.py [group=option ...] [key=value ...]
 # Groups (conf/<group>/<option>.yaml): vehicle, scenario, controller, solver, weights, current,
-# experiment (presets). Schema and ranges: experiments/config.py (TrackConfig); a wrong key
+# sensors, experiment (presets). Schema and ranges: experiments/config.py (TrackConfig); a wrong key
 # fails at composition, a value out of range at start, each naming the key.
 defaults:
   - track_schema
@@ -11,6 +11,7 @@ defaults:
   - solver: bfgs
   - weights: default
   - current: paper_pair
+  - sensors: paper
   - _self_
   - optional experiment: null
 

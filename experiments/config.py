@@ -24,7 +24,8 @@ from nmpc_jax.realtime import DEFAULT_ABORT_POLICY
 GRADIENTS = tuple(OBJECTIVES)
 TAILS = ("repeat", "trim")
 KINDS = ("nmpc", "lqr")
-MODES = ("blind", "aware", "told")
+MODES = ("blind", "aware", "told", "estimated")
+SUITES = ("paper", "gnss")
 
 
 @dataclasses.dataclass
@@ -149,6 +150,33 @@ class CurrentConfig:
 
 
 @dataclasses.dataclass
+class SensorsConfig:
+    """The sensor suite (conf/sensors/, spec §9): `paper`, y = [η, ν_r] (noise null: the
+    scenario's plant pose_noise and velocity_noise, as before), or `gnss`, y = [x, y, ψ, ẋ, ẏ,
+    r] over ground (needs current.modes [estimated]). noise: the 6 channels' std."""
+
+    suite: str = "paper"
+    noise: list[float] | None = None
+
+
+@dataclasses.dataclass
+class EstimatorConfig:
+    """The current EKF of mode `estimated` (`nmpc_jax.CurrentEKF`): process noise per sample
+    of [x, y, ψ, u, v, r, V_fx, V_fy], the initial current guess and initial std, a floor
+    on the measurement std the filter assumes (its R), and the process model's RK4 sub-steps."""
+
+    process_noise: list[float] = dataclasses.field(
+        default_factory=lambda: [1e-3, 1e-3, 1e-4, 2e-3, 2e-3, 1e-3, 2e-4, 2e-4]
+    )
+    initial_current: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])
+    initial_std: list[float] = dataclasses.field(
+        default_factory=lambda: [1.0, 1.0, 0.1, 0.3, 0.3, 0.05, 0.5, 0.5]
+    )
+    noise_floor: float = 1e-3
+    substeps: int = 1
+
+
+@dataclasses.dataclass
 class TrackConfig:
     vehicle: VehicleConfig = dataclasses.field(default_factory=VehicleConfig)
     sample_time: float = 0.2  # T_s [s]
@@ -157,6 +185,8 @@ class TrackConfig:
     weights: WeightsConfig = dataclasses.field(default_factory=WeightsConfig)
     scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
     current: CurrentConfig = dataclasses.field(default_factory=CurrentConfig)
+    sensors: SensorsConfig = dataclasses.field(default_factory=SensorsConfig)
+    estimator: EstimatorConfig = dataclasses.field(default_factory=EstimatorConfig)
     seed: int = 0  # explicit key of the measurement noise
     plots: bool = True
 
@@ -167,7 +197,7 @@ class Case:
 
     name: str
     current: tuple[float, float, float]
-    mode: str  # blind | aware | told
+    mode: str  # blind | aware | told | estimated
 
 
 ConfigStore.instance().store(name="track_schema", node=TrackConfig)
@@ -343,6 +373,23 @@ def validate(cfg: TrackConfig) -> None:
         cur.modes,
     )
     need(len(cases(cfg)) >= 1, "current.cases", "select at least one current", cur.cases)
+    se = cfg.sensors
+    choice("sensors.suite", se.suite, SUITES)
+    if se.noise is not None:
+        vector("sensors.noise", se.noise, 6, lambda v: v >= 0, "standard deviations must be ≥ 0")
+    need(
+        se.suite == "paper" or all(case.mode == "estimated" for case in cases(cfg)),
+        "sensors.suite",
+        "gnss does not measure ν_r, which the controllers read: use current.modes [estimated]"
+        " (a zero current runs blind, so leave it out)",
+        se.suite,
+    )
+    est = cfg.estimator
+    vector("estimator.process_noise", est.process_noise, 8, lambda v: v > 0, "stds must be > 0")
+    vector("estimator.initial_current", est.initial_current, 2)
+    vector("estimator.initial_std", est.initial_std, 8, lambda v: v > 0, "stds must be > 0")
+    number("estimator.noise_floor", est.noise_floor, "> 0", lambda v: v > 0)
+    integer("estimator.substeps", est.substeps, 1)
 
 
 def _validate_vehicle(vcfg: VehicleConfig):
@@ -510,6 +557,42 @@ def build_plant(cfg: TrackConfig, vehicle, case: Case):
         pose_noise=jnp.asarray(p.pose_noise, dtype=float),
         velocity_noise=jnp.asarray(p.velocity_noise, dtype=float),
         substeps=p.substeps,
+    )
+
+
+def sensor_noise(cfg: TrackConfig) -> list[float]:
+    """The 6 channels' std: `sensors.noise`, or the plant's pose and velocity noise."""
+    if cfg.sensors.noise is not None:
+        return list(cfg.sensors.noise)
+    p = cfg.scenario.plant
+    return [*p.pose_noise, *p.velocity_noise]
+
+
+def build_sensors(cfg: TrackConfig):
+    """The `nmpc_jax.Sensors` of `sensors`, or None for the paper suite with the plant's noise
+    (`nmpc_jax.plant.measure`, the same draws as before sensors existed)."""
+    se = cfg.sensors
+    if se.suite == "paper" and se.noise is None:
+        return None
+    return nj.Sensors(jnp.asarray(sensor_noise(cfg), dtype=float), suite=se.suite)
+
+
+def build_estimator(cfg: TrackConfig, vehicle, case: Case):
+    """The `nmpc_jax.CurrentEKF` of a case in mode `estimated` (None otherwise): the predictor's
+    vehicle, R = diag(max(sensor std, noise_floor)²)."""
+    if case.mode != "estimated":
+        return None
+    est = cfg.estimator
+    noise = [max(float(v), est.noise_floor) for v in sensor_noise(cfg)]
+    return nj.CurrentEKF(
+        vehicle,
+        sample_time=cfg.sample_time,
+        measurement_noise=jnp.asarray(noise, dtype=float),
+        process_noise=jnp.asarray(est.process_noise, dtype=float),
+        initial_current=jnp.asarray(est.initial_current, dtype=float),
+        initial_std=jnp.asarray(est.initial_std, dtype=float),
+        suite=cfg.sensors.suite,
+        substeps=est.substeps,
     )
 
 

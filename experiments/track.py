@@ -7,8 +7,10 @@
 
 For each case of the `current` group (default `paper_pair`: `no_current`; `current`,
 ν_f = [−0.1, 0.2, 0] m/s with the predictor blind to it as in the paper; `current_aware`, the
-trims recomputed for the current; `current_told`, the error model told it) it simulates the
-NMPC (with the wall-clock runner, so the per-step solve times are real, unless
+trims recomputed for the current; `current_told`, the error model told it;
+`current_estimated`, with `current.modes` including `estimated`: a current EKF on the
+`sensors` suite, `paper` or `gnss`, and trims recomputed online for its estimate) it
+simulates the NMPC (with the wall-clock runner, so the per-step solve times are real, unless
 `controller.realtime=false`) and the LQR from the scenario's initial state, prints a summary
 table and writes, in the run folder: metrics.json (per case and controller, definitions in
 `nmpc_jax.metrics` and docs/design.md), summary.md/.csv, trajectories.npz, and per case the figures
@@ -44,10 +46,19 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
     key = jax.random.PRNGKey(cfg.seed)
     steps = config.steps(cfg, ref)
     c = cfg.controller
+    sensors = config.build_sensors(cfg)
+    estimator = config.build_estimator(cfg, vehicle, case)
+    if estimator is not None and c.realtime:
+        log.warning("%s: the wall-clock runner has no estimator; the jitted loop runs it "
+                    "(no solve times)", case.name)  # fmt: skip
     out = {}
     for name, controller in config.build_controllers(cfg, vehicle, case).items():
         t0 = time.perf_counter()
-        if name == "nmpc" and c.realtime:
+        if estimator is not None or sensors is not None:
+            traj = nj.closed_loop(
+                controller, plant, ref, s0, key, steps=steps, sensors=sensors, estimator=estimator
+            )
+        elif name == "nmpc" and c.realtime:
             timed = dict(
                 budget=c.budget,
                 chunk=c.chunk,
@@ -61,7 +72,10 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
             traj = nj.closed_loop(controller, plant, ref, s0, key, steps=steps)
         jax.block_until_ready(traj)
         log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
-        out[name] = (traj, nj.tracking_metrics(traj, cfg.sample_time, solver=name == "nmpc"))
+        metrics = nj.tracking_metrics(
+            traj, cfg.sample_time, solver=name == "nmpc", current=case.current
+        )
+        out[name] = (traj, metrics)
     return out
 
 
@@ -69,7 +83,7 @@ COLUMNS = ["case", "controller", "position_error_mean_m", "position_error_max_m"
            "position_error_mean_after_30s_m", "heading_error_mean_rad", "validity_violations",
            "control_effort", "iterations_mean", "iterations_max", "budget_hits", "aborts",
            "aborts_kept", "solve_time_median_s", "solve_time_p99_s",
-           "solve_time_max_s"]  # fmt: skip
+           "solve_time_max_s", "current_estimate_error_rms_after_30s_mps"]  # fmt: skip
 
 
 def run(cfg: config.TrackConfig) -> dict:
@@ -83,8 +97,10 @@ def run(cfg: config.TrackConfig) -> dict:
         metrics[case.name] = {name: m for name, (_, m) in results.items()}
         for name, (traj, m) in results.items():
             rows.append({"case": case.name, "controller": name, **m})
-            for field in ("time", "state", "eta_ref", "command", "applied", "solve_time"):
-                arrays[f"{case.name}/{name}/{field}"] = np.asarray(getattr(traj, field))
+            for field in ("time", "state", "eta_ref", "command", "applied", "solve_time",
+                          "estimate", "estimate_var", "skipped"):  # fmt: skip
+                if getattr(traj, field) is not None:
+                    arrays[f"{case.name}/{name}/{field}"] = np.asarray(getattr(traj, field))
         common.write_json(outdir / "metrics.json", metrics)  # after each case: nothing lost
         if cfg.plots:
             write_figures(cfg, case, results, outdir)

@@ -12,6 +12,10 @@ Definitions (per run of K samples, t_k = k T_s):
   and, where the steps were timed (the wall-clock runner), the wall time per step, the aborts
   (steps whose solve the runner aborted at its budget, `Trajectory.abort` ≠ 0) and
   `aborts_kept` (those of them that sent the previous command again, `Abort.KEEP`);
+- current estimate (runs with an estimator, `Trajectory.estimate`): the RMS over the samples
+  k ≥ 30 s of the record of ‖V̂_f,k − V_f‖ [m/s], the filter's current estimate after its
+  update at k against the true current (`current_estimate_error_rms_after_30s_mps`), and the
+  updates skipped for a non-finite measurement (`estimate_updates_skipped`);
 - fallbacks: steps where the controller did not use its own solution (`Trajectory.fallback`
   ≠ 0: a failed solve, see `nmpc_jax.nmpc.Fallback`).
 
@@ -40,8 +44,12 @@ def heading_error(traj) -> np.ndarray:
     return np.abs(np.pi - np.mod(np.pi - d, 2 * np.pi))
 
 
-def tracking_metrics(traj, sample_time: float, settle_time: float = 30.0, solver: bool = True):
-    """A flat dict of floats and ints (JSON-ready) for one run."""
+def tracking_metrics(
+    traj, sample_time: float, settle_time: float = 30.0, solver: bool = True, current=None
+):
+    """A flat dict of floats and ints (JSON-ready) for one run. With an estimator's records
+    (`traj.estimate` not None) and the true current ν_f: (3,) given, also
+    `current_estimate_error_rms_after_30s_mps` (module docstring)."""
     stopped = np.asarray(traj.stopped, bool)
     live = ~stopped  # the steps whose solves ran
     k_s = int(np.argmax(stopped)) if stopped.any() else None
@@ -64,6 +72,11 @@ def tracking_metrics(traj, sample_time: float, settle_time: float = 30.0, solver
         "fallbacks": int(np.sum(np.asarray(traj.fallback)[live] != 0)),
         "stopped_at_s": None if k_s is None else float(np.asarray(traj.time)[k_s]),
     }
+    if getattr(traj, "estimate", None) is not None and current is not None:
+        est = np.asarray(traj.estimate)[: e.size - 1, 6:8]
+        miss = np.linalg.norm(est - np.asarray(current, float)[:2], axis=1)[settle:]
+        out["current_estimate_error_rms_after_30s_mps"] = float(np.sqrt(_mean(miss**2)))
+        out["estimate_updates_skipped"] = int(np.sum(np.asarray(traj.skipped)[live]))
     if solver and cmd.shape[0] > 0:
         it = np.asarray(traj.iterations)[live]
         res = np.asarray(traj.result)[live]
