@@ -18,7 +18,7 @@ from omegaconf import MISSING, OmegaConf
 
 import nmpc_jax as nj
 from nmpc_jax.objective import OBJECTIVES
-from nmpc_jax.problem import DEFAULT_SCALES
+from nmpc_jax.problem import DEFAULT_SCALES, TERMINALS
 from nmpc_jax.realtime import DEFAULT_ABORT_POLICY
 
 GRADIENTS = tuple(OBJECTIVES)
@@ -98,7 +98,9 @@ class WeightsConfig:
     input: list[float] = dataclasses.field(
         default_factory=lambda: list(DEFAULT_SCALES["input_scale"])
     )
-    terminal: str = "riccati"  # riccati: P from the DARE at the first section's trim | scaled
+    # riccati: P from the DARE at the first section's trim | scaled | riccati_split: the DARE
+    # without the integral state, Q's block on x_i (nmpc_jax.bryson_weights)
+    terminal: str = "riccati"
     terminal_factor: float = 10.0  # P = factor · Q when terminal = scaled
 
 
@@ -305,7 +307,7 @@ def validate(cfg: TrackConfig) -> None:
     w = cfg.weights
     for key, size in (("nu", 3), ("eta", 3), ("integral", 2), ("delay", 2), ("input", 2)):
         vector(f"weights.{key}", getattr(w, key), size, lambda v: v > 0, "scales must be > 0")
-    choice("weights.terminal", w.terminal, ("riccati", "scaled"))
+    choice("weights.terminal", w.terminal, TERMINALS)
     number("weights.terminal_factor", w.terminal_factor, "> 0", lambda v: v > 0)
     sc = cfg.scenario
     need(

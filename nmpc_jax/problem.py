@@ -35,6 +35,7 @@ INPUT_DIM = 2
 
 # Bryson-style scales (the largest acceptable excursion of each error; Q_jj = 1/scale²).
 # State order: ν_e [u, v, r], η_e [x, y, ψ], x_i [x, y] (integral only), x_n [n_c, n_d].
+TERMINALS = ("riccati", "scaled", "riccati_split")
 DEFAULT_SCALES = dict(nu=(0.5, 0.5, 0.2), eta=(1.0, 1.0, 0.5), integral_scale=(10.0, 10.0),
                       delay=(40.0, 40.0), input_scale=(40.0, 40.0))  # fmt: skip
 
@@ -58,16 +59,21 @@ def bryson_weights(
     terminal="riccati": P solves the discrete algebraic Riccati equation of the error model
     linearised at `trim` (default: the 1 m/s straight line) for this Q and R, so that F̄(x_N)
     approximates the cost-to-go of the infinite-horizon LQR beyond the horizon (needs the
-    vehicle). terminal="scaled": P = terminal_factor · Q.
+    vehicle). terminal="scaled": P = terminal_factor · Q. terminal="riccati_split" (with
+    integral action): P = the Riccati P of the error model *without* the integral state on
+    [ν_e, η_e, x_n], Q's own block on x_i, no coupling. The Riccati P of the augmented model
+    prices x_i at the linear model's infinite-horizon cost-to-go; at errors of metres the
+    predicted x_i (tens of m s after 6 s) then dominates the terminal cost and the NMPC can
+    prefer to drift (docs/results/current_estimation.md, the strong current).
     """
     scales = [*nu, *eta, *(integral_scale if integral else ()), *delay]
     Q = jnp.diag(1.0 / jnp.asarray(scales, dtype=float) ** 2)
     R = jnp.diag(1.0 / jnp.asarray(input_scale, dtype=float) ** 2)
     if terminal == "scaled":
         return Weights(Q=Q, R=R, P=terminal_factor * Q)
-    if terminal != "riccati":
+    if terminal not in TERMINALS:
         raise ValueError(
-            f"weights.terminal: unknown option {terminal!r}; allowed: ['riccati', 'scaled']"
+            f"weights.terminal: unknown option {terminal!r}; allowed: {list(TERMINALS)}"
         )
     if vehicle is None:
         raise ValueError("weights.terminal: 'riccati' needs the vehicle (pass vehicle=...)")
@@ -75,6 +81,12 @@ def bryson_weights(
     from nmpc_jax.trim import trim as make_trim
 
     trim = make_trim(vehicle, 1.0, 0.0) if trim is None else trim
+    if terminal == "riccati_split" and integral:
+        inner = bryson_weights(False, nu=nu, eta=eta, delay=delay, input_scale=input_scale,
+                               vehicle=vehicle, sample_time=sample_time, trim=trim)  # fmt: skip
+        keep = jnp.asarray([0, 1, 2, 3, 4, 5, 8, 9])
+        P = jnp.zeros_like(Q).at[jnp.ix_(keep, keep)].set(inner.P)
+        return Weights(Q=Q, R=R, P=P.at[6:8, 6:8].set(Q[6:8, 6:8]))
     prob = TrackingProblem(vehicle=vehicle, horizon=1, sample_time=sample_time,
                            integral=integral, weights=Weights(Q, R, Q))  # fmt: skip
     return Weights(Q=Q, R=R, P=trim_gain(prob, trim).P)

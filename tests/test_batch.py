@@ -62,6 +62,9 @@ def plants_and_states(ref, size=B):
 
 def assert_runs_match(batched, runs, atol=1e-10):
     for field in nj.Trajectory._fields:
+        if getattr(batched, field) is None:  # an estimator's record, absent without one
+            assert all(getattr(run, field) is None for run in runs), field
+            continue
         got = np.asarray(getattr(batched, field))
         assert got.shape[0] == len(runs), field
         for k, run in enumerate(runs):
@@ -133,6 +136,9 @@ def test_chunks_equal_one_chunk_and_compile_once(ref, nmpc_runs, nmpc_batched):
     assert all(b[2] >= a[2] >= 0 for a, b in itertools.pairwise(calls))
     for field in nj.Trajectory._fields:
         a, b = getattr(chunked, field), getattr(nmpc_batched, field)
+        if a is None or b is None:  # an estimator's record, absent without one
+            assert a is None and b is None, field
+            continue
         assert a.shape == b.shape, field
         if field in FLOATS or field == "cost":
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1, np.abs(b).max()))
