@@ -314,3 +314,17 @@ def test_estimated_config_builds(config):
     paper = config.to_object(_compose(["current=paper", "current.modes=[estimated]"]))
     assert config.build_sensors(paper) is None  # the plant's measure, as before
     assert config.build_estimator(paper, vehicle, config.cases(paper)[0]).suite == "paper"
+
+
+def test_riccati_split_terminal_weight(vehicle):
+    """P of `riccati_split`: the no-integral DARE's P on [ν_e, η_e, x_n], Q's block on x_i."""
+    split = nj.bryson_weights(True, vehicle=vehicle, terminal="riccati_split")
+    inner = nj.bryson_weights(False, vehicle=vehicle)
+    keep = np.r_[0:6, 8:10]
+    P = np.asarray(split.P)
+    np.testing.assert_allclose(P[np.ix_(keep, keep)], np.asarray(inner.P), rtol=1e-12)
+    np.testing.assert_allclose(P[6:8, 6:8], np.asarray(split.Q)[6:8, 6:8], rtol=0)
+    assert np.all(P[6:8, keep] == 0) and np.all(P[keep, 6:8] == 0)
+    nj.TrackingProblem(vehicle=vehicle, horizon=3, weights=split)  # SPD, accepted
+    with pytest.raises(ValueError, match="weights.terminal"):
+        nj.bryson_weights(True, vehicle=vehicle, terminal="lqr")
