@@ -328,3 +328,27 @@ def test_riccati_split_terminal_weight(vehicle):
     nj.TrackingProblem(vehicle=vehicle, horizon=3, weights=split)  # SPD, accepted
     with pytest.raises(ValueError, match="weights.terminal"):
         nj.bryson_weights(True, vehicle=vehicle, terminal="lqr")
+
+
+def test_filter_is_differentiable_and_jitted_once(vehicle):
+    """d(final current estimate)/d(initial guess) by AD equals central differences; a second
+    call with new leaf values does not recompile."""
+    ekf = nj.CurrentEKF(vehicle, TS, measurement_noise=GNSS_NOISE, suite="gnss")
+    _, ys = _open_loop_truth(ekf, jax.random.PRNGKey(4), 30, _turning, process=False)
+
+    @jax.jit
+    def final(guess, ys):
+        f = nj.CurrentEKF(vehicle, TS, measurement_noise=GNSS_NOISE, initial_current=guess,
+                          suite="gnss")  # fmt: skip
+        means, _, _ = _run_filter(f, ys, _turning)
+        return means[-1, 6]
+
+    guess = jnp.asarray([0.1, -0.1])
+    grad = jax.grad(final)(guess, ys)
+    h = 1e-6
+    fd = [(final(guess.at[i].add(h), ys) - final(guess.at[i].add(-h), ys)) / (2 * h)
+          for i in range(2)]  # fmt: skip
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(fd), rtol=1e-5, atol=1e-9)
+    size = final._cache_size()
+    final(guess + 0.05, ys + 0.0)
+    assert final._cache_size() == size
