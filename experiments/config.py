@@ -154,8 +154,9 @@ class CurrentConfig:
 @dataclasses.dataclass
 class SensorsConfig:
     """The sensor suite (conf/sensors/, spec §9): `paper`, y = [η, ν_r] (noise null: the
-    scenario's plant pose_noise and velocity_noise, as before), or `gnss`, y = [x, y, ψ, ẋ, ẏ,
-    r] over ground (needs current.modes [estimated]). noise: the 6 channels' std."""
+    scenario's plant pose_noise and velocity_noise, as before; a list replaces them), or
+    `gnss`, y = [x, y, ψ, ẋ, ẏ, r] over ground (needs current.modes [estimated]). noise: the
+    6 channels' std."""
 
     suite: str = "paper"
     noise: list[float] | None = None
@@ -552,12 +553,14 @@ def build_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
 def build_plant(cfg: TrackConfig, vehicle, case: Case):
     p = cfg.scenario.plant
     true_vehicle = nj.perturb_vehicle(vehicle, p.mismatch) if p.mismatch > 0 else vehicle
+    # the paper suite's noise is the plant's measurement noise (sensors.noise, if given)
+    noise = sensor_noise(cfg) if cfg.sensors.suite == "paper" else [0.0] * 6
     return nj.Plant(
         true_vehicle,
         current=jnp.asarray(case.current, dtype=float),
         motor_time_constant=p.motor_time_constant,
-        pose_noise=jnp.asarray(p.pose_noise, dtype=float),
-        velocity_noise=jnp.asarray(p.velocity_noise, dtype=float),
+        pose_noise=jnp.asarray(noise[:3], dtype=float),
+        velocity_noise=jnp.asarray(noise[3:], dtype=float),
         substeps=p.substeps,
     )
 
@@ -571,10 +574,11 @@ def sensor_noise(cfg: TrackConfig) -> list[float]:
 
 
 def build_sensors(cfg: TrackConfig):
-    """The `nmpc_jax.Sensors` of `sensors`, or None for the paper suite with the plant's noise
-    (`nmpc_jax.plant.measure`, the same draws as before sensors existed)."""
+    """The `nmpc_jax.Sensors` of `sensors`, or None for the paper suite: its noise is the
+    plant's (`build_plant`), measured by `nmpc_jax.plant.measure`, the same draws as before
+    sensors existed, and every runner (the wall-clock one too) takes it."""
     se = cfg.sensors
-    if se.suite == "paper" and se.noise is None:
+    if se.suite == "paper":
         return None
     return nj.Sensors(jnp.asarray(sensor_noise(cfg), dtype=float), suite=se.suite)
 

@@ -54,7 +54,7 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
     out = {}
     for name, controller in config.build_controllers(cfg, vehicle, case).items():
         t0 = time.perf_counter()
-        if estimator is not None or sensors is not None:
+        if estimator is not None or sensors is not None:  # no wall-clock runner for these
             traj = nj.closed_loop(
                 controller, plant, ref, s0, key, steps=steps, sensors=sensors, estimator=estimator
             )

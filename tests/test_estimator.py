@@ -313,6 +313,11 @@ def test_estimated_config_builds(config):
     assert sensors.suite == "gnss"
     paper = config.to_object(_compose(["current=paper", "current.modes=[estimated]"]))
     assert config.build_sensors(paper) is None  # the plant's measure, as before
+    noisy = config.to_object(_compose(["sensors.noise=[0.1,0.2,0.01,0.02,0.03,0.004]"]))
+    config.validate(noisy)
+    plant = config.build_plant(noisy, vehicle, config.cases(noisy)[0])
+    np.testing.assert_array_equal(np.asarray(plant.pose_noise), [0.1, 0.2, 0.01])
+    np.testing.assert_array_equal(np.asarray(plant.velocity_noise), [0.02, 0.03, 0.004])
     assert config.build_estimator(paper, vehicle, config.cases(paper)[0]).suite == "paper"
 
 
