@@ -10,14 +10,24 @@ gradient steps can never leave the SPD cone; a diagonal A (Bryson Q, R) stays di
 whose smallest eigenvalue is below the rounding floor n·eps·λ_max, i.e. parameters that have
 made A numerically singular (a condition number near 1/eps), with an error naming the weight.
 
-Closed-loop objective over B scenarios (a current ν_f,b and an initial plant state s_0,b),
-each a closed loop of K samples, batched with `vmap`:
+With `scaled=True` the factorisation is of the correlation-like matrix instead:
+A = diag(s) L diag(exp(d)) Lᵀ diag(s), s = √diag(A₀) fixed, so that A₀'s scaled form has a
+unit diagonal. A step δ in an entry of ΔL then changes A_ij by about δ √(A_ii A_jj) whatever
+the scales of the states, where unscaled it changes A_ii by about δ d_j/d_i (P of the default
+weights spans six decades, so an optimiser's uniform first step in unscaled factors is
+violent). For a diagonal A the two are the same (the log-diagonals scale A_jj by exp(δ)).
 
-    ℓ_b = (1/(K+1)) Σ_k (‖p_k − p_c,k‖² + w_ψ wrap(ψ_k − ψ_c,k)²)
+Closed-loop objective over B scenarios (a current ν_f,b, an initial plant state s_0,b and
+optionally a reference of its own), each a closed loop of K samples, batched with `vmap`:
+
+    ℓ_b = (1/(K+1−k_0)) Σ_{k≥k_0} (ρ(p_k − p_c,k) + w_ψ wrap(ψ_k − ψ_c,k)²)
           + w_u (1/K) Σ_k ‖n_cmd,k − n_c,k+1‖²,       ℓ = (1/B) Σ_b ℓ_b,
 
-the mean squared position [m²] and heading [rad²] errors plus an actuation-effort term (the
-commands' distance from the trim input they act on, [rad²/s²]). Differentiate it through a
+the mean position term [m² or m] and squared heading error [rad²] from the settle sample
+k_0 on, plus an actuation-effort term (the commands' distance from the trim input they act
+on, [rad²/s²]). The position term ρ is ‖e‖² ("squared", the default) or the smoothed norm
+√(‖e‖² + δ²) − δ, δ = 1 mm ("norm": the mean position error that `tracking_metrics`
+reports, less dominated by the largest transients). Differentiate it through a
 `DifferentiableNMPC` (or any controller pytree whose step is differentiable, e.g. the LQR).
 """
 
@@ -35,6 +45,7 @@ from nmpc_jax.cost import Weights, check_spd
 from nmpc_jax.error_model import wrap_angle
 from nmpc_jax.identification import replace_leaves
 from nmpc_jax.plant import Plant
+from nmpc_jax.reference import Reference
 
 __all__ = [
     "LossWeights",
@@ -45,6 +56,7 @@ __all__ = [
     "closed_loop_objective",
     "ldl_factors",
     "spd_from_factors",
+    "stack_references",
     "tracking_loss",
     "weight_params",
     "weights_from_params",
@@ -66,11 +78,15 @@ class WeightParams(NamedTuple):
 
 
 class WeightBasis(NamedTuple):
-    """Fixed unit lower-triangular factors L₀ of Q, R, P: (n, n) each."""
+    """Fixed unit lower-triangular factors L₀ of Q, R, P: (n, n) each; with `scaled`
+    factors also the fixed scales s_q, s_r, s_p: (n,) (else None)."""
 
     L_q: jax.Array
     L_r: jax.Array
     L_p: jax.Array
+    s_q: jax.Array | None = None
+    s_r: jax.Array | None = None
+    s_p: jax.Array | None = None
 
 
 def ldl_factors(A) -> tuple[jax.Array, jax.Array]:
@@ -88,10 +104,16 @@ def spd_from_factors(L0, log_d, lower=None) -> jax.Array:
     return 0.5 * (A + A.T)
 
 
-def weight_params(weights: Weights, cholesky: bool = False) -> tuple[WeightParams, WeightBasis]:
-    """Parameters and basis that reproduce `weights` exactly (to rounding): ΔL = 0."""
-    factors = [ldl_factors(w) for w in weights]
-    basis = WeightBasis(*(L for L, _ in factors))
+def weight_params(
+    weights: Weights, cholesky: bool = False, scaled: bool = False
+) -> tuple[WeightParams, WeightBasis]:
+    """Parameters and basis that reproduce `weights` exactly (to rounding): ΔL = 0.
+    scaled: factorise diag(s)⁻¹ A diag(s)⁻¹, s = √diag(A) (module docstring)."""
+    weights = [jnp.asarray(w) for w in weights]
+    scales = [jnp.sqrt(jnp.diag(w)) if scaled else None for w in weights]
+    unit = [w if s is None else w / (s[:, None] * s[None, :]) for w, s in zip(weights, scales)]
+    factors = [ldl_factors(w) for w in unit]
+    basis = WeightBasis(*(L for L, _ in factors), *scales)
     logs = [d for _, d in factors]
     lowers = [jnp.zeros_like(L) if cholesky else None for L, _ in factors]
     return WeightParams(*logs, *lowers), basis
@@ -99,10 +121,15 @@ def weight_params(weights: Weights, cholesky: bool = False) -> tuple[WeightParam
 
 def weights_from_params(params: WeightParams, basis: WeightBasis) -> Weights:
     """Weights(Q, R, P), each SPD (in exact arithmetic) for any finite `params`."""
+
+    def one(L0, s, log_d, lower):
+        A = spd_from_factors(L0, log_d, lower)
+        return A if s is None else A * (s[:, None] * s[None, :])
+
     return Weights(
-        Q=spd_from_factors(basis.L_q, params.log_q, params.lower_q),
-        R=spd_from_factors(basis.L_r, params.log_r, params.lower_r),
-        P=spd_from_factors(basis.L_p, params.log_p, params.lower_p),
+        Q=one(basis.L_q, basis.s_q, params.log_q, params.lower_q),
+        R=one(basis.L_r, basis.s_r, params.log_r, params.lower_r),
+        P=one(basis.L_p, basis.s_p, params.log_p, params.lower_p),
     )
 
 
@@ -122,26 +149,59 @@ def with_weights(controller, weights: Weights):
     return dataclasses.replace(controller, problem=controller.problem.replace(weights=weights))
 
 
+POSITION_TERMS = ("squared", "norm")
+_NORM_SMOOTHING = 1e-3  # δ [m] of the smoothed norm
+
+
 class LossWeights(NamedTuple):
-    """heading: w_ψ [m²/rad²]; effort: w_u [m²/(rad/s)²] of the actuation-effort term."""
+    """heading: w_ψ [m²/rad²]; effort: w_u [m²/(rad/s)²] of the actuation-effort term;
+    settle: k_0, the samples at the start left out of the tracking terms; position: the
+    position term ρ, "squared" or "norm" (module docstring). Python numbers (static)."""
 
     heading: float = 1.0
     effort: float = 1e-4
+    settle: int = 0
+    position: str = "squared"
 
 
 class Scenarios(NamedTuple):
     """A batch of B closed-loop scenarios: current: (B, 3) the plant's current ν_f [m/s];
-    s0: (B, 8) initial plant states."""
+    s0: (B, 8) initial plant states; ref: None (every scenario flies the reference given to
+    `closed_loop_objective`) or a `Reference` whose arrays have a leading axis B (each
+    scenario its own sections, of a common number of samples S ≥ K + N + 1; e.g.
+    `stack_references`)."""
 
     current: jax.Array
     s0: jax.Array
+    ref: Reference | None = None
+
+
+def stack_references(refs, samples: int) -> Reference:
+    """B references cut to their first `samples` samples and stacked: arrays (B, samples, …).
+    Raises ValueError naming the first reference that is shorter."""
+    for i, r in enumerate(refs):
+        if r.time.shape[0] < samples:
+            raise ValueError(
+                f"references[{i}]: has {r.time.shape[0]} samples, fewer than {samples}"
+            )
+    return Reference(*(jnp.stack([a[:samples] for a in arrays]) for arrays in zip(*refs)))
 
 
 def tracking_loss(traj: Trajectory, loss: LossWeights = LossWeights()):
     """ℓ of one trajectory (module docstring): () — differentiable in the trajectory."""
-    pos = traj.state[:, :2] - traj.eta_ref[:, :2]
-    head = wrap_angle(traj.state[:, 2] - traj.eta_ref[:, 2])
-    track = jnp.mean(jnp.sum(pos**2, axis=1) + loss.heading * head**2)
+    if loss.position not in POSITION_TERMS:
+        raise ValueError(f"loss.position: unknown option {loss.position!r}, "
+                         f"allowed: {list(POSITION_TERMS)}")  # fmt: skip
+    k0 = loss.settle
+    pos = traj.state[k0:, :2] - traj.eta_ref[k0:, :2]
+    head = wrap_angle(traj.state[k0:, 2] - traj.eta_ref[k0:, 2])
+    squared = jnp.sum(pos**2, axis=1)
+    if loss.position == "norm":
+        d = _NORM_SMOOTHING
+        position = jnp.sqrt(squared + d**2) - d
+    else:
+        position = squared
+    track = jnp.mean(position + loss.heading * head**2)
     effort = jnp.mean(jnp.sum((traj.command - traj.trim_n[1:]) ** 2, axis=1))
     return track + loss.effort * effort
 
@@ -158,7 +218,8 @@ def closed_loop_objective(
     """(ℓ: () the mean loss over the scenarios, per-scenario losses: (B,)).
 
     Each scenario runs `closed_loop`'s core (`_closed_loop`, a `lax.scan` of `steps` samples)
-    with `plant`'s current replaced by the scenario's; the runs are batched with `jax.vmap`.
+    with `plant`'s current replaced by the scenario's, on `ref` or on the scenario's own
+    reference (`Scenarios.ref`); the runs are batched with `jax.vmap`.
     Differentiable with respect to every float leaf of controller, plant, ref and scenarios
     wherever the controller's step is (use `DifferentiableNMPC` for the NMPC). Not jitted:
     jit the caller (`steps` static).
@@ -166,12 +227,15 @@ def closed_loop_objective(
     key = jax.random.PRNGKey(0) if key is None else key
     sample_time = controller.problem.sample_time
 
-    def one(current, s0):
+    def one(current, s0, r):
         p = replace_leaves(plant, current=current)
-        traj = _closed_loop(controller, p, ref, s0, key, steps, sample_time)
+        traj = _closed_loop(controller, p, r, s0, key, steps, sample_time)
         return tracking_loss(traj, loss)
 
-    losses = jax.vmap(one)(scenarios.current, scenarios.s0)
+    if scenarios.ref is None:
+        losses = jax.vmap(one, in_axes=(0, 0, None))(scenarios.current, scenarios.s0, ref)
+    else:
+        losses = jax.vmap(one)(scenarios.current, scenarios.s0, scenarios.ref)
     return jnp.mean(losses), losses
 
 
