@@ -9,14 +9,18 @@ the key named; `validate` then checks ranges and names the key of any value out 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import pathlib
 from typing import Any
 
 import jax.numpy as jnp
+import numpy as np
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
 import nmpc_jax as nj
+from nmpc_jax.cost import check_spd
 from nmpc_jax.problem import DEFAULT_SCALES
 from nmpc_jax.realtime import DEFAULT_ABORT_POLICY
 
@@ -83,9 +87,14 @@ class ControllerConfig:
     baseline: bool = True  # with kind=nmpc: also run the LQR baseline (same Q, R)
 
 
+WEIGHT_SOURCES = ("bryson", "file")
+
+
 @dataclasses.dataclass
 class WeightsConfig:
-    """Bryson scales (largest acceptable excursion; Q_jj = 1/scale²) and the terminal weight."""
+    """Bryson scales (largest acceptable excursion; Q_jj = 1/scale²) and the terminal weight,
+    or (source = file) Q, R, P read from a JSON file such as experiments/tune.py's
+    weights_after.json (`load_weights_file`; the scales are then unused)."""
 
     nu: list[float] = dataclasses.field(default_factory=lambda: list(DEFAULT_SCALES["nu"]))
     eta: list[float] = dataclasses.field(default_factory=lambda: list(DEFAULT_SCALES["eta"]))
@@ -98,6 +107,8 @@ class WeightsConfig:
     )
     terminal: str = "riccati"  # riccati: P from the DARE at the first section's trim | scaled
     terminal_factor: float = 10.0  # P = factor · Q when terminal = scaled
+    source: str = "bryson"  # bryson: the scales above | file: Q, R, P from `file`
+    file: str | None = None  # JSON with "Q", "R", "P" (nested lists), with source = file
 
 
 @dataclasses.dataclass
@@ -276,6 +287,9 @@ def validate(cfg: TrackConfig) -> None:
         vector(f"weights.{key}", getattr(w, key), size, lambda v: v > 0, "scales must be > 0")
     choice("weights.terminal", w.terminal, ("riccati", "scaled"))
     number("weights.terminal_factor", w.terminal_factor, "> 0", lambda v: v > 0)
+    choice("weights.source", w.source, WEIGHT_SOURCES)
+    if w.source == "file":
+        load_weights_file(w.file, nj.state_dim(c.integral))
     sc = cfg.scenario
     need(
         isinstance(sc.sections, (list, tuple)) and len(sc.sections) >= 1,
@@ -393,9 +407,52 @@ def build_vehicle(vcfg: VehicleConfig):
     return nj.vehicle_from_mapping(fields)
 
 
+def load_weights_file(path, state_dim: int):
+    """`nmpc_jax.Weights` from a JSON file with keys "Q" (state_dim × state_dim), "R" (2 × 2)
+    and "P" (state_dim × state_dim), each a nested list of numbers (other keys are ignored;
+    experiments/tune.py writes such files). Raises ValueError naming `weights.file` and the
+    problem: no path, a missing or unreadable file, a missing key, a wrong shape, a matrix
+    that is not finite symmetric positive definite (`cost.check_spd`)."""
+    if not isinstance(path, str) or not path:
+        raise ValueError(f"weights.file: needs the path of a JSON weights file, got {path!r}")
+    file = pathlib.Path(path)
+    if not file.is_file():
+        raise ValueError(f"weights.file: no such file: {path}")
+    try:
+        data = json.loads(file.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"weights.file: cannot read {path} as JSON: {err}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"weights.file: {path} must hold a JSON object with Q, R, P")
+    matrices = {}
+    for key, size in (("Q", state_dim), ("R", 2), ("P", state_dim)):
+        if key not in data:
+            raise ValueError(f"weights.file: {path} has no key {key!r} (needs Q, R, P)")
+        try:
+            a = np.asarray(data[key], dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"weights.file: {path}: {key} must be a {size} × {size} list of numbers"
+            ) from None
+        if a.shape != (size, size):
+            raise ValueError(
+                f"weights.file: {path}: {key} has shape {list(a.shape)}, expected [{size}, "
+                f"{size}] (state dimension {state_dim}: controller.integral must match the "
+                "file's)"
+            )
+        try:
+            check_spd(key, a, size)
+        except ValueError as err:
+            raise ValueError(f"weights.file: {path}: {err}") from None
+        matrices[key] = jnp.asarray(a)
+    return nj.Weights(**matrices)
+
+
 def build_weights(cfg: TrackConfig, vehicle, trim):
     w = cfg.weights
     c = cfg.controller
+    if w.source == "file":
+        return load_weights_file(w.file, nj.state_dim(c.integral))
     return nj.bryson_weights(
         c.integral,
         nu=w.nu,

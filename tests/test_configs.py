@@ -1,10 +1,16 @@
 """Every option of every config group composes, validates and builds its objects."""
 
 import importlib
+import json
 import pathlib
+import subprocess
+import sys
 
+import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
+
+import nmpc_jax as nj
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -23,10 +29,31 @@ def test_every_group_has_options():
         assert any(g == group for g, _ in OPTIONS), group
 
 
+def _weights_file(path, weights, **changes):
+    """A weights JSON as experiments/tune.py writes it (Q, R, P nested lists), with entries
+    replaced or (value None) removed."""
+    data = {k: np.asarray(v).tolist() for k, v in zip("QRP", weights)} | {"spd": {}}
+    for key, value in changes.items():
+        if value is None:
+            data.pop(key)
+        else:
+            data[key] = value
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.fixture(scope="module")
+def default_weights():
+    return nj.default_weights(True, nj.delfimx())
+
+
 @pytest.mark.parametrize("group, option", OPTIONS)
-def test_option_composes_and_builds(config, group, option):
+def test_option_composes_and_builds(config, group, option, tmp_path, default_weights):
+    overrides = [f"{group}={option}", "controller.horizon=5"]
+    if (group, option) == ("weights", "from_file"):  # needs its file
+        overrides.append(f"weights.file={_weights_file(tmp_path / 'w.json', default_weights)}")
     with initialize_config_dir(config_dir=str(CONF), version_base=None):
-        cfg = compose(config_name="track", overrides=[f"{group}={option}", "controller.horizon=5"])
+        cfg = compose(config_name="track", overrides=overrides)
     typed = config.to_object(cfg)
     config.validate(typed)
     vehicle = config.build_vehicle(typed.vehicle)
@@ -57,3 +84,81 @@ def test_paper_pair_gives_the_four_documented_cases(config):
         cfg = config.to_object(compose(config_name="track"))
     names = [c.name for c in config.cases(cfg)]
     assert names == ["no_current", "current", "current_aware", "current_told"]
+
+
+# ---------------------------------------------------------------------- weights from a file
+
+
+def _track(config, overrides):
+    with initialize_config_dir(config_dir=str(CONF), version_base=None):
+        return config.to_object(compose(config_name="track", overrides=overrides))
+
+
+def test_weights_from_file_reach_the_nmpc_and_the_lqr(config, tmp_path, default_weights):
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(10, 10))
+    P = A @ A.T + 10 * np.eye(10)  # a full SPD matrix, nothing like the Riccati P
+    path = _weights_file(tmp_path / "w.json", default_weights, P=P.tolist())
+    cfg = _track(config, ["weights=from_file", f"weights.file={path}", "controller.horizon=5"])
+    config.validate(cfg)
+    vehicle = config.build_vehicle(cfg.vehicle)
+    case = config.cases(cfg)[0]
+    controllers = config.build_controllers(cfg, vehicle, case)
+    np.testing.assert_array_equal(controllers["nmpc"].problem.weights.P, P)
+    np.testing.assert_array_equal(controllers["nmpc"].problem.weights.Q, default_weights.Q)
+    np.testing.assert_array_equal(controllers["lqr"].problem.weights.R, default_weights.R)
+
+
+def _bad_files(tmp_path, w):
+    asym = np.asarray(w.P).copy()
+    asym[0, 1] += 1.0
+    return {
+        "no such file": tmp_path / "missing.json",
+        "cannot read .* as JSON": _text(tmp_path / "bad.json", "{Q: 1"),
+        "must hold a JSON object": _text(tmp_path / "list.json", "[1, 2]"),
+        "has no key 'R'": _weights_file(tmp_path / "noR.json", w, R=None),
+        r"Q has shape \[8, 8\], expected \[10, 10\]": _weights_file(
+            tmp_path / "shape.json", w, Q=np.eye(8).tolist()
+        ),
+        "R must be a 2 × 2 list of numbers": _weights_file(tmp_path / "str.json", w, R="one"),
+        "P: must be positive definite": _weights_file(
+            tmp_path / "indef.json", w, P=(-np.asarray(w.P)).tolist()
+        ),
+        "P: must be symmetric": _weights_file(tmp_path / "asym.json", w, P=asym.tolist()),
+        "Q: must be finite": _weights_file(
+            tmp_path / "nan.json", w, Q=np.where(np.eye(10) > 0, np.inf, 0.0).tolist()
+        ),
+    }
+
+
+def _text(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_weights_file_errors_name_the_key(config, tmp_path, default_weights):
+    for message, path in _bad_files(tmp_path, default_weights).items():
+        cfg = _track(config, ["weights=from_file", f"weights.file={path}"])
+        with pytest.raises(ValueError, match=f"^weights.file: .*{message}"):
+            config.validate(cfg)
+    cfg = _track(config, ["weights=from_file"])  # no path given
+    with pytest.raises(ValueError, match="^weights.file: needs the path"):
+        config.validate(cfg)
+    # the file's state dimension must match controller.integral
+    path = _weights_file(tmp_path / "w.json", default_weights)
+    cfg = _track(config, ["weights=from_file", f"weights.file={path}", "controller.integral=false"])
+    with pytest.raises(ValueError, match=r"Q has shape \[10, 10\], expected \[8, 8\]"):
+        config.validate(cfg)
+    cfg = _track(config, ["weights.source=riccati"])
+    with pytest.raises(ValueError, match="weights.source: unknown option"):
+        config.validate(cfg)
+
+
+def test_track_main_reports_a_bad_weights_file_in_one_line(tmp_path, repo_root):
+    missing = tmp_path / "missing.json"
+    script = str(repo_root / "experiments" / "track.py")
+    cmd = [sys.executable, script, "weights=from_file", f"weights.file={missing}",
+           f"hydra.run.dir={tmp_path / 'run'}"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 1
+    assert done.stderr.strip().splitlines()[-1] == (f"error: weights.file: no such file: {missing}")
