@@ -1,5 +1,7 @@
 # Differentiable tuning of Q, R, P through the closed loop (experiments/tune.py).
 #   python experiments/tune.py [key=value ...]
+#   python experiments/tune.py study=short_horizon      # a preset (conf/study/)
+#   python experiments/tune.py hydra.run.dir=D          # a rerun in D resumes from its checkpoint
 # Schema and ranges: experiments/tune.py (TuneConfig). Short closed loops (samples × T_s = 8 s)
 # from initial errors, under currents; the NMPC solved to a tight gradient tolerance so that the
 # implicit gradient is accurate (see experiments/compare_tuning_gradients.py).
@@ -8,6 +10,7 @@ defaults:
   - vehicle: delfimx
   - weights: default        # the starting point: the project's default weights
   - _self_
+  - optional study: null    # a preset of the whole study (conf/study/<name>.yaml)
 
 sample_time: 0.2
 horizon: 10                 # N
@@ -31,6 +34,7 @@ unrolled:
   iterations: 150
   trials: 8
 cholesky: false             # true: also tune the off-diagonal LDLᵀ factors
+scaled: false               # true: factorise diag(s)⁻¹ A diag(s)⁻¹, s = √diag(A₀) (nmpc_jax.tuning)
 optimizer:
   _target_: optax.adam
   learning_rate: 0.05
@@ -39,7 +43,11 @@ steps: 30
 loss:
   heading: 1.0              # w_ψ [m²/rad²]
   effort: 1.0e-4            # w_u [m²/(rad/s)²]
-train:                      # currents [m/s] and initial pose [x, y, ψ] / velocity [u, v, r]
+  settle: 0.0               # [s] left out of the tracking terms at the start of each loop
+  position: squared         # squared: ‖e‖² | norm: ‖e‖ (smoothed; the metric track.py reports)
+# Scenarios: current [m/s], initial pose [x, y, ψ] / velocity [u, v, r]; optionally their own
+# `sections` (default: the ones above) and `mode` (blind | aware: the current-aware reference).
+train:
   - {current: [0.0, 0.0, 0.0], eta: [0.0, -1.0, -0.3], nu: [0.8, 0.0, 0.0]}
   - {current: [-0.1, 0.2, 0.0], eta: [0.0, 0.5, 0.2], nu: [1.0, 0.0, 0.0]}
   - {current: [0.15, 0.0, 0.0], eta: [-0.5, 0.8, 0.0], nu: [0.9, 0.0, 0.0]}
@@ -48,6 +56,9 @@ heldout:
   - {current: [0.1, 0.1, 0.0], eta: [0.0, 1.0, 0.25], nu: [0.9, 0.0, 0.0]}
   - {current: [-0.15, -0.1, 0.0], eta: [0.3, -0.8, -0.15], nu: [1.0, 0.0, 0.0]}
   - {current: [0.0, 0.2, 0.0], eta: [-0.3, -0.3, 0.3], nu: [0.8, 0.0, 0.0]}
+track_runs: []              # held-out runs of experiments/track.py: {name, args} ({weights}: the
+                            # path of weights_after.json), e.g. conf/study/short_horizon.yaml
+resume: true                # continue from checkpoint.npz if the run folder has one
 plots: true
 
 hydra:

@@ -8,6 +8,7 @@ import pathlib
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 import pytest
 from hydra import compose, initialize_config_dir
@@ -75,7 +76,7 @@ def test_nonfinite_gradient_in_a_run_keeps_the_last_good_weights_on_disk(
     tune, cfg = typed(modules, "tune", "tune", [*TINY, "steps=5", "samples=2", "horizon=3"])
     real = tune.optimise
 
-    def poisoned(value_and_grad, params, optimizer, steps, on_step):
+    def poisoned(value_and_grad, params, optimizer, steps, on_step, **kwargs):
         calls = []
 
         def vg(p):
@@ -85,7 +86,7 @@ def test_nonfinite_gradient_in_a_run_keeps_the_last_good_weights_on_disk(
                 grads = jax.tree_util.tree_map(lambda a: a * jnp.nan, grads)
             return value, grads
 
-        return real(vg, params, optimizer, steps, on_step)
+        return real(vg, params, optimizer, steps, on_step, **kwargs)
 
     monkeypatch.setattr(tune, "optimise", poisoned)
     monkeypatch.chdir(tmp_path)
@@ -106,6 +107,12 @@ def test_tune_config_errors(modules):
     tune, cfg = typed(modules, "tune", "tune", [*TINY, "heldout=[]"])
     with pytest.raises(ValueError, match="heldout"):
         tune.validate(cfg)
+    tune, cfg = typed(modules, "tune", "tune", [*TINY, "train=[{mode: told}]"])
+    with pytest.raises(ValueError, match=r"train\[0\]\.mode: unknown option"):
+        tune.validate(cfg)
+    tune, cfg = typed(modules, "tune", "tune", [*TINY, "loss.position=cube"])
+    with pytest.raises(ValueError, match="loss.position: unknown option"):
+        tune.validate(cfg)
 
 
 def test_identify_tiny_run(modules, monkeypatch, tmp_path):
@@ -119,3 +126,132 @@ def test_identify_tiny_run(modules, monkeypatch, tmp_path):
     assert out["loss_final"] < 1e-3 * out["loss_initial"]
     for row in out["coefficients"]:
         assert row["relative_error"] < 1e-2, row
+
+
+# ------------------------------------------------------------------- checkpoint and resume
+
+
+def _poison_from(tune, monkeypatch, bad_call):
+    """Make the gradient of the `bad_call`-th evaluation NaN: the run stops there, as a run
+    killed after its last checkpoint."""
+    real = tune.optimise
+
+    def poisoned(value_and_grad, params, optimizer, steps, on_step, **kwargs):
+        calls = []
+
+        def vg(p):
+            calls.append(None)
+            value, grads = value_and_grad(p)
+            if len(calls) == bad_call:
+                grads = jax.tree_util.tree_map(lambda a: a * jnp.nan, grads)
+            return value, grads
+
+        return real(vg, params, optimizer, steps, on_step, **kwargs)
+
+    monkeypatch.setattr(tune, "optimise", poisoned)
+    return real
+
+
+def _curve(folder):
+    """(step, loss, gradient norm) of each row of loss_curve.csv (the wall times differ)."""
+    lines = (folder / "loss_curve.csv").read_text().splitlines()[1:]
+    return [tuple(float(v) for v in line.split(",")[:3]) for line in lines]
+
+
+def test_a_resumed_run_equals_an_uninterrupted_one(modules, monkeypatch, tmp_path):
+    """Three steps straight through, against a run stopped after its second step (its third
+    gradient NaN) and rerun in the same folder: same loss curve, same weights, bit for bit."""
+    tune, cfg = typed(modules, "tune", "tune", [*TINY, "steps=3"])  # compiled as the tiny run
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    straight.mkdir()
+    resumed.mkdir()
+    with jax.numpy_dtype_promotion("standard"):
+        monkeypatch.chdir(straight)
+        tune.run(cfg)
+        monkeypatch.chdir(resumed)
+        real = _poison_from(tune, monkeypatch, bad_call=3)
+        with pytest.raises(tune.NonFiniteGradient, match="step 2"):
+            tune.run(cfg)
+        assert len(_curve(resumed)) == 2
+        monkeypatch.setattr(tune, "optimise", real)
+        summary = tune.run(cfg)
+    assert _curve(resumed) == _curve(straight)
+    a = json.loads((straight / "weights_after.json").read_text())
+    b = json.loads((resumed / "weights_after.json").read_text())
+    for name in ("Q", "R", "P"):
+        np.testing.assert_array_equal(np.asarray(b[name]), np.asarray(a[name]))
+    assert summary["steps"] == 3 and summary["train_loss_best"] == a["train_loss"]
+
+
+def test_resume_extends_a_finished_run_and_refuses_another_config(modules, monkeypatch, tmp_path):
+    tune, cfg = typed(modules, "tune", "tune", [*TINY, "steps=1"])
+    monkeypatch.chdir(tmp_path)
+    with jax.numpy_dtype_promotion("standard"):
+        tune.run(cfg)
+        _, more = typed(modules, "tune", "tune", [*TINY, "steps=2"])
+        tune.run(more)
+        assert [row[0] for row in _curve(tmp_path)] == [0.0, 1.0]
+        _, other = typed(modules, "tune", "tune", [*TINY, "steps=2", "clip=0.5"])
+        with pytest.raises(ValueError, match="resume: .*another configuration"):
+            tune.run(other)
+        _, fresh = typed(modules, "tune", "tune", [*TINY, "steps=1", "clip=0.5", "resume=false"])
+        tune.run(fresh)
+    assert len(_curve(tmp_path)) == 1
+
+
+def test_optimise_from_a_train_state_continues_the_same_iterates(modules):
+    tune = modules("tune")
+
+    def vg(p):
+        return jnp.sum((p - 1.0) ** 4), 4 * (p - 1.0) ** 3
+
+    states = []
+    opt = optax.adam(0.1)
+    with jax.numpy_dtype_promotion("standard"):
+        full = tune.optimise(vg, jnp.zeros(3), opt, 5, on_update=states.append)
+        rest = tune.optimise(vg, None, opt, 5, start=states[1])
+    assert [h[:2] for h in rest[0]] == [h[:2] for h in full[0]]
+    np.testing.assert_array_equal(rest[1], full[1])
+
+
+# ---------------------------------------------------------------- the short-horizon preset
+
+
+def test_the_short_horizon_preset_composes_and_never_trains_on_the_paper(modules, tmp_path):
+    tune, cfg = typed(modules, "tune", "tune", ["study=short_horizon"])
+    tune.validate(cfg)
+    assert (cfg.horizon, cfg.cholesky, cfg.scaled, cfg.gradient) == (10, True, True, "implicit")
+    assert cfg.heldout == [] and len(cfg.track_runs) >= 3
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        track_cfg = modules("config").to_object(compose(config_name="track"))
+    paper = {(s.speed, s.yaw_rate_deg) for s in track_cfg.scenario.sections}
+    modes = set()
+    for i, sc in enumerate(cfg.train):
+        trims = [(s.speed, s.yaw_rate_deg) for s in sc.sections]
+        assert not paper & set(trims), f"train[{i}] flies a section of the paper's"
+        # every loop crosses at least one section join within its K samples
+        assert sc.sections[0].duration < cfg.samples * cfg.sample_time, i
+        modes.add((sc.mode, any(sc.current)))
+    assert modes == {("blind", False), ("aware", True)}
+    # the held-out runs are valid track.py configurations
+    weights = tmp_path / "w.json"
+    weights.write_text(json.dumps({k: np.asarray(v).tolist() for k, v in
+                                   zip("QRP", modules("nmpc_jax").default_weights())}))  # fmt: skip
+    for r in cfg.track_runs:
+        args = [a.replace("{weights}", str(weights)) for a in r.args]
+        with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+            typed_run = modules("config").to_object(compose(config_name="track", overrides=args))
+        modules("config").validate(typed_run)
+
+
+def test_the_preset_builds_its_batch_of_references(modules):
+    tune, cfg = typed(modules, "tune", "tune", ["study=short_horizon", "samples=50",
+                                                "loss.settle=1"])  # fmt: skip
+    parts = tune.build(cfg)
+    B, S = len(cfg.train), cfg.samples + cfg.horizon + 1
+    assert parts["train"].ref.eta.shape == (B, S, 3)
+    assert parts["train"].s0.shape == (B, 8)
+    # the starting point is track.py's default: the Riccati P at the 1 m/s line trim
+    nj = modules("nmpc_jax")
+    want = nj.default_weights(True, nj.delfimx())
+    np.testing.assert_allclose(parts["weights"].P, want.P, rtol=1e-10, atol=1e-12)
