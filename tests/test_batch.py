@@ -220,9 +220,9 @@ CHILD = textwrap.dedent(
     # chunks of 3 runs, each padded to 4 (a multiple of 2 devices): the same executable
     chunked = batched_closed_loop(*args, steps=10, devices=jax.devices(), chunk_size=3)
 
-    def diff(a, b):
-        return max(float(np.max(np.abs(np.asarray(x) - np.asarray(y))))
-                   for x, y in zip(a[:-1], b[:-1]))
+    def diff(a, b):  # every record (an estimator's are None here), as floats
+        return max(float(np.max(np.abs(np.asarray(x, float) - np.asarray(y, float))))
+                   for x, y in zip(a, b) if x is not None)
 
     print(json.dumps(dict(
         devices=len(jax.devices()),
