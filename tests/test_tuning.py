@@ -64,9 +64,10 @@ def test_check_weights_names_the_bad_one(default):
     assert check_spd("weights.Q", default.Q, 10).shape == (10, 10)
 
 
-def test_tracking_loss_by_hand():
-    K = 4
-    rng = np.random.default_rng(0)
+def random_record(K: int, seed: int):
+    """A Trajectory of K steps with random states, references, trims and commands (the other
+    records zero), and those four arrays."""
+    rng = np.random.default_rng(seed)
     state = rng.normal(size=(K + 1, 8))
     eta_ref = rng.normal(size=(K + 1, 3))
     trim_n = rng.normal(size=(K + 1, 2)) + 50
@@ -75,6 +76,12 @@ def test_tracking_loss_by_hand():
         state=jnp.asarray(state), eta_ref=jnp.asarray(eta_ref), trim_n=jnp.asarray(trim_n),
         command=jnp.asarray(command),
     )  # fmt: skip
+    return traj, (state, eta_ref, trim_n, command)
+
+
+def test_tracking_loss_by_hand():
+    K = 4
+    traj, (state, eta_ref, trim_n, command) = random_record(K, seed=0)
     dpsi = np.angle(np.exp(1j * (state[:, 2] - eta_ref[:, 2])))
     pos = np.sum((state[:, :2] - eta_ref[:, :2]) ** 2, axis=1)
     effort = np.sum((command - trim_n[1:]) ** 2, axis=1)
@@ -103,15 +110,7 @@ def test_scaled_params_reproduce_the_weights_and_scale_their_steps(default):
 
 def test_tracking_loss_settle_and_norm_by_hand():
     K = 6
-    rng = np.random.default_rng(1)
-    state = rng.normal(size=(K + 1, 8))
-    eta_ref = rng.normal(size=(K + 1, 3))
-    trim_n = rng.normal(size=(K + 1, 2)) + 50
-    command = rng.normal(size=(K, 2)) + 50
-    traj = nj.Trajectory(*(jnp.zeros(1),) * len(nj.Trajectory._fields))._replace(
-        state=jnp.asarray(state), eta_ref=jnp.asarray(eta_ref), trim_n=jnp.asarray(trim_n),
-        command=jnp.asarray(command),
-    )  # fmt: skip
+    traj, (state, eta_ref, trim_n, command) = random_record(K, seed=1)
     k0 = 2
     dpsi = np.angle(np.exp(1j * (state[k0:, 2] - eta_ref[k0:, 2])))
     e = np.linalg.norm(state[k0:, :2] - eta_ref[k0:, :2], axis=1)
