@@ -74,21 +74,7 @@ def test_nonfinite_gradient_in_a_run_keeps_the_last_good_weights_on_disk(
     """The gradient of the third step is made NaN: the run stops naming the step and the
     file, weights_last_good.json holds step 1's SPD weights, loss_curve.csv the two steps."""
     tune, cfg = typed(modules, "tune", "tune", [*TINY, "steps=5", "samples=2", "horizon=3"])
-    real = tune.optimise
-
-    def poisoned(value_and_grad, params, optimizer, steps, on_step, **kwargs):
-        calls = []
-
-        def vg(p):
-            calls.append(None)
-            value, grads = value_and_grad(p)
-            if len(calls) == 3:
-                grads = jax.tree_util.tree_map(lambda a: a * jnp.nan, grads)
-            return value, grads
-
-        return real(vg, params, optimizer, steps, on_step, **kwargs)
-
-    monkeypatch.setattr(tune, "optimise", poisoned)
+    _poison_from(tune, monkeypatch, 3)
     monkeypatch.chdir(tmp_path)
     with jax.numpy_dtype_promotion("standard"):
         with pytest.raises(tune.NonFiniteGradient, match="step 2: non-finite gradient.*last_good"):
