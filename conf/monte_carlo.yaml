@@ -1,13 +1,15 @@
 # A Monte Carlo campaign (experiments/monte_carlo.py): the paper's trajectory under random
 # currents, ±20 % model mismatch, motor lag, sensor noise and initial errors, for the NMPC
-# without / with integral action and the LQR; batched in chunks, resumable, replayable.
+# without / with integral action, the LQR, and the NMPC with the current estimator; batched in
+# chunks, resumable, replayable.
 #   python experiments/monte_carlo.py [key=value ...]
 #   python experiments/monte_carlo.py hydra.run.dir=<folder>                 # resume / extend
 #   python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.replay=<run>
 #   taskset -c K python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.shard=[K,2]
 #     (one per core, K = 0, 1; then once without shard for the summary)
 # The plant is drawn from monte_carlo.* (scenario.plant: only substeps is used); the current
-# group is unused (the current is drawn); the predictor is nominal and blind to the current.
+# group is unused (the current is drawn); the predictor is nominal and blind to the current
+# (the *_estimated controllers: told the EKF's estimate). sensors=gnss measures with that suite.
 defaults:
   - monte_carlo_schema
   - vehicle: delfimx
@@ -16,6 +18,7 @@ defaults:
   - solver: bfgs
   - weights: default
   - current: none
+  - sensors: paper
   - _self_
 
 sample_time: 0.2
@@ -25,7 +28,11 @@ monte_carlo:
   runs: 10000              # runs per controller
   chunk_size: 64           # runs per jitted call and per chunk file
   vectorize: 1             # runs vmapped together inside a chunk (1: one at a time, fastest on a CPU)
-  controllers: [nmpc, nmpc_integral, lqr]   # NMPC w/o and with integral action, LQR (integral)
+  # NMPC w/o and with integral action, LQR (integral), blind to the current; and the NMPC with
+  # integral action fed by the current EKF with online current-aware trims (mode estimated).
+  # Also allowed: nmpc_estimated, lqr_estimated. sensors=gnss: only the *_estimated ones.
+  controllers: [nmpc, nmpc_integral, lqr, nmpc_integral_estimated]
+  estimated_terminal: riccati_split         # terminal weight of the *_estimated NMPCs (null: weights.terminal)
   current_speed: [0.0, 0.6]                 # uniform [m/s]
   current_direction_deg: [0.0, 360.0]       # uniform, from north
   mismatch: 0.2            # each hydrodynamic coefficient and k_T × (1 + U(−0.2, 0.2))

@@ -107,7 +107,18 @@ from nmpc_jax.checks import require
 
 log = logging.getLogger(__name__)
 
-CONTROLLERS = ("nmpc", "nmpc_integral", "lqr")  # NMPC without / with integral action, LQR
+# NMPC without / with integral action, LQR (integral), all blind to the current as in the paper;
+# `<name>_estimated`: the same controller fed by the current EKF with current-aware trims online
+# (mode `estimated`, docs/results/current_estimation.md)
+CONTROLLERS = (
+    "nmpc",
+    "nmpc_integral",
+    "lqr",
+    "nmpc_estimated",
+    "nmpc_integral_estimated",
+    "lqr_estimated",
+)
+DEFAULT_CONTROLLERS = ("nmpc", "nmpc_integral", "lqr", "nmpc_integral_estimated")
 MISMATCH_FIELDS = nj.vehicle.MODEL_COEFFICIENTS  # each drawn × (1 + U(−m, m)), in this order
 N_UNIFORMS = 16
 
@@ -117,7 +128,7 @@ class MonteCarloOptions:
     runs: int = 10_000  # runs per controller
     chunk_size: int = 64  # runs per jitted call (one chunk file each)
     vectorize: int = 1  # runs vmapped together inside a chunk (1: one at a time)
-    controllers: list[str] = dataclasses.field(default_factory=lambda: list(CONTROLLERS))
+    controllers: list[str] = dataclasses.field(default_factory=lambda: list(DEFAULT_CONTROLLERS))
     current_speed: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.6])  # m/s
     current_direction_deg: list[float] = dataclasses.field(default_factory=lambda: [0.0, 360.0])
     mismatch: float = 0.2  # each coefficient and k_T × (1 ± mismatch), uniform
@@ -128,6 +139,8 @@ class MonteCarloOptions:
     initial_heading_error_deg: float = 45.0  # ± this
     divergence_m: float = 10.0  # a run diverges when its max position error exceeds this
     lost_m: float | None = 50.0  # a run is lost, and stopped, beyond this error (None: never)
+    # the terminal weight of the *_estimated NMPCs (None: weights.terminal, as the others)
+    estimated_terminal: str | None = "riccati_split"
     worst: int = 10  # worst runs listed per controller
     histogram_bins: int = 60
     replay: int | None = None  # a run index: simulate that run alone (see the module docstring)
@@ -144,8 +157,17 @@ ConfigStore.instance().store(name="monte_carlo_schema", node=MonteCarloConfig)
 
 def validate(cfg: MonteCarloConfig) -> None:
     """config.validate, then the campaign's own keys (ValueError naming the first bad one)."""
-    config.validate(cfg)
+    # the campaign draws its currents (the `current` group is unused), so the track config's
+    # rule "gnss needs mode estimated" is checked here per controller instead
+    paper = dataclasses.replace(cfg.sensors, suite="paper")
+    config.validate(dataclasses.replace(cfg, sensors=paper))
     o = cfg.monte_carlo
+    require(
+        cfg.sensors.suite in nj.sensors.SUITES,
+        "sensors.suite",
+        f"one of {list(nj.sensors.SUITES)}",
+        cfg.sensors.suite,
+    )
 
     def need(ok, key, rule, got):
         require(ok, f"monte_carlo.{key}", rule, got)
@@ -176,6 +198,20 @@ def validate(cfg: MonteCarloConfig) -> None:
         and all(c in CONTROLLERS for c in o.controllers),
         "controllers",
         f"a non-empty list of distinct names from {list(CONTROLLERS)}",
+        o.controllers,
+    )
+    need(
+        o.estimated_terminal is None or o.estimated_terminal in config.TERMINALS,
+        "estimated_terminal",
+        f"null (weights.terminal) or one of {list(config.TERMINALS)}",
+        o.estimated_terminal,
+    )
+    blind = [c for c in o.controllers if not c.endswith("_estimated")]
+    need(
+        cfg.sensors.suite == "paper" or not blind,
+        "controllers",
+        f"with sensors.suite={cfg.sensors.suite!r} (ν_r is not measured) only the *_estimated "
+        f"controllers can run; drop {blind}",
         o.controllers,
     )
     interval("current_speed", o.current_speed, 0.0)
@@ -287,12 +323,46 @@ def draw(o: MonteCarloOptions, indices, seed: int) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class Setup:
-    """What every run shares: the nominal vehicle, the reference, the controllers."""
+    """What every run shares: the nominal vehicle, the reference, the controllers, and per
+    controller its (sensors, estimator) pair ((None, None): the plant's `measure`, no filter)."""
 
     vehicle: nj.Vehicle
     ref: nj.Reference
     controllers: dict
     steps: int
+    observers: dict
+
+
+def measurement_noise(cfg: MonteCarloConfig) -> list[float]:
+    """The 6 channels' std the campaign measures with: the plant's pose_noise and
+    velocity_noise for the paper suite (as without an estimator), `sensors.noise` for gnss."""
+    if cfg.sensors.suite == "paper" or cfg.sensors.noise is None:
+        return [*cfg.monte_carlo.pose_noise, *cfg.monte_carlo.velocity_noise]
+    return list(cfg.sensors.noise)
+
+
+def build_observer(cfg: MonteCarloConfig, vehicle, name: str):
+    """(sensors, estimator) of controller `name`: (None, None) unless it is `*_estimated`; then
+    the current EKF of the nominal vehicle (`estimator.*`, R = diag(max(std, noise_floor)²) of
+    the campaign's measurement noise) and, for gnss, the `Sensors` suite that measures."""
+    if not name.endswith("_estimated"):
+        return None, None
+    est = cfg.estimator
+    noise = measurement_noise(cfg)
+    ekf = nj.CurrentEKF(
+        vehicle,
+        sample_time=cfg.sample_time,
+        measurement_noise=jnp.asarray([max(float(v), est.noise_floor) for v in noise]),
+        process_noise=jnp.asarray(est.process_noise, dtype=jnp.float64),
+        initial_current=jnp.asarray(est.initial_current, dtype=jnp.float64),
+        initial_std=jnp.asarray(est.initial_std, dtype=jnp.float64),
+        suite=cfg.sensors.suite,
+        substeps=est.substeps,
+    )
+    sensors = None
+    if cfg.sensors.suite != "paper":
+        sensors = nj.Sensors(jnp.asarray(noise, dtype=jnp.float64), suite=cfg.sensors.suite)
+    return sensors, ekf
 
 
 def setup(cfg: MonteCarloConfig) -> Setup:
@@ -300,17 +370,24 @@ def setup(cfg: MonteCarloConfig) -> Setup:
     case = config.Case("monte_carlo", (0.0, 0.0, 0.0), "blind")
     ref = config.build_reference(cfg, vehicle, case)
     trims = nj.section_trims(vehicle, config.build_sections(cfg))
-    controllers = {}
+    controllers, observers = {}, {}
     for name in cfg.monte_carlo.controllers:
-        integral = name != "nmpc"
+        base = name.removesuffix("_estimated")
+        integral = base != "nmpc"
         c = dataclasses.replace(cfg.controller, integral=integral)
         one = dataclasses.replace(cfg, controller=c)
+        terminal = cfg.monte_carlo.estimated_terminal
+        if name.endswith("_estimated") and terminal is not None:
+            one = dataclasses.replace(
+                one, weights=dataclasses.replace(cfg.weights, terminal=terminal)
+            )
         prob = config.build_problem(one, vehicle, case, trims)
-        if name == "lqr":
+        if base == "lqr":
             controllers[name] = config.build_lqr(one, prob, trims)
         else:
             controllers[name] = config.build_nmpc(one, prob)
-    return Setup(vehicle, ref, controllers, config.steps(cfg, ref))
+        observers[name] = build_observer(cfg, vehicle, name)
+    return Setup(vehicle, ref, controllers, config.steps(cfg, ref), observers)
 
 
 def plants_and_states(cfg: MonteCarloConfig, s: Setup, d: dict):
@@ -361,9 +438,11 @@ def simulate(cfg: MonteCarloConfig, s: Setup, name: str, indices, pad_to: int | 
     d = draw(o, indices, cfg.seed)
     plants, s0 = plants_and_states(cfg, s, d)
     vectorize = None if o.vectorize >= len(indices) else o.vectorize
+    sensors, estimator = s.observers[name]
     traj = nj.batched_closed_loop(
         s.controllers[name], plants, s.ref, s0, d["noise_key"], steps=s.steps,
         chunk_size=len(indices), vectorize=vectorize, stop_error=o.lost_m,
+        sensors=sensors, estimator=estimator,
     )  # fmt: skip
     cut = lambda a: np.asarray(a)[:n_real]  # noqa: E731
     return jax.tree_util.tree_map(cut, traj), {k: v[:n_real] for k, v in d.items()}
@@ -376,9 +455,10 @@ def replay_alone(cfg: MonteCarloConfig, s: Setup, name: str, index: int):
         d = draw(o, [index], cfg.seed)
         plants, s0 = plants_and_states(cfg, s, d)
         plant = plants.run(0)
+        sensors, estimator = s.observers[name]
         traj = nj.closed_loop(
             s.controllers[name], plant, s.ref, s0[0], jnp.asarray(d["noise_key"][0]), s.steps,
-            stop_error=o.lost_m,
+            stop_error=o.lost_m, sensors=sensors, estimator=estimator,
         )  # fmt: skip
         one = jax.tree_util.tree_map(lambda a: np.asarray(a)[None], traj)
         return one, d
@@ -402,6 +482,8 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
     o = dataclasses.asdict(cfg.monte_carlo)
     for key in ("runs", "controllers", "worst", "histogram_bins", "replay", "shard"):
         o.pop(key)
+    if not name.endswith("_estimated"):
+        o.pop("estimated_terminal")  # it changes only the estimated NMPCs
     relevant = {
         "controller_name": name,
         "vehicle": dataclasses.asdict(cfg.vehicle),
@@ -415,6 +497,15 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
         "duration": cfg.scenario.duration,
         "seed": cfg.seed,
         "monte_carlo": o,
+        # the measurement suite (its noise) and the filter change the estimated runs only
+        **(
+            {
+                "sensors": dataclasses.asdict(cfg.sensors),
+                "estimator": dataclasses.asdict(cfg.estimator),
+            }
+            if name.endswith("_estimated")
+            else {}
+        ),
         "float64": True,
         "chunk_format": CHUNK_FORMAT,
     }
@@ -493,7 +584,7 @@ def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
                 continue
             tc = time.perf_counter()
             traj, d = simulate(cfg, s, name, range(a, b), pad_to=o.chunk_size)
-            m = run_metrics(traj, cfg.sample_time, o.divergence_m)
+            m = run_metrics(traj, cfg.sample_time, o.divergence_m, d["current"])
             seconds = time.perf_counter() - tc
             common.write_npz(
                 chunk_path(outdir, name, a, b),
@@ -551,7 +642,7 @@ def replay(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
     stop = min(start + o.chunk_size, o.runs)
     for name in o.controllers:
         traj, d = replay_alone(cfg, s, name, i)
-        m = run_metrics(traj, cfg.sample_time, o.divergence_m)
+        m = run_metrics(traj, cfg.sample_time, o.divergence_m, d["current"])
         one = {k: v[0].tolist() for k, v in m.items()}
         entry = {"metrics": one, "draws": {k: v[0].tolist() for k, v in d.items()}}
         path = chunk_path(outdir, name, start, stop)

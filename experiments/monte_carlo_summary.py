@@ -34,8 +34,11 @@ N_FALLBACKS = 3  # nmpc_jax.Fallback codes 0 … 2
 # --------------------------------------------------------------------------- per-run metrics
 
 
-def run_metrics(traj, sample_time: float, divergence_m: float) -> dict:
-    """Per-run metrics of a batched Trajectory (numpy leaves with a leading axis B): arrays."""
+def run_metrics(traj, sample_time: float, divergence_m: float, current=None) -> dict:
+    """Per-run metrics of a batched Trajectory (numpy leaves with a leading axis B): arrays.
+    With an estimator's records (`traj.estimate`) and the runs' true currents (B, 3), also
+    `current_estimate_error_rms_after_30s`: the RMS of ‖V̂_f − V_f‖ over the run's record
+    after 30 s [m/s] (`nmpc_jax.metrics`' definition, run by run)."""
     e = nj.metrics.position_error(traj)  # (B, K + 1)
     B, K = traj.stopped.shape
     stopped = np.asarray(traj.stopped, bool)  # (B, K)
@@ -62,7 +65,15 @@ def run_metrics(traj, sample_time: float, divergence_m: float) -> dict:
     falls = np.stack([np.sum(live & (traj.fallback == c), axis=1) for c in range(N_FALLBACKS)], 1)
     n_live = np.maximum(live.sum(axis=1), 1)
     effort = np.where(live, np.sum((cmd - trim_next) ** 2, axis=-1), 0.0).sum(axis=1) / n_live
-    return {
+    extra = {}
+    if getattr(traj, "estimate", None) is not None and current is not None:
+        miss = np.asarray(traj.estimate)[..., 6:8] - np.asarray(current)[:, None, :2]
+        sq = np.sum(miss**2, axis=-1)  # (B, K): samples 0 … K − 1 (the filter runs at each)
+        sq = np.where(np.isfinite(sq), sq, np.inf)
+        est_after = after[:, :K] if after.any() else record[:, :K]
+        extra["current_estimate_error_rms_after_30s"] = np.sqrt(_masked_mean(sq, est_after))
+        extra["estimate_updates_skipped"] = np.sum(live & np.asarray(traj.skipped), axis=1)
+    return extra | {
         "error_mean": _masked_mean(e_finite, record),
         "error_max": err_max,
         "error_final": e_finite[np.arange(B), last],
@@ -234,6 +245,16 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
         "validity_violations_mean": float(runs["validity_violations"].mean()),
         "control_effort_mean": float(runs["control_effort"].mean()),
         "compute_s": float(runs["seconds"].sum()),
+        **(
+            {
+                "current_estimate_error_rms_after_30s_mps": _quantiles(
+                    censored("current_estimate_error_rms_after_30s")
+                ),
+                "estimate_updates_skipped": int(runs["estimate_updates_skipped"].sum()),
+            }
+            if "current_estimate_error_rms_after_30s" in runs
+            else {}
+        ),
         "worst": worst,
     }
 

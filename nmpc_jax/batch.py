@@ -1,8 +1,9 @@
 """Batched closed loops: many runs of `nmpc_jax.closed_loop` as one vmapped, jitted program,
 in chunks of bounded size, optionally sharded over several devices.
 
-Batching convention. Each of the five inputs (controller, plant, ref, s0, keys) is either
-*shared* by every run or *batched* (one value per run, B runs):
+Batching convention. Each of the inputs (controller, plant, ref, s0, keys, and the optional
+sensors and estimator) is either *shared* by every run or *batched* (one value per run, B
+runs):
 
 - `stack_pytrees([tree_0, …, tree_{B−1}])` batches a list of pytrees of the same structure
   (e.g. B `Plant`s with different currents, B `NMPC`s with scaled weights or different
@@ -51,7 +52,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.closed_loop import Trajectory, check_stop_error, closed_loop_unchecked, resolve_steps
+from nmpc_jax.closed_loop import (
+    Trajectory,
+    check_sensors,
+    check_stop_error,
+    closed_loop_unchecked,
+    resolve_steps,
+)
 
 BATCH_AXIS = "batch"
 
@@ -149,7 +156,8 @@ def _as_batched(name: str, value) -> Batched:
 class _Spec:
     """The static part of a batched call: per argument its treedef and batched mask."""
 
-    args: tuple  # ((treedef, batched mask), …) for controller, plant, ref, s0, key
+    args: tuple  # ((treedef, batched mask), …): controller, plant, ref, s0, key, sensors,
+    # estimator
     key_impl: str | None  # typed keys: their impl, the key data travels as uint32
 
 
@@ -181,11 +189,15 @@ def _run_chunk(
         shared, sample_time, stop_error = replicated
 
         def one(batched_one):
-            controller, plant, ref, s0, key = _assemble(spec, shared, batched_one)
+            controller, plant, ref, s0, key, sensors, estimator = _assemble(
+                spec, shared, batched_one
+            )
             if spec.key_impl is not None:
                 key = jax.random.wrap_key_data(key, impl=spec.key_impl)
             ts = controller.problem.sample_time if sample_time is None else sample_time
-            return closed_loop_unchecked(controller, plant, ref, s0, key, steps, ts, stop_error)
+            return closed_loop_unchecked(
+                controller, plant, ref, s0, key, steps, ts, stop_error, sensors, estimator
+            )
 
         size = jax.tree_util.tree_leaves(batched)[0].shape[0]
         if vectorize is None or vectorize >= size:
@@ -235,6 +247,8 @@ def batched_closed_loop(
     output: str = "numpy",
     vectorize: int | None = None,
     stop_error: float | None = None,
+    sensors=None,
+    estimator=None,
 ) -> Trajectory:
     """Run B closed loops (see the module docstring for which inputs are batched).
 
@@ -256,6 +270,9 @@ def batched_closed_loop(
     stop_error: None (default) or a position error [m] beyond which a run stops: its solves
     are skipped and its plant held from then on (`nmpc_jax.closed_loop`'s stop rule), so a
     lost run no longer holds its vmapped group in the solver loops.
+    sensors, estimator: as in `closed_loop` (None, None by default), plain (shared by every
+    run) or `Batched` (e.g. a `stack_pytrees` of filters with different initial guesses); the
+    Trajectory then has the estimator's records, each with the leading axis B.
 
     Returns a `Trajectory` whose every leaf has a leading axis B (run k at index k).
     """
@@ -278,7 +295,8 @@ def batched_closed_loop(
         keys = jax.random.key_data(keys)
     key_arg = _array_arg("keys", keys, 1)
     args.append(key_arg)
-    names = ("controller", "plant", "ref", "s0", "keys")
+    args += [_as_batched("sensors", sensors), _as_batched("estimator", estimator)]
+    names = ("controller", "plant", "ref", "s0", "keys", "sensors", "estimator")
     sizes = {n: a.size for n, a in zip(names, args) if a.size is not None}
     if not sizes:
         raise ValueError(
@@ -297,6 +315,7 @@ def batched_closed_loop(
                 )
 
     example_ctrl, example_ref = args[0].example, args[2].example
+    check_sensors(example_ctrl, args[5].example, args[6].example)
     steps = resolve_steps(example_ctrl, example_ref, steps)
     if vectorize is not None and (
         isinstance(vectorize, bool) or not isinstance(vectorize, (int, np.integer)) or vectorize < 1

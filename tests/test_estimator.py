@@ -220,6 +220,28 @@ def test_closed_loop_with_estimator_vmap_equals_loop(vehicle):
     )
 
 
+def test_batched_closed_loop_with_estimator_equals_closed_loop(vehicle):
+    """batched_closed_loop passes the sensors and the estimator to every run: two plants
+    (different currents), each run equal to its own closed_loop; a gnss suite without an
+    estimator is refused there too."""
+    lqr, plant, ref, s0, sensors, ekf, _ = _lqr_loop_parts(vehicle)
+    other = nj.Plant(vehicle, current=jnp.asarray([0.2, 0.1, 0.0]))
+    plants = nj.stack_pytrees([plant, other])
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    traj = nj.batched_closed_loop(
+        lqr, plants, ref, s0, keys, steps=20, sensors=sensors, estimator=ekf, vectorize=1
+    )
+    for i, p in enumerate((plant, other)):
+        one = nj.closed_loop(lqr, p, ref, s0, keys[i], steps=20, sensors=sensors, estimator=ekf)
+        for field in ("state", "estimate", "skipped", "command", "eta_ref"):
+            np.testing.assert_allclose(
+                np.asarray(getattr(traj, field))[i], np.asarray(getattr(one, field)),
+                rtol=1e-10, atol=1e-10, err_msg=field,
+            )  # fmt: skip
+    with pytest.raises(ValueError, match="sensors.suite"):
+        nj.batched_closed_loop(lqr, plants, ref, s0, keys, steps=5, sensors=sensors)
+
+
 def test_closed_loop_with_nan_measurements_stays_finite(vehicle):
     """A plant whose measurement noise is NaN on one channel: every update is skipped, the
     estimate is the model's prediction and stays finite (and the controller runs)."""
