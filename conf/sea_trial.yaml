@@ -12,6 +12,7 @@ defaults:
   - solver: bfgs
   - weights: default
   - current: paper
+  - sensors: paper
   - _self_
 
 sample_time: 0.2

@@ -11,6 +11,7 @@ defaults:
   - solver: bfgs
   - weights: default
   - current: paper_pair
+  - sensors: paper
   - _self_
 
 sample_time: 0.2

@@ -10,6 +10,7 @@ defaults:
   - solver: bfgs
   - weights: default
   - current: grid
+  - sensors: paper
   - _self_
 
 sample_time: 0.2

@@ -38,7 +38,8 @@ def run_metrics(traj, sample_time: float, divergence_m: float, current=None) -> 
     """Per-run metrics of a batched Trajectory (numpy leaves with a leading axis B): arrays.
     With an estimator's records (`traj.estimate`) and the runs' true currents (B, 3), also
     `current_estimate_error_rms_after_30s`: the RMS of ‖V̂_f − V_f‖ over the run's record
-    after 30 s [m/s] (`nmpc_jax.metrics`' definition, run by run)."""
+    after 30 s [m/s] (`nmpc_jax.metrics`' definition, run by run; over the whole record for a
+    run with no sample after 30 s), and `estimate_updates_skipped`."""
     e = nj.metrics.position_error(traj)  # (B, K + 1)
     B, K = traj.stopped.shape
     stopped = np.asarray(traj.stopped, bool)  # (B, K)
@@ -70,7 +71,8 @@ def run_metrics(traj, sample_time: float, divergence_m: float, current=None) -> 
         miss = np.asarray(traj.estimate)[..., 6:8] - np.asarray(current)[:, None, :2]
         sq = np.sum(miss**2, axis=-1)  # (B, K): samples 0 … K − 1 (the filter runs at each)
         sq = np.where(np.isfinite(sq), sq, np.inf)
-        est_after = after[:, :K] if after.any() else record[:, :K]
+        # a run without samples after 30 s (a short or early-lost run): its whole record
+        est_after = np.where(after[:, :K].any(axis=1)[:, None], after[:, :K], record[:, :K])
         extra["current_estimate_error_rms_after_30s"] = np.sqrt(_masked_mean(sq, est_after))
         extra["estimate_updates_skipped"] = np.sum(live & np.asarray(traj.skipped), axis=1)
     return extra | {

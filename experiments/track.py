@@ -48,28 +48,23 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
     c = cfg.controller
     sensors = config.build_sensors(cfg)
     estimator = config.build_estimator(cfg, vehicle, case)
-    if estimator is not None and c.realtime:
-        log.warning("%s: the wall-clock runner has no estimator; the jitted loop runs it "
-                    "(no solve times)", case.name)  # fmt: skip
+    observe = dict(sensors=sensors, estimator=estimator)
     out = {}
     for name, controller in config.build_controllers(cfg, vehicle, case).items():
         t0 = time.perf_counter()
-        if estimator is not None or sensors is not None:  # no wall-clock runner for these
-            traj = nj.closed_loop(
-                controller, plant, ref, s0, key, steps=steps, sensors=sensors, estimator=estimator
-            )
-        elif name == "nmpc" and c.realtime:
+        if name == "nmpc" and c.realtime:
             timed = dict(
                 budget=c.budget,
                 chunk=c.chunk,
                 abort_policy=c.abort_policy,
                 clock=nj.slowed_clock(c.slowdown),
+                **observe,
             )
             # compile outside the timed loop: one warm-up step
             nj.run_realtime(controller, plant, ref, s0, key, steps=1, **timed)
             traj = nj.run_realtime(controller, plant, ref, s0, key, steps=steps, **timed)
         else:
-            traj = nj.closed_loop(controller, plant, ref, s0, key, steps=steps)
+            traj = nj.closed_loop(controller, plant, ref, s0, key, steps=steps, **observe)
         jax.block_until_ready(traj)
         log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
         metrics = nj.tracking_metrics(

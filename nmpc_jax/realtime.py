@@ -38,7 +38,9 @@ This is a Python loop over samples around jitted pieces, so its timings include 
 `closed_loop` is the deterministic, fully jitted alternative (a fixed iteration budget, no
 clock). A sample costs one jitted call when its solve is done within the first chunk:
 
-    start:  measure y_k (new noise key), `NMPC.prepare`, the first `chunk` iterations, and,
+    start:  measure y_k (new noise key), with an estimator its update, the online re-trim
+            of the window and its prediction (as `closed_loop`), `NMPC.prepare`, the first
+            `chunk` iterations, and,
             speculatively, `NMPC.finish` (no abort) and the plant step over [k, k+1) with
             the command acting now; used as they are when the solve is done
     (otherwise more chunks of `NMPC.iterate`, each ending with a host check of `done` and
@@ -69,32 +71,48 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.closed_loop import Trajectory, resolve_steps
+from nmpc_jax.closed_loop import Trajectory, check_sensors, resolve_steps
 from nmpc_jax.controller import Abort
 from nmpc_jax.nmpc import NMPC
+from nmpc_jax.online_reference import current_aware_reference
 from nmpc_jax.plant import Plant, measure, plant_step
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
-def _start(treedef, leaves, state, s, key, k, n, acting, ts):
-    controller, plant, ref = jax.tree_util.tree_unflatten(treedef, leaves)
+def _start(treedef, leaves, state, s, key, k, n, acting, ts, prior):
+    """Measure, filter (with an estimator: its update, the online current-aware window and
+    the prediction to the next sample, as `closed_loop` does), prepare and the first chunk."""
+    controller, plant, ref, sensors, estimator = jax.tree_util.tree_unflatten(treedef, leaves)
     key, sub = jax.random.split(key)
-    y = measure(plant, s, sub)
-    prepared = controller.iterate(controller.prepare(state, y, ref, k), n)
+    y = measure(plant, s, sub) if sensors is None else sensors.measure(s, plant.current, sub)
+    y_ctrl, ref_k, extra = y, ref, None
+    if estimator is not None:
+        prior = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(k == 0, a, b), estimator.init(y), prior
+        )
+        post, skipped = estimator.update(prior, y)
+        ref_k, stages = current_aware_reference(
+            estimator.vehicle, ref, k, controller.problem.horizon, post.mean[6:8]
+        )
+        y_ctrl = post.mean[:6]
+        prior = estimator.predict(post, acting)
+        extra = (post.mean, jnp.diag(post.cov), skipped, stages.feasible[0],
+                 stages.eta[:2], stages.n[:2])  # fmt: skip
+    prepared = controller.iterate(controller.prepare(state, y_ctrl, ref_k, k), n)
     # what `_end` gives when this first chunk finished the solve (not aborted)
     new_state, out = controller.finish(state, prepared, jnp.asarray(Abort.NONE, jnp.int32))
-    return prepared, y, key, (new_state, out, plant_step(plant, s, acting, ts))
+    return prepared, y, key, (new_state, out, plant_step(plant, s, acting, ts)), prior, extra
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
 def _iterate(treedef, leaves, prepared, n):
-    controller, _, _ = jax.tree_util.tree_unflatten(treedef, leaves)
+    controller = jax.tree_util.tree_unflatten(treedef, leaves)[0]
     return controller.iterate(prepared, n)
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
 def _end(treedef, leaves, state, prepared, abort, s, acting, ts):
-    controller, plant, _ = jax.tree_util.tree_unflatten(treedef, leaves)
+    controller, plant = jax.tree_util.tree_unflatten(treedef, leaves)[:2]
     state, out = controller.finish(state, prepared, abort)
     return state, out, plant_step(plant, s, acting, ts)
 
@@ -160,6 +178,8 @@ def run_realtime(
     chunk: int = 2,
     clock: Callable[[], float] = time.perf_counter,
     abort_policy: str = DEFAULT_ABORT_POLICY,
+    sensors=None,
+    estimator=None,
 ) -> Trajectory:
     """Simulate like `closed_loop`, but with a wall-clock budget [s] per solve.
 
@@ -167,9 +187,12 @@ def run_realtime(
     clock: seconds, read at the start of a step, before each further chunk and at its end
     (`slowed_clock` simulates a slower computer); abort_policy: one of ABORT_POLICIES, the
     command sent when the budget aborts a solve (module docstring; default `iterate`).
+    sensors, estimator: as in `closed_loop` (the filter's update, the online re-trim of the
+    window and its prediction run inside each timed step, before the solve: their time
+    counts against the budget, as on a craft).
     Returns a Trajectory whose `solve_time` holds the measured wall time of each step, whose
     `result` marks aborted solves as MAX_ITERATIONS (a budget hit) and whose `abort` holds
-    the `Abort` code applied at each step.
+    the `Abort` code applied at each step; with an estimator, its records as `closed_loop`'s.
     """
     prob = controller.problem
     ts = float(prob.sample_time)
@@ -179,10 +202,11 @@ def run_realtime(
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise ValueError(f"chunk: must be an integer ≥ 1, got {chunk!r}")
     check_abort_policy(abort_policy)
+    check_sensors(controller, sensors, estimator)
     steps = resolve_steps(controller, ref, steps)
     key = jax.random.PRNGKey(0) if key is None else key
     chunk_arr = jnp.asarray(chunk, jnp.int32)
-    treedef, leaves = device_leaves((controller, plant, ref))
+    treedef, leaves = device_leaves((controller, plant, ref, sensors, estimator))
     ts_arr = jax.device_put(ts)
     codes = {c: jax.device_put(np.int32(c)) for c in (Abort.NONE, Abort.KEEP, Abort.ITERATE)}
     ks = [jax.device_put(np.int32(k)) for k in range(steps)]  # the sample indices, uploaded once
@@ -190,6 +214,8 @@ def run_realtime(
     state = controller.init(ref, None)
     acting = ref.n[0]
     s = jnp.asarray(s0)
+    prior = None if estimator is None else estimator.init(jnp.zeros(6, s.dtype))
+    extras = []
     rows = {name: [] for name in ("state", "y", "command", "decided", "applied", "iterations",
                                   "result", "evaluations", "cost", "solve_time")}  # fmt: skip
     rows["fallback"], rows["abort"] = [], []
@@ -197,14 +223,14 @@ def run_realtime(
     # sample's arguments (results discarded), so no compile lands inside a timed step (the
     # first sample whose solve needs a second chunk would otherwise compile `_iterate` and
     # `_end` and abort on the budget).
-    warm, _, _, _ = _start(treedef, leaves, state, s, key, ks[0], chunk_arr, acting, ts_arr)
+    warm = _start(treedef, leaves, state, s, key, ks[0], chunk_arr, acting, ts_arr, prior)[0]
     warm = _iterate(treedef, leaves, warm, chunk_arr)
     jax.block_until_ready(_end(treedef, leaves, state, warm, codes[Abort.NONE], s, acting, ts_arr))
     overruns = 0  # consecutive aborted solves, up to this step
     for k in range(steps):
         start = clock()
-        prepared, y, key, ended = _start(
-            treedef, leaves, state, s, key, ks[k], chunk_arr, acting, ts_arr
+        prepared, y, key, ended, prior, extra = _start(
+            treedef, leaves, state, s, key, ks[k], chunk_arr, acting, ts_arr, prior
         )
         first = True
         while True:
@@ -230,12 +256,23 @@ def run_realtime(
             rows[name].append(value)
         rows["fallback"].append(out.fallback)
         rows["abort"].append(out.abort)
+        extras.append(extra)
     stack = {name: np.stack([np.asarray(v) for v in vals]) for name, vals in rows.items()}
+    eta_ref, trim_n, records = ref.eta[: steps + 1], ref.n[: steps + 1], {}
+    if estimator is not None:
+        mean, var, skipped, feasible, eta_w, n_w = (
+            jnp.asarray(np.stack([np.asarray(e[i]) for e in extras])) for i in range(6)
+        )
+        eta_ref = jnp.concatenate([eta_w[:, 0], eta_w[-1:, 1]])
+        trim_n = jnp.concatenate([n_w[:, 0], n_w[-1:, 1]])
+        records = dict(
+            estimate=mean, estimate_var=var, skipped=skipped, reference_feasible=feasible
+        )
     return Trajectory(
         time=ref.time[: steps + 1],
         state=jnp.concatenate([jnp.asarray(s0)[None], jnp.asarray(stack["state"])]),
-        eta_ref=ref.eta[: steps + 1],
-        trim_n=ref.n[: steps + 1],
+        eta_ref=eta_ref,
+        trim_n=trim_n,
         measured=jnp.asarray(stack["y"]),
         command=jnp.asarray(stack["command"]),
         decided=jnp.asarray(stack["decided"]),
@@ -248,4 +285,5 @@ def run_realtime(
         fallback=jnp.asarray(stack["fallback"]),
         abort=jnp.asarray(stack["abort"]),
         stopped=jnp.zeros(steps, bool),  # the wall-clock runner has no stop rule
+        **records,
     )

@@ -161,7 +161,9 @@ def test_draws_depend_only_on_the_run_index(mc):
 
 def test_the_default_campaign(mc):
     o = typed(mc, []).monte_carlo
-    assert o.runs == 10_000 and o.controllers == ["nmpc", "nmpc_integral", "lqr"]
+    assert o.runs == 10_000
+    assert o.controllers == ["nmpc", "nmpc_integral", "lqr", "nmpc_integral_estimated"]
+    assert o.estimated_terminal == "riccati_split"
     assert o.current_speed == [0.0, 0.6] and o.mismatch == 0.2 and o.divergence_m == 10.0
     assert o.lost_m == 50.0
     mc.validate(typed(mc, []))
@@ -182,6 +184,8 @@ def test_the_default_campaign(mc):
         ("monte_carlo.replay=10000", "monte_carlo.replay"),
         ("monte_carlo.shard=[2,2]", "monte_carlo.shard"),
         ("monte_carlo.shard=[0]", "monte_carlo.shard"),
+        ("monte_carlo.estimated_terminal=riccati_dare", "monte_carlo.estimated_terminal"),
+        ("sensors=gnss", "monte_carlo.controllers"),  # the blind ones read ν_r
     ],
 )
 def test_bad_campaign_values_are_named(mc, override, key):
@@ -267,3 +271,21 @@ def test_a_replay_or_a_shard_keeps_its_hydra_files_apart(mc, overrides, subdir):
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         cfg = compose("monte_carlo", overrides=overrides, return_hydra_config=True)
     assert cfg.hydra.output_subdir == subdir
+
+
+def test_an_estimated_campaign_with_gnss_sensors(mc, monkeypatch, tmp_path):
+    """sensors=gnss with the estimated LQR: the filter runs in every run of the batch, the
+    summary has the current estimate's error, and a replay gives the chunk's numbers."""
+    monkeypatch.chdir(tmp_path)
+    est = ["sensors=gnss", "monte_carlo.controllers=[lqr_estimated]", "plots=false"]
+    cfg = typed(mc, [*TINY, *est])
+    s = mc.run(cfg)["controllers"]["lqr_estimated"]
+    q = s["current_estimate_error_rms_after_30s_mps"]
+    assert 0 < q["q50"] <= q["max"] < 1.0 and s["estimate_updates_skipped"] == 0
+    assert s["nonfinite_runs"] == 0
+    # the fingerprint follows the sensors of an estimated controller, not of a blind one
+    paper = typed(mc, [*TINY, "monte_carlo.controllers=[lqr_estimated]"])
+    assert mc.fingerprint(cfg, "lqr_estimated") != mc.fingerprint(paper, "lqr_estimated")
+    assert mc.fingerprint(cfg, "lqr") == mc.fingerprint(paper, "lqr")
+    out = mc.run(typed(mc, [*TINY, *est, "monte_carlo.replay=3"]))
+    assert out["lqr_estimated"]["equal"], out["lqr_estimated"]["max_abs_difference"]

@@ -303,3 +303,27 @@ def test_bad_policy_and_slowdown_name_the_field(setup):
     for bad in (0, -1.0, float("inf"), float("nan"), True, "2"):
         with pytest.raises(ValueError, match=r"^slowdown: must be a finite number > 0"):
             nj.slowed_clock(bad)
+
+
+def test_an_estimator_runs_inside_the_timed_step_as_in_closed_loop(setup):
+    """With gnss sensors and the current EKF, a generous budget: the same filter records,
+    window references and commands as the jitted closed loop (to rounding: two compiled
+    programs), and a gnss suite without an estimator is refused with its field named."""
+    ctrl, plant, ref, s0 = setup
+    noise = jnp.asarray([0.1, 0.1, 0.01, 0.02, 0.02, 0.005])
+    plant = nj.Plant(plant.vehicle, current=jnp.asarray([-0.1, 0.2, 0.0]))
+    sensors = nj.Sensors(noise, suite="gnss")
+    ekf = nj.CurrentEKF(plant.vehicle, TS, measurement_noise=noise, suite="gnss")
+    key = jax.random.PRNGKey(2)
+    kw = dict(sensors=sensors, estimator=ekf)
+    rt = nj.run_realtime(ctrl, plant, ref, s0, key, steps=6, budget=1e3, chunk=20, **kw)
+    cl = nj.closed_loop(ctrl, plant, ref, s0, key, steps=6, **kw)
+    for field in ("estimate", "estimate_var", "skipped", "reference_feasible", "eta_ref",
+                  "trim_n", "command", "state"):  # fmt: skip
+        np.testing.assert_allclose(
+            np.asarray(getattr(rt, field), float), np.asarray(getattr(cl, field), float),
+            rtol=1e-7, atol=1e-9, err_msg=field,
+        )  # fmt: skip
+    assert np.all(np.isfinite(np.asarray(rt.solve_time)))
+    with pytest.raises(ValueError, match="sensors.suite"):
+        nj.run_realtime(ctrl, plant, ref, s0, steps=2, sensors=sensors)
