@@ -93,6 +93,7 @@ from monte_carlo_summary import (
     COLUMNS,
     current_figure,
     histogram_figure,
+    replay_figure,
     run_metrics,
     speed_figure,
     summarise,
@@ -662,9 +663,21 @@ def replay(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
         out[name] = entry
         runs_traj[name.upper()] = jax.tree_util.tree_map(lambda a: a[0], traj)
     common.write_json(outdir / "replay" / f"run_{i:06d}.json", out)
+    fields = ("time", "state", "eta_ref", "command", "decided", "iterations", "result", "cost")
+    arrays = {
+        f"{name}/{f}": np.asarray(getattr(tr, f)) for name, tr in runs_traj.items() for f in fields
+    }
+    for name, tr in runs_traj.items():
+        for f in ("estimate", "reference_feasible"):
+            if getattr(tr, f, None) is not None:
+                arrays[f"{name}/{f}"] = np.asarray(getattr(tr, f))
+    common.write_npz(outdir / "replay" / f"run_{i:06d}.npz", **arrays)
     if cfg.plots:
         fig = plotting.trajectories_figure(runs_traj, f"Monte Carlo run {i}")
         common.write_figure(outdir / "replay" / f"run_{i:06d}_trajectory.png", fig, dpi=120)
+        plotting.plt.close(fig)
+        fig = replay_figure(runs_traj, cfg.sample_time, f"Monte Carlo run {i}")
+        common.write_figure(outdir / "replay" / f"run_{i:06d}_commands.png", fig, dpi=120)
         plotting.plt.close(fig)
     return out
 

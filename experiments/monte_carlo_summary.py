@@ -343,3 +343,48 @@ def table_rows(summary: dict) -> list[dict]:
             "iterations_mean": s["iterations_mean"],
         })  # fmt: skip
     return rows
+
+
+def replay_figure(runs: dict, sample_time: float, title: str = ""):
+    """One replayed run, every controller: the position error, then per controller its sent
+    command n̄ = [n̄_c, n̄_d] (solid) and its decided, unsaturated n = [n_c, n_d] (dotted: for
+    the NMPC the argument of the intrinsic saturation, whose slope vanishes far past a bound),
+    with the samples whose current-aware window cannot be flown shaded (estimated runs); a
+    lost run's panels end where it was stopped (dashed line)."""
+    from nmpc_jax import plotting
+
+    n = len(runs)
+    fig, axes = plotting.plt.subplots(n + 1, 1, figsize=(8.0, 2.4 * (n + 1)), sharex=True)
+    for i, (label, tr) in enumerate(runs.items()):
+        t = np.asarray(tr.time)
+        e = nj.metrics.position_error(tr)
+        axes[0].plot(t, e, color=plotting.colour(label, i), lw=1.1, label=label)
+        ax = axes[i + 1]
+        stopped = np.asarray(tr.stopped, bool)
+        end = int(np.argmax(stopped)) if stopped.any() else stopped.size  # a lost run's stop
+        if end < stopped.size:
+            axes[0].axvline(t[end], color=plotting.colour(label, i), ls="--", lw=0.8)
+        tc = t[1:][:end]
+        cmd, dec = np.asarray(tr.command)[:end], np.asarray(tr.decided)[:end]
+        ax.plot(tc, cmd[:, 0], color="tab:blue", lw=1.1, label=r"$\bar n_c$ sent")
+        ax.plot(tc, cmd[:, 1], color="tab:green", lw=1.1, label=r"$\bar n_d$ sent")
+        ax.plot(tc, dec[:, 0], ":", color="tab:blue", lw=1.0, label="$n_c$ decided")
+        ax.plot(tc, dec[:, 1], ":", color="tab:green", lw=1.0, label="$n_d$ decided")
+        top = 1.25 * max(float(np.max(np.abs(cmd))), 10.0)  # the sent command's scale
+        ax.set_ylim(-top, top)  # a decided value far past the bounds leaves the panel
+        feasible = getattr(tr, "reference_feasible", None)
+        if feasible is not None:
+            bad = ~np.asarray(feasible, bool)[:end]
+            lo, hi = ax.get_ylim()
+            ax.fill_between(tc, lo, hi, where=bad, color="0.88", label="window not flyable")
+            ax.set_ylim(lo, hi)
+        ax.set_ylabel(f"{label}\n[rad/s]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7, ncol=3)
+    axes[0].set_ylabel("position error [m]")
+    axes[0].grid(alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    return fig
