@@ -43,8 +43,7 @@ import sys
 import tempfile
 import time
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from machine import machine_info  # benchmarks/machine.py
+from benchmarks.machine import machine_info
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 XLA_SINGLE = "--xla_cpu_multi_thread_eigen=false"
@@ -79,9 +78,9 @@ def default_config(horizon: int):
     """The main job's default config (conf/track.yaml with its default groups, composed with
     Hydra's compose API and typed as `config.TrackConfig`), with controller.horizon = N, the
     blind paper cases only and no LQR baseline."""
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import config  # experiments/config.py (registers the schema)
     from hydra import compose, initialize_config_dir
+
+    from experiments import config  # registers the schema
 
     overrides = [
         f"controller.horizon={horizon}",
@@ -99,7 +98,7 @@ def _setup(horizon: int):
     """(cfg, nmpc, plant, ref, s0) of the paper's no-current case, as experiments/track.py
     builds them."""
     cfg = default_config(horizon)
-    import config  # experiments/config.py, on sys.path since default_config
+    from experiments import config
 
     case = {c.name: c for c in config.cases(cfg)}["no_current"]
     vehicle = config.build_vehicle(cfg.vehicle)
@@ -413,10 +412,10 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from peers.casadi_problem import IpoptSolver
-    from peers.jax_peers import optax_lbfgs, scipy_bfgs
 
     import nmpc_jax as nj
+    from benchmarks.peers.casadi_problem import IpoptSolver
+    from benchmarks.peers.jax_peers import optax_lbfgs, scipy_bfgs
     from nmpc_jax.plant import measure, plant_step
     from nmpc_jax.reference import horizon_window
 
@@ -551,7 +550,6 @@ def run_worker(name: str, kwargs: dict, out_file: str) -> None:
 def spawn(name, kwargs, env_extra=None, prefix=(), label=""):
     """Run one worker in a fresh process; returns its result dict (or {"error": …})."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     env.update(env_extra or {})
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
         path = f.name

@@ -49,8 +49,7 @@ def _timed(fn, repeats):
 
 
 def measure(samples: int, gradient: str, repeats: int) -> dict:
-    import config  # experiments/config.py
-    import tune  # experiments/tune.py
+    from experiments import config, tune
 
     overrides = ["study=short_horizon", f"samples={samples}", f"gradient={gradient}",
                  f"loss.settle={min(10.0, samples * 0.2 / 2)}"]  # fmt: skip
@@ -97,8 +96,7 @@ def measure(samples: int, gradient: str, repeats: int) -> dict:
 
 
 def main() -> None:
-    sys.path.insert(0, str(ROOT / "experiments"))
-    import common  # experiments/common.py
+    from experiments import common
 
     common.enable_x64()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -14,10 +14,11 @@ import json
 import math
 from typing import Any, NamedTuple
 
-import common  # experiments/common.py
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from experiments import common
 
 
 class TrainState(NamedTuple):

@@ -47,8 +47,9 @@ import sys
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
-import common  # experiments/common.py
 import matplotlib
+
+from experiments import common
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt

@@ -57,7 +57,6 @@ import sys
 import time
 from typing import Any
 
-import common  # experiments/common.py (the script's own folder is first on sys.path)
 import hydra
 import jax
 import jax.numpy as jnp
@@ -67,6 +66,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 import nmpc_jax as nj
+from experiments import common
 from nmpc_jax.checks import is_int, is_number
 from nmpc_jax.checks import require as need
 

@@ -23,12 +23,12 @@ import pathlib
 import sys
 import time
 
-import common
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import nmpc_jax as nj
+from experiments import common
 from nmpc_jax.differentiable import DifferentiableNMPC, UnrolledOptions
 from nmpc_jax.tuning import (
     Scenarios,

@@ -19,18 +19,16 @@ import logging
 import math
 from typing import Any
 
-import common  # experiments/common.py
-import config  # experiments/config.py: VehicleConfig, build_vehicle
 import hydra
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import track  # experiments/track.py: main_guarded
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 import nmpc_jax as nj
+from experiments import common, config, track
 from nmpc_jax import identification as ident
 from nmpc_jax import plotting
 

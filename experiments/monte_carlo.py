@@ -81,15 +81,16 @@ import pathlib
 import time
 import zipfile
 
-import common  # experiments/common.py
-import config  # experiments/config.py
 import hydra
 import jax
 import jax.numpy as jnp
 import numpy as np
-import track  # experiments/track.py: main_guarded
 from hydra.core.config_store import ConfigStore
-from monte_carlo_summary import (
+from omegaconf import DictConfig, OmegaConf
+
+import nmpc_jax as nj
+from experiments import common, config, track
+from experiments.monte_carlo_summary import (
     COLUMNS,
     current_figure,
     histogram_figure,
@@ -98,9 +99,6 @@ from monte_carlo_summary import (
     summarise,
     table_rows,
 )
-from omegaconf import DictConfig, OmegaConf
-
-import nmpc_jax as nj
 from nmpc_jax import plotting
 from nmpc_jax.batch import Batched
 from nmpc_jax.checks import require

@@ -27,14 +27,13 @@ import dataclasses
 import logging
 import time
 
-import common  # experiments/common.py
-import config  # experiments/config.py: the structured configs and their builders
 import hydra
 import jax
 import jax.numpy as jnp
 import numpy as np
-import track  # experiments/track.py: simulate()
 from omegaconf import DictConfig
+
+from experiments import common, config, track
 
 log = logging.getLogger(__name__)
 
@@ -114,8 +113,7 @@ def with_integral(cfg: config.TrackConfig, integral: bool) -> config.TrackConfig
 
 def figures(cfg: config.TrackConfig, scenario, trajs: dict, errors: dict) -> dict:
     """name → Figure of the paper's Fig. 3 panels (d only where solve times were measured)."""
-    import sea_trial_plots
-
+    from experiments import sea_trial_plots
     from nmpc_jax import plotting
 
     runs = {LABELS[name]: traj for name, traj in trajs.items()}

@@ -33,15 +33,13 @@ import logging
 import os
 import time
 
-import common  # experiments/common.py
-import config  # experiments/config.py
 import hydra
 import jax
-import track  # experiments/track.py: main_guarded
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 import nmpc_jax as nj
+from experiments import common, config, track
 from nmpc_jax import plotting
 from nmpc_jax.checks import is_number
 

@@ -26,17 +26,15 @@ import logging
 import math
 import time
 
-import common  # experiments/common.py
-import config  # experiments/config.py
 import hydra
 import jax
 import jax.numpy as jnp
 import numpy as np
-import track  # experiments/track.py: main_guarded
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 import nmpc_jax as nj
+from experiments import common, config, track
 from nmpc_jax import plotting
 
 log = logging.getLogger(__name__)

@@ -24,14 +24,13 @@ import logging
 import sys
 import time
 
-import common  # experiments/common.py
-import config  # experiments/config.py: the structured configs and their builders
 import hydra
 import jax
 import numpy as np
 from omegaconf import DictConfig
 
 import nmpc_jax as nj
+from experiments import common, config
 from nmpc_jax import plotting
 
 log = logging.getLogger(__name__)

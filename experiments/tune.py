@@ -59,21 +59,17 @@ import sys
 import time
 from typing import Any
 
-import checkpoints  # experiments/checkpoints.py: TrainState to and from checkpoint.npz
-import common  # experiments/common.py
-import config  # experiments/config.py: VehicleConfig, SolverConfig, WeightsConfig, builders
 import hydra
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import track  # experiments/track.py: main_guarded
-import tune_plots  # experiments/tune_plots.py
-from checkpoints import TrainState
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
 import nmpc_jax as nj
+from experiments import checkpoints, common, config, track, tune_plots
+from experiments.checkpoints import TrainState
 from nmpc_jax import plotting
 from nmpc_jax.checks import require as need
 from nmpc_jax.differentiable import MODES, DifferentiableNMPC, UnrolledOptions

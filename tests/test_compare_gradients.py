@@ -13,22 +13,19 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-EXPERIMENTS = ROOT / "experiments"
 TINY = ["horizons=[3,5]", "n_samples=1", "dtypes=[float64,float32]", "integral=[true]"]
 FAST = ["repeats=3", "warmup=1"]
 
 
 @pytest.fixture
-def experiment(monkeypatch):
-    """The experiment module, imported the way the script sees its folder (first on sys.path)."""
-    monkeypatch.syspath_prepend(str(EXPERIMENTS))
-    return importlib.import_module("compare_gradients")
+def experiment():
+    """The experiment module, experiments/compare_gradients.py."""
+    return importlib.import_module("experiments.compare_gradients")
 
 
 @pytest.fixture
-def common(monkeypatch):
-    monkeypatch.syspath_prepend(str(EXPERIMENTS))
-    return importlib.import_module("common")
+def common():
+    return importlib.import_module("experiments.common")
 
 
 def compose_config(overrides):

@@ -20,9 +20,8 @@ OPTIONS = [(g, p.stem) for g in GROUPS for p in sorted((CONF / g).glob("*.yaml")
 
 
 @pytest.fixture
-def config(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
-    return importlib.import_module("config")
+def config():
+    return importlib.import_module("experiments.config")
 
 
 def test_every_group_has_options():

@@ -264,9 +264,8 @@ def test_sensor_and_estimator_checks(vehicle):
 
 
 @pytest.fixture
-def config(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
-    return importlib.import_module("config")
+def config():
+    return importlib.import_module("experiments.config")
 
 
 def _compose(overrides):

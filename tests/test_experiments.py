@@ -18,7 +18,6 @@ from hydra.errors import ConfigCompositionException
 from omegaconf.errors import OmegaConfBaseException
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-EXPERIMENTS = ROOT / "experiments"
 TINY = ["scenario.duration=4", "controller.horizon=5"]  # 20 samples, N = 5 everywhere
 
 METRIC_KEYS = (
@@ -34,20 +33,19 @@ TIMING_KEYS = ("solve_time_mean_s", "solve_time_p99_s", "solve_time_max_s")
 
 
 @pytest.fixture
-def modules(monkeypatch):
-    """experiments/ first on sys.path, as when a script there runs; returns an importer."""
-    monkeypatch.syspath_prepend(str(EXPERIMENTS))
-    return importlib.import_module
+def modules():
+    """An importer of experiments/'s modules by name ("track" for experiments.track)."""
+    return lambda name: importlib.import_module(f"experiments.{name}")
 
 
 def compose_config(name, overrides):
-    importlib.import_module("config")  # registers track_schema in the ConfigStore
+    importlib.import_module("experiments.config")  # registers track_schema in the ConfigStore
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         return compose(config_name=name, overrides=overrides)
 
 
 def typed_config(name, overrides):
-    return importlib.import_module("config").to_object(compose_config(name, overrides))
+    return importlib.import_module("experiments.config").to_object(compose_config(name, overrides))
 
 
 def check_nmpc(m, timed):

@@ -26,9 +26,8 @@ LOSSES = ["monte_carlo.divergence_m=1.5", "monte_carlo.lost_m=1.85"]
 
 
 @pytest.fixture
-def mc(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
-    return importlib.import_module("monte_carlo")
+def mc():
+    return importlib.import_module("experiments.monte_carlo")
 
 
 def typed(mc, overrides):
@@ -192,9 +191,8 @@ def test_bad_campaign_values_are_named(mc, override, key):
 def test_a_nonfinite_run_is_an_infinite_error_not_a_nan(mc):
     """One run with a NaN state: its errors are inf (it counts as diverged and non-finite),
     the others' are untouched, so the campaign's quantiles stay numbers."""
-    from monte_carlo_summary import run_metrics
-
     import nmpc_jax as nj
+    from experiments.monte_carlo_summary import run_metrics
 
     B, K = 3, 10
     rng = np.random.default_rng(0)
@@ -223,7 +221,7 @@ def test_a_nonfinite_run_is_an_infinite_error_not_a_nan(mc):
     assert lost["lost"][2] and lost["stop_step"][2] == 4 and not lost["diverged"][2]
     assert lost["error_max"][2] == e.max() and lost["error_final"][2] == e[-1]
     assert lost["error_mean"][2] == pytest.approx(e.mean()) and lost["iterations_mean"][2] == 1
-    from monte_carlo_summary import _quantiles
+    from experiments.monte_carlo_summary import _quantiles
 
     q = _quantiles(m["error_mean"])
     assert q["q50"] == np.quantile(m["error_mean"][[0, 2]], 1.0)  # the larger finite one
@@ -233,7 +231,7 @@ def test_a_nonfinite_run_is_an_infinite_error_not_a_nan(mc):
 def test_a_replay_never_touches_the_campaign_marker(mc, monkeypatch, tmp_path):
     """A replay's complete.json goes to replay/: a finished campaign keeps its marker even
     when the replay fails, and an interrupted one (no marker) is not marked complete."""
-    import track
+    from experiments import track
 
     monkeypatch.chdir(tmp_path)  # outside Hydra the run folder is the working folder
     assert mc.marker_subfolder(typed(mc, ["monte_carlo.replay=3"])) == "replay"

@@ -18,7 +18,6 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-EXPERIMENTS = ROOT / "experiments"
 TINY = [
     "scenario.duration=2",
     "plots=false",
@@ -33,13 +32,10 @@ SAME_NAME_WARNING = (
 
 
 def env():
-    # Strict promotion as in conftest.py, which a subprocess does not see. PYTHONPATH: a
-    # submitit job unpickles the task in a fresh interpreter, which must find experiments/'s
-    # modules (config, common); the basic launcher does not need it.
-    path = os.pathsep.join(p for p in (str(EXPERIMENTS), os.environ.get("PYTHONPATH")) if p)
-    return dict(
-        os.environ, JAX_NUMPY_DTYPE_PROMOTION="strict", JAX_PLATFORMS="cpu", PYTHONPATH=path
-    )
+    # Strict promotion as in conftest.py, which a subprocess does not see. No PYTHONPATH: a
+    # submitit job unpickles the task in a fresh interpreter, which imports the `experiments`
+    # package (experiments.config, experiments.common) from the installed project.
+    return dict(os.environ, JAX_NUMPY_DTYPE_PROMOTION="strict", JAX_PLATFORMS="cpu")
 
 
 def multirun(sweep_dir, *overrides):
@@ -53,10 +49,9 @@ def multirun(sweep_dir, *overrides):
 
 
 @pytest.fixture
-def collect(monkeypatch):
-    """experiments/collect.py as a module (experiments/ first on sys.path, as for a script)."""
-    monkeypatch.syspath_prepend(str(EXPERIMENTS))
-    return importlib.import_module("collect")
+def collect():
+    """experiments/collect.py as a module."""
+    return importlib.import_module("experiments.collect")
 
 
 @pytest.fixture(scope="module")
@@ -146,7 +141,7 @@ def test_submitit_local_launcher(tmp_path, collect):
 
 
 def launcher_config(name, overrides=()):
-    importlib.import_module("config")  # registers track_schema in the ConfigStore
+    importlib.import_module("experiments.config")  # registers track_schema in the ConfigStore
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         cfg = compose(
             config_name="track",
@@ -157,8 +152,7 @@ def launcher_config(name, overrides=()):
 
 
 @pytest.mark.filterwarnings(SAME_NAME_WARNING)
-def test_launcher_configs_compose(monkeypatch):
-    monkeypatch.syspath_prepend(str(EXPERIMENTS))
+def test_launcher_configs_compose():
     pytest.importorskip("hydra_plugins.hydra_joblib_launcher", reason="no hydra-joblib-launcher")
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="no submitit launcher")
     joblib = launcher_config("joblib")

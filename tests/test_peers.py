@@ -4,9 +4,6 @@ unless the `bench` extra (casadi) is installed."""
 
 from __future__ import annotations
 
-import pathlib
-import sys
-
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -15,8 +12,7 @@ import nmpc_jax as nj
 from nmpc_jax.reference import horizon_window
 
 casadi = pytest.importorskip("casadi")
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-from peers.casadi_problem import CasadiProblem, IpoptSolver  # noqa: E402
+from benchmarks.peers.casadi_problem import CasadiProblem, IpoptSolver  # noqa: E402
 
 N = 8
 TS = 0.2

@@ -125,13 +125,7 @@ def test_cost_and_gradients_are_finite_and_agree(integral, data, U, cut, q_scale
 
 @pytest.fixture(scope="module")
 def config():
-    import sys
-
-    sys.path.insert(0, str(ROOT / "experiments"))
-    try:
-        return importlib.import_module("config")
-    finally:
-        sys.path.remove(str(ROOT / "experiments"))
+    return importlib.import_module("experiments.config")
 
 
 @pytest.fixture(scope="module")
@@ -315,13 +309,7 @@ def test_empty_trajectories_are_named():
 
 @pytest.fixture(scope="module")
 def common():
-    import sys
-
-    sys.path.insert(0, str(ROOT / "experiments"))
-    try:
-        return importlib.import_module("common")
-    finally:
-        sys.path.remove(str(ROOT / "experiments"))
+    return importlib.import_module("experiments.common")
 
 
 class Interrupted(Exception):

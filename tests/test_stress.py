@@ -12,15 +12,13 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-EXPERIMENTS = ROOT / "experiments"
 TINY = ["scenario.duration=4", "controller.horizon=5"]  # 20 samples, N = 5
 
 
 @pytest.fixture
-def stress(monkeypatch):
-    """experiments/stress.py, imported with experiments/ first on sys.path."""
-    monkeypatch.syspath_prepend(str(EXPERIMENTS))
-    return importlib.import_module("stress")
+def stress():
+    """experiments/stress.py."""
+    return importlib.import_module("experiments.stress")
 
 
 def typed_config(stress, overrides):

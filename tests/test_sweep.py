@@ -26,9 +26,8 @@ TINY = [
 
 
 @pytest.fixture
-def sweep(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
-    return importlib.import_module("sweep")
+def sweep():
+    return importlib.import_module("experiments.sweep")
 
 
 def typed(sweep, overrides):

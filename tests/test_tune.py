@@ -13,15 +13,17 @@ import optax
 import pytest
 from hydra import compose, initialize_config_dir
 
+import nmpc_jax as nj
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = ["steps=2", "samples=4", "horizon=4", "plots=false", "train=[{}]",
         "heldout=[{current: [0.1, 0.0, 0.0]}]", "solver.grad_tol=1e-6"]  # fmt: skip
 
 
 @pytest.fixture
-def modules(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "experiments"))
-    return importlib.import_module
+def modules():
+    """An importer of experiments/'s modules by name ("tune" for experiments.tune)."""
+    return lambda name: importlib.import_module(f"experiments.{name}")
 
 
 def typed(modules, module, name, overrides):
@@ -222,7 +224,7 @@ def test_the_short_horizon_preset_composes_and_never_trains_on_the_paper(modules
     # the held-out runs are valid track.py configurations
     weights = tmp_path / "w.json"
     weights.write_text(json.dumps({k: np.asarray(v).tolist() for k, v in
-                                   zip("QRP", modules("nmpc_jax").default_weights())}))  # fmt: skip
+                                   zip("QRP", nj.default_weights())}))  # fmt: skip
     for r in cfg.track_runs:
         args = [a.replace("{weights}", str(weights)) for a in r.args]
         with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
@@ -238,6 +240,5 @@ def test_the_preset_builds_its_batch_of_references(modules):
     assert parts["train"].ref.eta.shape == (B, S, 3)
     assert parts["train"].s0.shape == (B, 8)
     # the starting point is track.py's default: the Riccati P at the 1 m/s line trim
-    nj = modules("nmpc_jax")
     want = nj.default_weights(True, nj.delfimx())
     np.testing.assert_allclose(parts["weights"].P, want.P, rtol=1e-10, atol=1e-12)

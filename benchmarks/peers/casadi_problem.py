@@ -16,7 +16,7 @@ sample time, weights, bounds, current) is baked into the graph as a constant, fr
 
 It lives in benchmarks/ (not in the library) because it exists only to compare solvers: the
 library must not grow an optional dependency that it never uses itself. tests/test_peers.py
-imports it with benchmarks/ on sys.path, and is skipped when casadi is missing
+imports it (`benchmarks.peers.casadi_problem`), and is skipped when casadi is missing
 (`pip install -e '.[bench]'`).
 """
 

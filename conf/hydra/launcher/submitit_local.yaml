@@ -3,11 +3,10 @@
 # hydra/launcher=submitit_slurm. The jobs run in parallel and write to the usual job folders
 # <sweep dir>/<num>/; submitit keeps its pickles and each job's stdout/stderr in
 # `submitit_folder`.
-#   PYTHONPATH=$PWD/experiments python experiments/track.py -m hydra/launcher=submitit_local \
+#   python experiments/track.py -m hydra/launcher=submitit_local \
 #       controller.horizon=10,20 current=none,paper
-# PYTHONPATH: submitit unpickles the job in a fresh interpreter, which must be able to import
-# the scripts' sibling modules (`config`, `common`, `track`, from experiments/); without it a
-# job fails with "ModuleNotFoundError: No module named 'config'".
+# submitit unpickles the job in a fresh interpreter, which imports the `experiments` package
+# (experiments.config, experiments.common) from the editable install (pip install -e .).
 # Needs the plugin: pip install -e '.[cluster]' (hydra-submitit-launcher).
 #
 # This file has the plugin's own name, so Hydra validates it against the plugin's structured

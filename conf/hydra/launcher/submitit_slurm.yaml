@@ -1,15 +1,14 @@
 # A multirun on a Slurm cluster through submitit: one Slurm job (array task) per sweep point,
 # submitted with sbatch from the login node; the command returns when every job has finished
 # and each job writes to its own folder <sweep dir>/<num>/ on the shared file system.
-#   PYTHONPATH=$PWD/experiments python experiments/track.py -m hydra/launcher=submitit_slurm \
+#   python experiments/track.py -m hydra/launcher=submitit_slurm \
 #       hydra.launcher.partition=cpu hydra.launcher.timeout_min=120 \
 #       experiment=horizon_study
 #   python experiments/collect.py outputs/multirun/track/<date>
 # Try the same sweep first with hydra/launcher=submitit_local (same plugin, no scheduler).
-# PYTHONPATH: each job unpickles the task in a fresh interpreter, which must be able to import
-# the scripts' sibling modules (`config`, `common`, `track`, in experiments/); submit with
-# PYTHONPATH=$PWD/experiments (sbatch passes the environment on by default) or add an
-# `export PYTHONPATH=...` line to `setup` below.
+# Each job unpickles the task in a fresh interpreter, which imports the `experiments` package
+# (experiments.config, experiments.common) from the project's editable install: the nodes must
+# run the same venv (see `setup` below) and see this checkout on the shared file system.
 # Needs the plugin: pip install -e '.[cluster]' (hydra-submitit-launcher), installed in the
 # environment the jobs will run in (the compute nodes run the same Python).
 #

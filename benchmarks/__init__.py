@@ -1,0 +1,1 @@
+"""The benchmarks: scripts run as `python benchmarks/<name>.py` (see docs/benchmarks.md)."""
