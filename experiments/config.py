@@ -25,6 +25,7 @@ from nmpc_jax.cost import check_spd
 from nmpc_jax.objective import OBJECTIVES
 from nmpc_jax.problem import DEFAULT_SCALES, TERMINALS
 from nmpc_jax.realtime import DEFAULT_ABORT_POLICY
+from nmpc_jax.vehicle import VEHICLES
 
 GRADIENTS = tuple(OBJECTIVES)
 TAILS = ("repeat", "trim")
@@ -36,7 +37,9 @@ SUITES = ("paper", "gnss")
 @dataclasses.dataclass
 class VehicleConfig:
     """The fields of `nmpc_jax.Vehicle` (SI units) plus a name; the values come from the
-    `vehicle` config group (conf/vehicle/<name>.yaml), so none is defaulted here."""
+    `vehicle` config group, so none is defaulted here. The group's options are the library's
+    built-in vehicles (`nmpc_jax.vehicle.VEHICLES`, registered below, the one copy of their
+    numbers) and any conf/vehicle/<name>.yaml."""
 
     name: str = MISSING
     m: float = MISSING
@@ -215,6 +218,14 @@ class Case:
 
 
 ConfigStore.instance().store(name="track_schema", node=TrackConfig)
+# The `vehicle` group's built-in options, `vehicle=delfimx` (the default) and
+# `vehicle=delfimx_v1`, from the library's table, so the numbers live only in nmpc_jax/vehicle.py.
+for _name in VEHICLES:
+    ConfigStore.instance().store(
+        group="vehicle",
+        name=_name,
+        node=VehicleConfig(name=_name, **nj.load_vehicle(_name)._asdict()),
+    )
 
 
 def to_object(cfg) -> TrackConfig:

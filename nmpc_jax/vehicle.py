@@ -65,10 +65,11 @@ class Vehicle(NamedTuple):
         return self.I_z - self.N_rdot
 
 
-# The spec's surrogate DELFIMx, version 2 (not identified data: see docs/vehicle.md and
-# conf/vehicle/delfimx.yaml). Version 2 changed l (0.75 → 1.0 m) and N_r (−420 → −350 N m s):
-# with version 1 the paper's §IV reference under the paper's current needs a reversed propeller
-# on part of the full circle.
+# The spec's surrogate DELFIMx, version 2 (not identified data: see docs/vehicle.md). Version 2
+# changed l (0.75 → 1.0 m) and N_r (−420 → −350 N m s): with version 1 the paper's §IV reference
+# under the paper's current needs a reversed propeller on part of the full circle. The one copy
+# of these numbers: experiments/config.py registers every entry of VEHICLES as an option of the
+# Hydra `vehicle` group (`vehicle=delfimx`, `vehicle=delfimx_v1`).
 _DELFIMX = dict(
     m=400.0,
     I_z=326.0,

@@ -12,11 +12,15 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 import nmpc_jax as nj
+from nmpc_jax.vehicle import VEHICLES
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 GROUPS = ["vehicle", "scenario", "controller", "solver", "weights", "current", "experiment"]
-OPTIONS = [(g, p.stem) for g in GROUPS for p in sorted((CONF / g).glob("*.yaml"))]
+# the files of conf/<group>/, and the built-in vehicles that experiments/config.py registers
+OPTIONS = [(g, p.stem) for g in GROUPS for p in sorted((CONF / g).glob("*.yaml"))] + [
+    ("vehicle", name) for name in VEHICLES
+]
 
 
 @pytest.fixture
@@ -67,6 +71,32 @@ def test_option_composes_and_builds(config, group, option, tmp_path, default_wei
     s0 = config.build_initial_state(typed, plant, ref)
     assert s0.shape == (8,)
     assert 1 <= config.steps(typed, ref) <= ref.time.shape[0]
+
+
+@pytest.mark.parametrize("name", list(VEHICLES))
+def test_vehicle_options_are_the_library_builtins(config, name):
+    """`vehicle=<name>` is `nmpc_jax.load_vehicle(name)`, number for number; a key changed on
+    the command line changes that number only."""
+    assert config.build_vehicle(typed_track(config, [f"vehicle={name}"]).vehicle) == (
+        nj.load_vehicle(name)
+    )
+    vcfg = typed_track(config, [f"vehicle={name}", "vehicle.N_r=-400"]).vehicle
+    assert vcfg.name == name
+    want = nj.load_vehicle(name)._asdict() | {"N_r": -400.0}
+    assert config.build_vehicle(vcfg) == nj.vehicle_from_mapping(want)
+
+
+def test_a_vehicle_file_can_start_from_a_builtin(config, tmp_path):
+    """The docs/extending.md recipe: conf/vehicle/<name>.yaml with `defaults: [delfimx]` and
+    only the numbers that differ (here in a search-path folder of its own)."""
+    (tmp_path / "vehicle").mkdir()
+    (tmp_path / "vehicle" / "sister.yaml").write_text(
+        "defaults:\n  - delfimx\nname: sister\nm: 520.0\nI_z: 450.0\nl: 1.2\n"
+    )
+    cfg = typed_track(config, [f"hydra.searchpath=[file://{tmp_path}]", "vehicle=sister"])
+    assert cfg.vehicle.name == "sister"
+    want = nj.delfimx()._asdict() | {"m": 520.0, "I_z": 450.0, "l": 1.2}
+    assert config.build_vehicle(cfg.vehicle) == nj.vehicle_from_mapping(want)
 
 
 def test_grid_current_expands_speed_by_direction(config):

@@ -2,7 +2,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import yaml
 
 import nmpc_jax as nj
 from nmpc_jax.integrators import rk4
@@ -15,10 +14,8 @@ def test_delfimx_derived_masses():
 
 
 @pytest.mark.parametrize("name", ["delfimx", "delfimx_v1"])
-def test_config_file_matches_builtin(repo_root, name):
-    with open(repo_root / "conf" / "vehicle" / f"{name}.yaml") as fh:
-        values = yaml.safe_load(fh)
-    assert values.pop("name") == name
+def test_named_builtins(name):
+    values = nj.load_vehicle(name)._asdict()
     assert nj.vehicle_from_mapping(values) == nj.load_vehicle(name) == getattr(nj, name)()
 
 
