@@ -22,16 +22,18 @@ import nmpc_jax as nj
 from nmpc_jax.checks import is_int, is_number
 from nmpc_jax.checks import require as need
 from nmpc_jax.cost import check_spd
+from nmpc_jax.nmpc import TAILS
 from nmpc_jax.objective import OBJECTIVES
 from nmpc_jax.problem import DEFAULT_SCALES, TERMINALS
 from nmpc_jax.realtime import DEFAULT_ABORT_POLICY
+from nmpc_jax.sensors import SUITES
 from nmpc_jax.vehicle import VEHICLES
 
+# the allowed names: the library's own tables (TAILS, SUITES, TERMINALS, the objectives), and
+# the two that exist only here, at the edge
 GRADIENTS = tuple(OBJECTIVES)
-TAILS = ("repeat", "trim")
 KINDS = ("nmpc", "lqr")
 MODES = ("blind", "aware", "told", "estimated")
-SUITES = ("paper", "gnss")
 
 
 @dataclasses.dataclass
