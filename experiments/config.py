@@ -22,21 +22,26 @@ import nmpc_jax as nj
 from nmpc_jax.checks import is_int, is_number
 from nmpc_jax.checks import require as need
 from nmpc_jax.cost import check_spd
+from nmpc_jax.nmpc import TAILS
 from nmpc_jax.objective import OBJECTIVES
 from nmpc_jax.problem import DEFAULT_SCALES, TERMINALS
 from nmpc_jax.realtime import DEFAULT_ABORT_POLICY
+from nmpc_jax.sensors import SUITES
+from nmpc_jax.vehicle import VEHICLES
 
+# the allowed names: the library's own tables (TAILS, SUITES, TERMINALS, the objectives), and
+# the two that exist only here, at the edge
 GRADIENTS = tuple(OBJECTIVES)
-TAILS = ("repeat", "trim")
 KINDS = ("nmpc", "lqr")
 MODES = ("blind", "aware", "told", "estimated")
-SUITES = ("paper", "gnss")
 
 
 @dataclasses.dataclass
 class VehicleConfig:
     """The fields of `nmpc_jax.Vehicle` (SI units) plus a name; the values come from the
-    `vehicle` config group (conf/vehicle/<name>.yaml), so none is defaulted here."""
+    `vehicle` config group, so none is defaulted here. The group's options are the library's
+    built-in vehicles (`nmpc_jax.vehicle.VEHICLES`, registered below, the one copy of their
+    numbers) and any conf/vehicle/<name>.yaml."""
 
     name: str = MISSING
     m: float = MISSING
@@ -215,6 +220,14 @@ class Case:
 
 
 ConfigStore.instance().store(name="track_schema", node=TrackConfig)
+# The `vehicle` group's built-in options, `vehicle=delfimx` (the default) and
+# `vehicle=delfimx_v1`, from the library's table, so the numbers live only in nmpc_jax/vehicle.py.
+for _name in VEHICLES:
+    ConfigStore.instance().store(
+        group="vehicle",
+        name=_name,
+        node=VehicleConfig(name=_name, **nj.load_vehicle(_name)._asdict()),
+    )
 
 
 def to_object(cfg) -> TrackConfig:
