@@ -42,7 +42,7 @@ def save(path, state: TrainState, rows: list, fprint: str, wall: float) -> None:
             arrays[f"{name}/{i}"] = np.asarray(leaf)
     meta = dict(step=state.step, best_loss=state.best_loss, history=state.history, rows=rows,
                 fingerprint=fprint, wall_s=wall)  # fmt: skip
-    arrays["meta"] = np.asarray(json.dumps(common._jsonable(meta)))
+    arrays["meta"] = np.asarray(json.dumps(common.jsonable(meta)))
     common.write_npz(path, **arrays)
 
 

@@ -93,13 +93,13 @@ def write_text(path: PathLike, text: str) -> pathlib.Path:
     return pathlib.Path(path)
 
 
-def _jsonable(obj: Any) -> Any:
+def jsonable(obj: Any) -> Any:
     """`obj` with numpy/JAX scalars and arrays as Python values, paths as strings, tuples as
     lists and non-finite floats as None (JSON has no NaN or infinity)."""
     if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, os.PathLike):
         return os.fspath(obj)
     if isinstance(obj, (bool, np.bool_)):
@@ -109,14 +109,14 @@ def _jsonable(obj: Any) -> Any:
     if isinstance(obj, (float, np.floating)):
         return float(obj) if math.isfinite(obj) else None
     if hasattr(obj, "__array__") and not isinstance(obj, str):
-        return _jsonable(np.asarray(obj).tolist())
+        return jsonable(np.asarray(obj).tolist())
     return obj
 
 
 def write_json(path: PathLike, obj: Any) -> pathlib.Path:
-    """Write `obj` as indented JSON to `path` atomically (see `_jsonable` for the conversions);
+    """Write `obj` as indented JSON to `path` atomically (see `jsonable` for the conversions);
     return the path."""
-    text = json.dumps(_jsonable(obj), indent=2, ensure_ascii=False, allow_nan=False)
+    text = json.dumps(jsonable(obj), indent=2, ensure_ascii=False, allow_nan=False)
     return write_text(path, text + "\n")
 
 

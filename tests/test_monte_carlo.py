@@ -52,7 +52,7 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
     assert not list(tmp_path.rglob("*.tmp"))
     saved = json.loads((tmp_path / "metrics.json").read_text())
-    assert saved == mc.common._jsonable(first)  # infinite quantiles are written as null
+    assert saved == mc.common.jsonable(first)  # infinite quantiles are written as null
     for name, s in saved["controllers"].items():
         assert s["runs"] == 5 and s["steps_per_run"] == 10, name
         assert s["compute_s"] > 0 and len(s["divergence_by_current_speed"]) == 6, name
