@@ -29,6 +29,16 @@ from nmpc_jax.online_reference import (
     current_aware_reference,
     current_aware_stages,
 )
+from nmpc_jax.otter import (
+    Otter,
+    otter,
+    otter_acceleration,
+    otter_forces,
+    otter_mass_matrix,
+    otter_propeller_rate,
+    otter_saturate,
+    otter_trim_surge,
+)
 from nmpc_jax.plant import Plant, plant_step
 from nmpc_jax.plant import initial_state as plant_initial_state
 from nmpc_jax.problem import TrackingProblem, bryson_weights, default_weights
@@ -79,6 +89,7 @@ __all__ = [
     "LQRState",
     "LQRSwitching",
     "NMPCState",
+    "Otter",
     "Plant",
     "Reference",
     "Result",
@@ -117,6 +128,13 @@ __all__ = [
     "load_vehicle",
     "lqr_gain",
     "measurement_model",
+    "otter",
+    "otter_acceleration",
+    "otter_forces",
+    "otter_mass_matrix",
+    "otter_propeller_rate",
+    "otter_saturate",
+    "otter_trim_surge",
     "paper_sections",
     "perturb_vehicle",
     "piecewise_reference",
