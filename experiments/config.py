@@ -58,16 +58,33 @@ class VehicleConfig:
     eps: float = MISSING
 
 
-# `nmpc_jax.BFGSOptions` as a structured config: its fields, types and defaults, read from the
-# options class itself (the paper's stop rule |ΔJ̄| < cost_tol, the budget, the line search).
-SolverConfig = dataclasses.make_dataclass(
-    "SolverConfig",
-    [
-        (name, type(default), dataclasses.field(default=default))
-        for name, default in nj.BFGSOptions()._asdict().items()
-    ],
+# The solvers of `controller.solver` and their options classes.
+SOLVERS = {"bfgs": nj.BFGSOptions, "gauss_newton": nj.GaussNewtonOptions}
+
+
+def _solver_fields():
+    """(name, type, field) of every options class's fields, each name once (the shared stop
+    rules and budgets first, as `BFGSOptions` orders them), then `iterations_per_sample`."""
+    fields, seen = [], set()
+    for options in SOLVERS.values():
+        for name, default in options()._asdict().items():
+            if name not in seen:
+                seen.add(name)
+                fields.append((name, type(default), dataclasses.field(default=default)))
+    fields.append(("iterations_per_sample", int | None, dataclasses.field(default=None)))
+    return fields
+
+
+# `nmpc_jax.BFGSOptions` and `nmpc_jax.GaussNewtonOptions` as one structured config: their
+# fields, types and defaults, read from the options classes (the paper's stop rule
+# |ΔJ̄| < cost_tol, the budget, the line search); each solver reads the fields it has.
+# iterations_per_sample (null: off): the real-time iteration, exactly that many iterations
+# per sample (max_iterations = iterations_per_sample, cost_tol = grad_tol = 0).
+SolverConfig = dataclasses.make_dataclass("SolverConfig", _solver_fields())
+SolverConfig.__doc__ = (
+    "The fields of `nmpc_jax.BFGSOptions` and `nmpc_jax.GaussNewtonOptions`, and "
+    "iterations_per_sample (conf/solver/<name>.yaml)."
 )
-SolverConfig.__doc__ = "The fields of `nmpc_jax.BFGSOptions` (conf/solver/<name>.yaml)."
 
 
 @dataclasses.dataclass
@@ -75,6 +92,7 @@ class ControllerConfig:
     kind: str = "nmpc"  # nmpc | lqr (the LQR gain-switching controller alone)
     horizon: int = 30  # N
     integral: bool = True  # integral action on the position error
+    solver: str = "bfgs"  # bfgs | gauss_newton (the options: the `solver` group)
     gradient: str = "adjoint"  # adjoint | ad
     tail: str = "repeat"  # last warm-start entry: repeat | trim
     keep_hessian: bool = False  # warm start the BFGS matrix too (shifted)
@@ -276,6 +294,7 @@ def validate(cfg: TrackConfig) -> None:
     integer("controller.horizon", c.horizon, 1)
     for key in ("integral", "keep_hessian", "frozen", "realtime", "baseline"):
         flag(f"controller.{key}", getattr(c, key))
+    choice("controller.solver", c.solver, SOLVERS)
     choice("controller.gradient", c.gradient, GRADIENTS)
     choice("controller.tail", c.tail, TAILS)
     number("controller.integral_limit", c.integral_limit, "> 0 m s", lambda v: v > 0)
@@ -306,6 +325,18 @@ def validate(cfg: TrackConfig) -> None:
     integer("solver.max_linesearch_steps", s.max_linesearch_steps, 1)
     number("solver.first_step", s.first_step, "> 0", lambda v: v > 0)
     number("solver.approx_wolfe", s.approx_wolfe, "≥ 0 (0: pure strong Wolfe)", lambda v: v >= 0)
+    number("solver.shrink", s.shrink, "in (0, 1)", lambda v: 0 < v < 1)
+    number("solver.damping", s.damping, "≥ 0", lambda v: v >= 0)
+    number("solver.approx_armijo", s.approx_armijo, "≥ 0 (0: plain Armijo)", lambda v: v >= 0)
+    number("solver.input_curvature", s.input_curvature, "≥ 0 (0: plain Gauss–Newton)",
+           lambda v: v >= 0)  # fmt: skip
+    need(
+        s.iterations_per_sample is None
+        or (is_int(s.iterations_per_sample) and s.iterations_per_sample >= 1),
+        "solver.iterations_per_sample",
+        "must be an integer ≥ 1 or null (off)",
+        s.iterations_per_sample,
+    )
     w = cfg.weights
     for key, size in (("nu", 3), ("eta", 3), ("integral", 2), ("delay", 2), ("input", 2)):
         vector(f"weights.{key}", getattr(w, key), size, lambda v: v > 0, "scales must be > 0")
@@ -548,7 +579,19 @@ def build_problem(cfg: TrackConfig, vehicle, case: Case, trims):
 
 
 def build_options(cfg: TrackConfig):
-    return nj.BFGSOptions(**dataclasses.asdict(cfg.solver))
+    """The options of `controller.solver` from the `solver` fields it has; with
+    `solver.iterations_per_sample` = k the real-time iteration (k iterations, no
+    convergence test)."""
+    name = cfg.controller.solver
+    if name not in SOLVERS:
+        raise ValueError(f"controller.solver: unknown option {name!r}, allowed: {list(SOLVERS)}")
+    options = SOLVERS[name]
+    values = dataclasses.asdict(cfg.solver)
+    built = options(**{k: values[k] for k in options._fields})
+    k = values["iterations_per_sample"]
+    if k is not None:
+        built = built._replace(max_iterations=k, cost_tol=0.0, grad_tol=0.0)
+    return built
 
 
 def build_nmpc(cfg: TrackConfig, prob):

@@ -21,6 +21,8 @@ from nmpc_jax.error_model import (
     wrap_angle,
 )
 from nmpc_jax.estimator import CurrentEKF, EKFState
+from nmpc_jax.gauss_newton import GaussNewtonOptions, gauss_newton_solve
+from nmpc_jax.linearisation import tracking_model
 from nmpc_jax.lqr import linearize, lqr_gain, solve_dare, trim_gain
 from nmpc_jax.metrics import tracking_metrics
 from nmpc_jax.nmpc import NMPC, NMPCState, bfgs_solve
@@ -42,6 +44,7 @@ from nmpc_jax.reference import (
     piecewise_reference,
     section_trims,
 )
+from nmpc_jax.riccati import StageModel, riccati_direction
 from nmpc_jax.rollout import ad_gradient, ad_value_and_gradient, horizon_cost, rollout
 from nmpc_jax.saturation import saturate, saturate_with_jacobian, smooth_saturation
 from nmpc_jax.sensors import SUITES, Sensors, measurement_model
@@ -75,6 +78,7 @@ __all__ = [
     "CurrentEKF",
     "EKFState",
     "Fallback",
+    "GaussNewtonOptions",
     "InfeasibleTrimError",
     "LQRState",
     "LQRSwitching",
@@ -86,6 +90,7 @@ __all__ = [
     "Sensors",
     "Solution",
     "Solver",
+    "StageModel",
     "StageReference",
     "TrackingProblem",
     "Trajectory",
@@ -111,6 +116,7 @@ __all__ = [
     "delfimx_v1",
     "error_step",
     "error_step_jacobian",
+    "gauss_newton_solve",
     "horizon_cost",
     "horizon_window",
     "linearize",
@@ -126,6 +132,7 @@ __all__ = [
     "propeller_modes",
     "propeller_speeds",
     "result_name",
+    "riccati_direction",
     "rollout",
     "rotation",
     "run_realtime",
@@ -141,6 +148,7 @@ __all__ = [
     "terminal_cost",
     "tracking_error",
     "tracking_metrics",
+    "tracking_model",
     "trim",
     "trim_gain",
     "trim_unchecked",

@@ -39,7 +39,7 @@ from nmpc_jax.problem import TrackingProblem
 from nmpc_jax.rollout import check_shapes, rollout_unchecked, stage_masks, stage_pairs
 
 
-def _stage_derivatives(prob: TrackingProblem, X, U, ref: StageReference):
+def stage_derivatives(prob: TrackingProblem, X, U, ref: StageReference):
     """(∂L̄_i/∂x_i: (N, n_x), ∂L̄_i/∂u_i: (N, 2), A_i: (N, n_x, n_x)) at x_i = X[i], i < N."""
     now, _ = stage_pairs(ref)
     _, dl_dx, dl_du = jax.vmap(stage_cost, in_axes=(None, None, 0, 0))(
@@ -69,7 +69,7 @@ def adjoint_unchecked(prob: TrackingProblem, U, x0, ref: StageReference):
         return _masked_adjoint(prob, U, x0, ref)
     X, cost = rollout_unchecked(prob, U, x0, ref)
     _, lam_n = terminal_cost(prob.weights, prob.bounds, X[-1])
-    dl_dx, dl_du, A = _stage_derivatives(prob, X, U, ref)
+    dl_dx, dl_du, A = stage_derivatives(prob, X, U, ref)
     lam_next = _sweep(lam_n, dl_dx, A)
     return cost, dl_du + lam_next[:, -2:]
 
@@ -82,7 +82,7 @@ def _masked_adjoint(prob: TrackingProblem, U, x0, ref: StageReference):
     _, dF = terminal_cost(prob.weights, prob.bounds, X[-1])
     zero = jnp.zeros_like(dF)
     lam_n = jnp.where(active == prob.horizon, dF, zero)
-    dl_dx, dl_du, A = _stage_derivatives(prob, X, U, ref)
+    dl_dx, dl_du, A = stage_derivatives(prob, X, U, ref)
     forcing = jnp.where(w[:, None], dl_dx, zero) + jnp.where(t[:, None], dF, zero)
     lam_next = _sweep(lam_n, forcing, A)
     return cost, jnp.where(w[:, None], dl_du, jnp.zeros_like(dl_du)) + lam_next[:, -2:]

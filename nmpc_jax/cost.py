@@ -71,6 +71,31 @@ def terminal_cost(weights: Weights, bounds: Bounds | None, x):
     return value + pen + pen_u, px + grad
 
 
+def box_penalty_curvature(a, lower, upper, weight):
+    """The diagonal of ∇²_a Σ_j f_s(a_j): (n,), w_j where a_j lies outside [lower_j, upper_j]
+    and 0 inside (f_s is piecewise quadratic; at a bound the inside value 0 is taken)."""
+    outside = (a > upper) | (a < lower)
+    return jnp.where(outside, weight, jnp.zeros_like(weight))
+
+
+def stage_cost_hessians(weights: Weights, bounds: Bounds | None, x, u):
+    """∇²_xx L̄ = Q + diag(w_x [x outside]): (n_x, n_x) and ∇²_uu L̄ = R + diag(w_u [u
+    outside]): (2, 2): the exact Hessians of the convex outer terms (no x–u coupling)."""
+    if bounds is None:
+        return weights.Q, weights.R
+    cx = box_penalty_curvature(x, bounds.state_lower, bounds.state_upper, bounds.state_weight)
+    cu = box_penalty_curvature(u, bounds.input_lower, bounds.input_upper, bounds.input_weight)
+    return weights.Q + jnp.diag(cx), weights.R + jnp.diag(cu)
+
+
+def terminal_cost_hessian(weights: Weights, bounds: Bounds | None, x):
+    """∇²F̄(x) = P + diag(w_x [x outside]): (n_x, n_x)."""
+    if bounds is None:
+        return weights.P
+    cx = box_penalty_curvature(x, bounds.state_lower, bounds.state_upper, bounds.state_weight)
+    return weights.P + jnp.diag(cx)
+
+
 # ----------------------------------------------------------------------------- validation
 
 

@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from nmpc_jax.bfgs import BFGSState, Result, inverse_update
+from nmpc_jax.bfgs import BFGSOptions, BFGSState, Result, inverse_update
 from nmpc_jax.nmpc import NMPC, NMPCState
 from nmpc_jax.objective import objective
 from nmpc_jax.pytree import frozen_pytree, static
@@ -259,8 +259,9 @@ class DifferentiableNMPC:
     """The NMPC (`nmpc_jax.NMPC`) with a solve that reverse-mode AD can differentiate.
 
     nmpc: the controller whose problem, warm start, integral rule and `finish` are used;
-    mode (static): "implicit" (the NMPC's own solve to its tolerance, differentiated at the
-    solution by `implicit_solution`) or "unrolled" (`unrolled_run` from the warm start);
+    mode (static): "implicit" (the NMPC's own solve to its tolerance, any solver — BFGS or
+    Gauss–Newton —, differentiated at the solution by `implicit_solution`) or "unrolled"
+    (`unrolled_run` from the warm start; BFGS only);
     unrolled, implicit (static): their options. In "implicit" mode the forward computation
     is exactly `nmpc.step`'s. A controller pytree for `closed_loop` / `closed_loop_unchecked`.
     """
@@ -275,6 +276,12 @@ class DifferentiableNMPC:
             raise ValueError(f"mode: unknown option {self.mode!r}; allowed: {list(MODES)}")
         if not isinstance(self.nmpc, NMPC):
             raise ValueError(f"nmpc: expected a nmpc_jax.NMPC, got {type(self.nmpc)}")
+        if self.mode == "unrolled" and not isinstance(self.nmpc.options, BFGSOptions):
+            raise ValueError(
+                f"mode: 'unrolled' unrolls BFGS iterations and needs nmpc.options to be a "
+                f"nmpc_jax.BFGSOptions, got {type(self.nmpc.options).__name__}; "
+                f"'implicit' works with any solver"
+            )
         u = self.unrolled
         for name in ("iterations", "trials"):
             value = getattr(u, name)

@@ -8,6 +8,10 @@ same cost:
     ad        reverse-mode AD through the rollout's `lax.scan`
 
 They agree to rounding (tests/test_gradients.py); the sweep is the faster.
+
+A Newton-type solver also needs the stage linearisations: `model_objective(U, args) ->
+(J̄, ∂J̄/∂U, StageModel)` (`nmpc_jax.linearisation`), and for its line search the cost alone,
+`value_objective(U, args) -> J̄`.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import jax
 
 from nmpc_jax.adjoint import adjoint_unchecked
+from nmpc_jax.linearisation import tracking_model
 from nmpc_jax.rollout import cost_unchecked
 
 
@@ -28,6 +33,19 @@ def ad_objective(U, args):
     """(J̄, ∂J̄/∂U) by reverse-mode AD; args = (problem, x0, window)."""
     prob, x0, ref = args
     return jax.value_and_grad(cost_unchecked, argnums=1)(prob, U, x0, ref)
+
+
+def model_objective(U, args, input_curvature=1.0):
+    """(J̄, ∂J̄/∂U, StageModel) at U (`linearisation.tracking_model`, κ = input_curvature);
+    args = (problem, x0, window)."""
+    prob, x0, ref = args
+    return tracking_model(prob, U, x0, ref, input_curvature)
+
+
+def value_objective(U, args):
+    """J̄(U) alone (one rollout); args = (problem, x0, window)."""
+    prob, x0, ref = args
+    return cost_unchecked(prob, U, x0, ref)
 
 
 #: the objectives by name (`NMPC.gradient`, `bfgs_solve(..., gradient=...)`)

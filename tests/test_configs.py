@@ -97,7 +97,9 @@ def test_every_solver_key_reaches_the_solver(config):
     arrives in the NMPC's options; `solver=tight` is what its file says, not the default."""
     import nmpc_jax as nj
 
-    assert [f.name for f in dataclasses.fields(config.SolverConfig)] == list(nj.BFGSOptions._fields)
+    names = [f.name for f in dataclasses.fields(config.SolverConfig)]
+    extra = [k for k in nj.GaussNewtonOptions._fields if k not in nj.BFGSOptions._fields]
+    assert names == [*nj.BFGSOptions._fields, *extra, "iterations_per_sample"]
     values = dict(cost_tol=0.5, grad_tol=1e-3, max_iterations=7, max_evaluations=70, c1=1e-3,
                   c2=0.8, max_linesearch_steps=9, first_step=0.25, approx_wolfe=10.0)  # fmt: skip
     cfg = typed_track(config, [f"solver.{k}={v}" for k, v in values.items()])
@@ -107,6 +109,45 @@ def test_every_solver_key_reaches_the_solver(config):
     tight = config.build_options(typed_track(config, ["solver=tight"]))
     assert (tight.cost_tol, tight.max_iterations, tight.max_evaluations) == (0.0, 500, 5000)
     assert config.build_options(typed_track(config, [])) == nj.BFGSOptions()
+
+
+def test_gauss_newton_solver_and_real_time_iteration(config):
+    """controller.solver=gauss_newton reads the `solver` fields GaussNewtonOptions has;
+    solver.iterations_per_sample = k is the real-time iteration (k iterations, no tolerance),
+    for either solver; a bad name or value is named with the allowed values."""
+    import nmpc_jax as nj
+
+    values = dict(cost_tol=0.5, grad_tol=1e-3, max_iterations=7, max_evaluations=70, c1=1e-3,
+                  shrink=0.3, max_linesearch_steps=9, damping=1e-4, first_step=0.25,
+                  approx_armijo=10.0, input_curvature=0.5)  # fmt: skip
+    cfg = typed_track(config, ["controller.solver=gauss_newton"]
+                      + [f"solver.{k}={v}" for k, v in values.items()])  # fmt: skip
+    config.validate(cfg)
+    vehicle = config.build_vehicle(cfg.vehicle)
+    nmpc = config.build_controllers(cfg, vehicle, config.cases(cfg)[0])["nmpc"]
+    assert nmpc.options == nj.GaussNewtonOptions(**values)
+    gn = config.build_options(typed_track(config, ["controller.solver=gauss_newton",
+                                                   "solver=gauss_newton"]))  # fmt: skip
+    assert gn == nj.GaussNewtonOptions()
+    rti = config.build_options(typed_track(config, ["controller.solver=gauss_newton",
+                                                    "solver=rti"]))  # fmt: skip
+    assert rti == nj.GaussNewtonOptions.real_time(1)
+    bfgs_rti = config.build_options(typed_track(config, ["solver.iterations_per_sample=3"]))
+    assert bfgs_rti == nj.BFGSOptions(max_iterations=3, cost_tol=0.0, grad_tol=0.0)
+    for override, match in [
+        ("controller.solver=newton",
+         r"^controller.solver: unknown option, allowed: \['bfgs', 'gauss_newton'\], got 'newton'"),
+        ("solver.iterations_per_sample=0", "^solver.iterations_per_sample: must be an integer"),
+        ("solver.shrink=1.0", r"^solver.shrink: must be a finite number in \(0, 1\)"),
+        ("solver.damping=-1", "^solver.damping:"),
+        ("solver.input_curvature=-1", "^solver.input_curvature:"),
+    ]:  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            config.validate(typed_track(config, [override]))
+    cfg = typed_track(config, [])
+    cfg.controller.solver = "newton"
+    with pytest.raises(ValueError, match="^controller.solver: unknown option 'newton'"):
+        config.build_options(cfg)
 
 
 @pytest.mark.parametrize(

@@ -169,6 +169,8 @@ def test_unknown_key_fails_at_composition(modules, name):
         ("scenario.plant.mismatch=1.5", "scenario.plant.mismatch"),
         ("scenario.sections=[]", "scenario.sections"),
         ("solver.max_iterations=0", "solver.max_iterations"),
+        ("controller.solver=newton", "controller.solver"),
+        ("solver.iterations_per_sample=0", "solver.iterations_per_sample"),
         ("weights.eta=[1,1]", "weights.eta"),
     ],
 )

@@ -91,3 +91,23 @@ def test_ipopt_reaches_our_tight_optimum(ref):
     assert status == "Solve_Succeeded" and iterations > 0
     assert cost == pytest.approx(float(ours.cost), rel=1e-8)
     np.testing.assert_allclose(U, ours.x, rtol=0, atol=1e-4)
+
+
+@pytest.mark.parametrize("penalties", [False, True])
+def test_gauss_newton_reaches_ipopt_optimum(ref, penalties):
+    """`gauss_newton_solve` (tight) reaches IPOPT's optimum of the same OCP, with and without
+    active F_S penalties (the test_peers bounds, violated by x0)."""
+    prob = nj.TrackingProblem(vehicle=nj.delfimx(), horizon=N, sample_time=TS,
+                              bounds=_bounds(10) if penalties else None)  # fmt: skip
+    window = horizon_window(ref, 0, N, TS, False)
+    x0 = jnp.asarray([0.4, 0.0, 0.0, 0.0, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    U0 = jnp.zeros((N, 2))
+    tight = nj.GaussNewtonOptions(cost_tol=0.0, grad_tol=1e-9, max_iterations=200)
+    ours = nj.gauss_newton_solve(prob, U0, x0, window, tight)
+    assert int(ours.result) == nj.Result.CONVERGED, nj.result_name(ours.result)
+    U, cost, iterations, status = IpoptSolver(prob).solve(
+        np.asarray(U0), x0, window.nu, window.n, window.psi
+    )
+    assert status == "Solve_Succeeded" and iterations > 0
+    assert cost == pytest.approx(float(ours.cost), rel=1e-8)
+    np.testing.assert_allclose(U, ours.x, rtol=0, atol=1e-4)

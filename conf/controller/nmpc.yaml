@@ -2,6 +2,7 @@
 kind: nmpc
 horizon: 30               # N
 integral: true            # integral action on the position error
+solver: bfgs              # bfgs | gauss_newton (its options: the solver group)
 gradient: adjoint         # adjoint (the Hamiltonian sweep) | ad
 tail: repeat              # last warm-start entry: repeat | trim
 keep_hessian: false       # warm start the BFGS matrix too (shifted one stage)

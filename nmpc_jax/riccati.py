@@ -1,0 +1,98 @@
+"""The linear-quadratic subproblem of a Gauss–Newton step, solved stage-wise by a Riccati
+recursion in O(N (n_x + n_u)³).
+
+A `StageModel` is the local model of a horizon cost J̄(U) = F̄(x_N) + Σ_{i<N} L̄_i(x_i, u_i)
+with x_{i+1} = f_i(x_i, u_i), x_0 fixed, at a point (X, U): the stage linearisations
+A_i = ∂f_i/∂x_i, B_i = ∂f_i/∂u_i, the gradients g^x_i, g^u_i, g^N and the (positive
+semidefinite, resp. definite) Hessians H^xx_i, H^uu_i, H^N of the outer terms (no x–u
+coupling). The Gauss–Newton direction δU minimises the quadratic model
+
+    m(δU) = Σ_{i<N} [g^xᵢᵀ δx_i + g^uᵢᵀ δu_i + ½ δx_iᵀ H^xx_i δx_i + ½ δu_iᵀ (H^uu_i + μ I) δu_i]
+            + g^Nᵀ δx_N + ½ δx_Nᵀ H^N δx_N,     δx_0 = 0,  δx_{i+1} = A_i δx_i + B_i δu_i,
+
+that is gᵀδU + ½ δUᵀ (Jᵀ 𝓗 J + H^uu + μ I) δU with J = ∂X/∂U (the generalised Gauss–Newton
+matrix: the curvature of the dynamics, Σ λ_{i+1}ᵀ ∇²f_i, is left out, so the model is convex
+whenever every H^uu_i + μ I ≻ 0). Backward, from P_N = H^N, p_N = g^N:
+
+    Q^uu = H^uu_i + μ I + B_iᵀ P_{i+1} B_i,   Q^ux = B_iᵀ P_{i+1} A_i,   q^u = g^u_i + B_iᵀ p_{i+1}
+    K_i = −(Q^uu)⁻¹ Q^ux,   k_i = −(Q^uu)⁻¹ q^u
+    P_i = H^xx_i + A_iᵀ P_{i+1} A_i + Q^uxᵀ K_i,   p_i = g^x_i + A_iᵀ p_{i+1} + Q^uxᵀ k_i
+
+and forward, δx_0 = 0: δu_i = K_i δx_i + k_i, δx_{i+1} = A_i δx_i + B_i δu_i.
+
+The gradient of the same cost is the costate sweep on the same model: λ_N = g^N,
+λ_i = g^x_i + A_iᵀ λ_{i+1}, ∂J̄/∂u_i = g^u_i + B_iᵀ λ_{i+1} (`costate_gradient`).
+Nothing here knows the vehicle: the model is built by `nmpc_jax.linearisation`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["StageModel", "costate_gradient", "riccati_direction"]
+
+
+class StageModel(NamedTuple):
+    """The local model of a horizon cost (module docstring), for N stages:
+
+    A: (N, n_x, n_x), B: (N, n_x, n_u), Hxx: (N, n_x, n_x), Huu: (N, n_u, n_u),
+    gx: (N, n_x), gu: (N, n_u), HN: (n_x, n_x), gN: (n_x,). Row i of Hxx, gx belongs to x_i
+    (row 0, at the fixed x_0, is never used)."""
+
+    A: jax.Array
+    B: jax.Array
+    Hxx: jax.Array
+    Huu: jax.Array
+    gx: jax.Array
+    gu: jax.Array
+    HN: jax.Array
+    gN: jax.Array
+
+
+def costate_gradient(model: StageModel):
+    """(∂J̄/∂U: (N, n_u), Λ: (N, n_x)) by the costate sweep λ_i = g^x_i + A_iᵀ λ_{i+1} from
+    λ_N = g^N; row i of Λ is λ_{i+1}."""
+
+    def body(lam_next, stage):
+        A, B, gx, gu = stage
+        return gx + A.T @ lam_next, (gu + B.T @ lam_next, lam_next)
+
+    stages = (model.A, model.B, model.gx, model.gu)
+    _, (grad, lam_next) = jax.lax.scan(body, model.gN, stages, reverse=True)
+    return grad, lam_next
+
+
+def riccati_direction(model: StageModel, damping=0.0):
+    """The Gauss–Newton direction δU: (N, n_u), the minimiser of the quadratic model with
+    H^uu_i + μ I (μ = `damping` ≥ 0, a Levenberg–Marquardt term on the inputs), by the
+    backward Riccati recursion and the forward rollout of the affine feedback law."""
+    nu = model.Huu.shape[-1]
+    eye = jnp.eye(nu, dtype=model.Huu.dtype)
+
+    def backward(carry, stage):
+        P, p = carry
+        A, B, Hxx, Huu, gx, gu = stage
+        PB = P @ B
+        Quu = Huu + damping * eye + B.T @ PB
+        Qux = PB.T @ A
+        qu = gu + B.T @ p
+        gains = -jnp.linalg.solve(Quu, jnp.concatenate([Qux, qu[:, None]], axis=1))
+        K, k = gains[:, :-1], gains[:, -1]
+        P_new = Hxx + A.T @ P @ A + Qux.T @ K
+        p_new = gx + A.T @ p + Qux.T @ k
+        return (0.5 * (P_new + P_new.T), p_new), (K, k)
+
+    stages = (model.A, model.B, model.Hxx, model.Huu, model.gx, model.gu)
+    _, (K, k) = jax.lax.scan(backward, (model.HN, model.gN), stages, reverse=True)
+
+    def forward(dx, stage):
+        A, B, K_i, k_i = stage
+        du = K_i @ dx + k_i
+        return A @ dx + B @ du, du
+
+    dx0 = jnp.zeros(model.A.shape[-1], dtype=model.A.dtype)
+    _, dU = jax.lax.scan(forward, dx0, (model.A, model.B, K, k))
+    return dU
