@@ -42,8 +42,8 @@ from nmpc_jax.error_model import StageReference
 from nmpc_jax.problem import TrackingProblem
 from nmpc_jax.riccati import StageModel, costate_gradient
 from nmpc_jax.rollout import rollout_unchecked, stage_masks, stage_pairs
-from nmpc_jax.saturation import saturate
-from nmpc_jax.vehicle import body_acceleration
+from nmpc_jax.saturation import saturate_with_jacobian
+from nmpc_jax.vehicle import body_acceleration_jacobians
 
 __all__ = ["input_curvature", "psd_part_2x2", "tracking_model"]
 
@@ -66,14 +66,16 @@ def psd_part_2x2(H):
 
 def input_curvature(prob: TrackingProblem, x, ref: StageReference, lam_next):
     """C = ∂²/∂x_n² [λ_{i+1,ν}ᵀ T_s ν̇_r(ν_r, n̄(n_c + x_n))]: (2, 2) at the stage state x:
-    (n_x,), the stage trim `ref` and the costate λ_{i+1}: (n_x,)."""
+    (n_x,), the stage trim `ref` and the costate λ_{i+1}: (n_x,); forward-mode AD of the
+    hand-derived first derivative T_s λ_νᵀ ∂ν̇_r/∂n̄ · ∂n̄/∂n."""
     nu_r = x[0:3] + ref.nu
 
-    def weighted(x_n):
-        acc = body_acceleration(prob.vehicle, nu_r, saturate(prob.vehicle, ref.n + x_n))
-        return prob.sample_time * (lam_next[0:3] @ acc)
+    def slope(x_n):
+        n_bar, dsat = saturate_with_jacobian(prob.vehicle, ref.n + x_n)
+        _, a_n = body_acceleration_jacobians(prob.vehicle, nu_r, n_bar)
+        return prob.sample_time * (lam_next[0:3] @ a_n @ dsat)
 
-    H = jax.hessian(weighted)(x[-2:])
+    H = jax.jacfwd(slope)(x[-2:])
     return 0.5 * (H + H.T)
 
 

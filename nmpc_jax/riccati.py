@@ -52,17 +52,37 @@ class StageModel(NamedTuple):
     gN: jax.Array
 
 
+def _mm(X, Y):
+    """X @ Y as a broadcast product and a sum: XLA fuses it into one loop, where a tiny `dot`
+    inside a scan body is a library call that costs more than its arithmetic on a CPU."""
+    return jnp.sum(X[:, :, None] * Y[None, :, :], axis=1)
+
+
+def _mv(X, y):
+    return jnp.sum(X * y[None, :], axis=1)
+
+
 def costate_gradient(model: StageModel):
     """(∂J̄/∂U: (N, n_u), Λ: (N, n_x)) by the costate sweep λ_i = g^x_i + A_iᵀ λ_{i+1} from
     λ_N = g^N; row i of Λ is λ_{i+1}."""
 
     def body(lam_next, stage):
         A, B, gx, gu = stage
-        return gx + A.T @ lam_next, (gu + B.T @ lam_next, lam_next)
+        return gx + _mv(A.T, lam_next), (gu + _mv(B.T, lam_next), lam_next)
 
     stages = (model.A, model.B, model.gx, model.gu)
     _, (grad, lam_next) = jax.lax.scan(body, model.gN, stages, reverse=True)
     return grad, lam_next
+
+
+def _solve_spd(M, rhs):
+    """M⁻¹ rhs for a symmetric positive definite M: (n_u, n_u); in closed form for n_u = 2
+    (on a CPU a LAPACK call per stage costs more than the recursion's arithmetic)."""
+    if M.shape[-1] != 2:
+        return jnp.linalg.solve(M, rhs)
+    a, b, c = M[0, 0], M[0, 1], M[1, 1]
+    det = a * c - b * b
+    return jnp.stack([c * rhs[0] - b * rhs[1], a * rhs[1] - b * rhs[0]]) / det
 
 
 def riccati_direction(model: StageModel, damping=0.0):
@@ -75,14 +95,15 @@ def riccati_direction(model: StageModel, damping=0.0):
     def backward(carry, stage):
         P, p = carry
         A, B, Hxx, Huu, gx, gu = stage
-        PB = P @ B
-        Quu = Huu + damping * eye + B.T @ PB
-        Qux = PB.T @ A
-        qu = gu + B.T @ p
-        gains = -jnp.linalg.solve(Quu, jnp.concatenate([Qux, qu[:, None]], axis=1))
+        BtP = _mm(B.T, P)  # (n_u, n_x)
+        Quu = Huu + damping * eye + _mm(BtP, B)
+        Qux = _mm(BtP, A)
+        qu = gu + _mv(B.T, p)
+        gains = -_solve_spd(Quu, jnp.concatenate([Qux, qu[:, None]], axis=1))
         K, k = gains[:, :-1], gains[:, -1]
-        P_new = Hxx + A.T @ P @ A + Qux.T @ K
-        p_new = gx + A.T @ p + Qux.T @ k
+        AtP = _mm(A.T, P)
+        P_new = Hxx + _mm(AtP, A) + _mm(Qux.T, K)
+        p_new = gx + _mv(A.T, p) + _mv(Qux.T, k)
         return (0.5 * (P_new + P_new.T), p_new), (K, k)
 
     stages = (model.A, model.B, model.Hxx, model.Huu, model.gx, model.gu)
@@ -90,8 +111,8 @@ def riccati_direction(model: StageModel, damping=0.0):
 
     def forward(dx, stage):
         A, B, K_i, k_i = stage
-        du = K_i @ dx + k_i
-        return A @ dx + B @ du, du
+        du = _mv(K_i, dx) + k_i
+        return _mv(A, dx) + _mv(B, du), du
 
     dx0 = jnp.zeros(model.A.shape[-1], dtype=model.A.dtype)
     _, dU = jax.lax.scan(forward, dx0, (model.A, model.B, K, k))
