@@ -139,7 +139,31 @@ def _paper_solve_problem(nmpc, ref, s0):
     return x0, window
 
 
-def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian=False) -> dict:
+def _options(solver: str, iterations_per_sample=None):
+    """The NMPC's options of `solver` (the defaults: the paper's stop rule |ΔJ̄| < 1e-2), with
+    `iterations_per_sample` the real-time iteration; and the jitted solve of that solver."""
+    import jax
+
+    import nmpc_jax as nj
+
+    options = {"bfgs": nj.BFGSOptions, "gauss_newton": nj.GaussNewtonOptions}[solver]()
+    if iterations_per_sample is not None:
+        options = options._replace(max_iterations=iterations_per_sample, cost_tol=0.0,
+                                   grad_tol=0.0)  # fmt: skip
+    solve = nj.bfgs_solve if solver == "bfgs" else nj.gauss_newton_solve
+    return options, jax.jit(lambda prob, U, x, w, o: solve(prob, U, x, w, o))
+
+
+def _solver_label(solver: str, iterations_per_sample=None) -> str:
+    if solver == "bfgs":
+        return "bfgs" if iterations_per_sample is None else f"bfgs, {iterations_per_sample} it"
+    if iterations_per_sample is None:
+        return "gauss-newton"
+    return f"gauss-newton RTI {iterations_per_sample}"
+
+
+def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian=False,
+                solver="bfgs", iterations_per_sample=None) -> dict:  # fmt: skip
     import dataclasses
 
     import jax
@@ -157,10 +181,14 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     nmpc, plant, ref, s0 = _cast((nmpc, plant, ref, s0), dtype)
     if keep_hessian:  # warm start the BFGS matrix too (controller.keep_hessian=true)
         nmpc = dataclasses.replace(nmpc, keep_hessian=True)
+    options, solve = _options(solver, iterations_per_sample)
+    nmpc = dataclasses.replace(nmpc, options=_cast(options, dtype))
     available = ref.time.shape[0] - 1 - horizon
     steps = available if steps is None else min(steps, available)
     out = {"horizon": horizon, "dtype": jnp.dtype(dtype).name, "steps": steps,
-           "keep_hessian": bool(keep_hessian)}  # fmt: skip
+           "keep_hessian": bool(keep_hessian), "solver": solver,
+           "iterations_per_sample": iterations_per_sample,
+           "solver_label": _solver_label(solver, iterations_per_sample)}  # fmt: skip
     key = jax.random.PRNGKey(cfg.seed)
 
     # the closed-loop scan: compile (1st − 2nd call) and mean per step
@@ -230,7 +258,6 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     # cold solves from U = 0 at the paper's initial state
     x0, window = _paper_solve_problem(nmpc, ref, s0)
     U0 = jnp.zeros((horizon, 2), dtype)
-    solve = jax.jit(lambda prob, U, x, w, o: nj.bfgs_solve(prob, U, x, w, o))
     t0 = time.perf_counter()
     solve.lower(nmpc.problem, U0, x0, window, nmpc.options).compile()
     out["solve_compile_s"] = time.perf_counter() - t0
@@ -377,7 +404,7 @@ def bench_batch(clock, nmpc, vehicle, ref, s0, size: int, steps: int, mode: str)
     }
 
 
-def worker_batched(batches, steps: int) -> dict:
+def worker_batched(batches, steps: int, solvers=("bfgs",)) -> dict:
     import jax
 
     import nmpc_jax as nj
@@ -388,14 +415,18 @@ def worker_batched(batches, steps: int) -> dict:
     sections = nj.paper_sections()
     ref = nj.piecewise_reference(vehicle, sections, 0.2, horizon=30)
     prob = nj.TrackingProblem(vehicle=vehicle, horizon=30, sample_time=0.2)
-    nmpc = nj.NMPC(prob, nj.BFGSOptions(), integral_limit=10.0, integral_gate=2.0)
     s0 = nj.plant_initial_state(nj.Plant(vehicle), ref.eta[0], ref.nu[0], ref.n[0])
     rows = []
-    for mode in ("vmap", "map"):
-        for size in batches:
-            row = bench_batch(clock, nmpc, vehicle, ref, s0, size, steps, mode)
-            rows.append(row)
-            print(f"batched {mode} B={size}: {row['step_solves_per_s']:.0f}/s", file=sys.stderr)
+    for solver in solvers:
+        options, _ = _options(solver)
+        nmpc = nj.NMPC(prob, options, integral_limit=10.0, integral_gate=2.0)
+        for mode in ("vmap", "map"):
+            for size in batches:
+                row = bench_batch(clock, nmpc, vehicle, ref, s0, size, steps, mode)
+                row["solver"] = solver
+                rows.append(row)
+                print(f"batched {solver} {mode} B={size}: {row['step_solves_per_s']:.0f}/s",
+                      file=sys.stderr)  # fmt: skip
     return {"rows": rows, "steps": steps}
 
 
@@ -453,7 +484,9 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
     paper, tight = nmpc.options, nmpc.options._replace(**TIGHT)
     U0 = np.zeros((horizon, 2))
 
-    def run_ours(opts):
+    _, solve_gn = _options("gauss_newton")
+
+    def run_ours(opts, solve=solve):
         opts = jax.tree_util.tree_map(jax.device_put, opts)
 
         def fn(U, x, w):
@@ -483,6 +516,9 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
         "ours (paper rule)": run_ours(paper),
         "ours (cost_tol 1e-4)": run_ours(paper._replace(cost_tol=1e-4)),
         "ours (tight)": run_ours(tight),
+        "gauss-newton (paper rule)": run_ours(nj.GaussNewtonOptions(), solve_gn),
+        "gauss-newton (tight)": run_ours(nj.GaussNewtonOptions(**TIGHT), solve_gn),
+        "gauss-newton RTI 1": run_ours(nj.GaussNewtonOptions.real_time(1), solve_gn),
         "casadi+ipopt": run_ipopt,
         "scipy bfgs": run_scipy,
         "optax lbfgs": run_optax(1e-5),
@@ -581,6 +617,12 @@ def plan(quick: bool, only):
                              f"nmpc N={n} {dtype}"))  # fmt: skip
         kw = {"horizon": 30, "steps": steps, "cold_repeats": 20, "keep_hessian": True}
         jobs.append(("nmpc", kw, {}, (), "nmpc N=30 float64 keep_hessian"))
+        for k in (None, 1):
+            kw = {"horizon": 30, "steps": steps, "cold_repeats": 20, "solver": "gauss_newton",
+                  "iterations_per_sample": k}  # fmt: skip
+            jobs.append(
+                ("nmpc", kw, {}, (), f"nmpc N=30 float64 {_solver_label('gauss_newton', k)}")
+            )
     if "threads" in only:
         kw = {"horizon": 30, "steps": 300 if quick else 800, "cold_repeats": 20}
         jobs.append(("nmpc", kw, {}, (), "threads: as is"))
@@ -593,7 +635,8 @@ def plan(quick: bool, only):
         jobs.append(("gradients", {"horizons": hs, "repeats": 200}, {}, (), "gradients"))
     if "batched" in only:
         b = [1, 64, 256] if quick else [1, 64, 1024]
-        jobs.append(("batched", {"batches": b, "steps": 20 if quick else 40}, {}, (), "batched"))
+        kw = {"batches": b, "steps": 20 if quick else 40, "solvers": ["bfgs", "gauss_newton"]}
+        jobs.append(("batched", kw, {}, (), "batched"))
     if "peers" in only:
         kw = {"horizon": 30, "steps": 60 if quick else 300, "cold_repeats": 5 if quick else 10}
         jobs.append(("peers", kw, {}, (), "peers"))
@@ -614,26 +657,28 @@ def report(results: dict) -> str:
     nm = [r for r in by("nmpc") if not r["label"].startswith("threads")]
     if nm:
         lines += ["### Warm closed-loop step (paper's stop rule), ms", "",
-                  "| N | dtype | jit step median | p90 | p99 | max | scan mean | runner median "
-                  "| p90 | p99 | max | iter/step |", "|" + "---|" * 12]  # fmt: skip
+                  "| N | solver | dtype | jit step median | p90 | p99 | max | scan mean | runner "
+                  "median | p90 | p99 | max | iter/step |", "|" + "---|" * 13]  # fmt: skip
         for r in nm:
             j, s, w = r["jit_step"]["ms"], r["scan"], r["runner"]["ms"]
             lines.append(
                 f"| {r['horizon']}{' (keep_hessian)' if r.get('keep_hessian') else ''} | "
+                f"{r.get('solver_label', 'bfgs')} | "
                 f"{r['dtype']} | {j['median']:.3f} | {j['p90']:.3f} | "
                 f"{j['p99']:.3f} | {j['max']:.3f} | {s['mean_ms']:.3f} | {w['median']:.3f} | "
                 f"{w['p90']:.3f} | {w['p99']:.3f} | {w['max']:.3f} | {s['iterations_mean']:.2f} |"
             )
         lines += ["", "### Cold solve from U = 0 (paper's initial state) and compile times", "",
-                  "| N | dtype | tolerance | ms | iterations | evaluations | cost | ‖g‖∞ "
+                  "| N | solver | dtype | tolerance | ms | iterations | evaluations | cost | ‖g‖∞ "
                   "| result | compile: solve [s] | compile: closed loop [s] |",
-                  "|" + "---|" * 11]  # fmt: skip
+                  "|" + "---|" * 12]  # fmt: skip
         for r in nm:
             if r.get("keep_hessian"):  # a cold solve has no inverse Hessian to keep: a repeat
                 continue
             for tol, c in r["cold"].items():
                 lines.append(
-                    f"| {r['horizon']} | {r['dtype']} | {tol} | {c['ms']:.3f} | {c['iterations']} "
+                    f"| {r['horizon']} | {r.get('solver_label', 'bfgs')} | {r['dtype']} | {tol} "
+                    f"| {c['ms']:.3f} | {c['iterations']} "
                     f"| {c['evaluations']} | {c['cost']:.6g} | {c['grad_inf']:.2g} | "
                     f"{c['result']} | {r['solve_compile_s']:.2f} | {r['scan']['compile_s']:.2f} |"
                 )
@@ -662,11 +707,12 @@ def report(results: dict) -> str:
             )
     for r in by("batched"):
         lines += ["", f"### Batched closed loop (N = 30, float64, {r['steps']} steps from the "
-                  "reference)", "", "| mode | B | step-solves/s | ms/step-solve | iter mean | "
-                  "batch-max iter mean | compile [s] |", "|" + "---|" * 7]  # fmt: skip
+                  "reference)", "", "| solver | mode | B | step-solves/s | ms/step-solve | "
+                  "iter mean | batch-max iter mean | compile [s] |", "|" + "---|" * 8]  # fmt: skip
         for b in r["rows"]:
             lines.append(
-                f"| {b['mode']} | {b['batch']} | {b['step_solves_per_s']:.0f} | "
+                f"| {b.get('solver', 'bfgs')} | {b['mode']} | {b['batch']} | "
+                f"{b['step_solves_per_s']:.0f} | "
                 f"{b['ms_per_step_solve']:.4f} | {b['iterations_mean']:.2f} | "
                 f"{b['iterations_batch_max_mean']:.2f} | {b['compile_s']:.1f} |"
             )
