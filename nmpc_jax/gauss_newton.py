@@ -236,7 +236,8 @@ def _iterate(model, value, s: GaussNewtonState, args, o: GaussNewtonOptions):
         x=keep(x_new, s.x),
         f=keep(f_new, s.f),
         g=keep(g_new, s.g),
-        model=jax.tree_util.tree_map(keep, m_new, s.model),
+        # not moved: x_new = x, so m_new is the model at x again (or the state is done)
+        model=m_new,
         iteration=iteration,
         evaluations=evaluations,
         linesearch_steps=s.linesearch_steps + trials,
