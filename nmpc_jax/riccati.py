@@ -88,22 +88,49 @@ def _solve_spd(M, rhs):
 def riccati_direction(model: StageModel, damping=0.0):
     """The Gauss–Newton direction δU: (N, n_u), the minimiser of the quadratic model with
     H^uu_i + μ I (μ = `damping` ≥ 0, a Levenberg–Marquardt term on the inputs), by the
-    backward Riccati recursion and the forward rollout of the affine feedback law."""
+    backward Riccati recursion and the forward rollout of the affine feedback law.
+
+    One problem: the small products are fused broadcast-and-sums (`_mm`). Under `vmap` (a
+    custom batching rule) they are batched `dot`s instead: measured at N = 30 on a CPU, the
+    fused form is ~2x faster for one problem and ~2.4x slower per lane at B = 256."""
+    return _riccati_one(model, jnp.asarray(damping, model.Huu.dtype))
+
+
+@jax.custom_batching.custom_vmap
+def _riccati_one(model, damping):
+    return _riccati(model, damping, _mm, _mv)
+
+
+@_riccati_one.def_vmap
+def _riccati_batched(axis_size, in_batched, model, damping):
+    batched_model, batched_damping = in_batched
+
+    def full(x, b):
+        return x if b else jnp.broadcast_to(x, (axis_size, *x.shape))
+
+    model = jax.tree_util.tree_map(full, model, batched_model)
+    damping = full(damping, batched_damping)
+    dots = jax.vmap(lambda m, d: _riccati(m, d, jnp.matmul, jnp.matmul))
+    return dots(model, damping), True
+
+
+def _riccati(model: StageModel, damping, mm, mv):
+    """The recursion with the products `mm` (matrix @ matrix) and `mv` (matrix @ vector)."""
     nu = model.Huu.shape[-1]
     eye = jnp.eye(nu, dtype=model.Huu.dtype)
 
     def backward(carry, stage):
         P, p = carry
         A, B, Hxx, Huu, gx, gu = stage
-        BtP = _mm(B.T, P)  # (n_u, n_x)
-        Quu = Huu + damping * eye + _mm(BtP, B)
-        Qux = _mm(BtP, A)
-        qu = gu + _mv(B.T, p)
+        BtP = mm(B.T, P)  # (n_u, n_x)
+        Quu = Huu + damping * eye + mm(BtP, B)
+        Qux = mm(BtP, A)
+        qu = gu + mv(B.T, p)
         gains = -_solve_spd(Quu, jnp.concatenate([Qux, qu[:, None]], axis=1))
         K, k = gains[:, :-1], gains[:, -1]
-        AtP = _mm(A.T, P)
-        P_new = Hxx + _mm(AtP, A) + _mm(Qux.T, K)
-        p_new = gx + _mv(A.T, p) + _mv(Qux.T, k)
+        AtP = mm(A.T, P)
+        P_new = Hxx + mm(AtP, A) + mm(Qux.T, K)
+        p_new = gx + mv(A.T, p) + mv(Qux.T, k)
         return (0.5 * (P_new + P_new.T), p_new), (K, k)
 
     stages = (model.A, model.B, model.Hxx, model.Huu, model.gx, model.gu)
@@ -111,8 +138,8 @@ def riccati_direction(model: StageModel, damping=0.0):
 
     def forward(dx, stage):
         A, B, K_i, k_i = stage
-        du = _mv(K_i, dx) + k_i
-        return _mv(A, dx) + _mv(B, du), du
+        du = mv(K_i, dx) + k_i
+        return mv(A, dx) + mv(B, du), du
 
     dx0 = jnp.zeros(model.A.shape[-1], dtype=model.A.dtype)
     _, dU = jax.lax.scan(forward, dx0, (model.A, model.B, K, k))
