@@ -66,6 +66,26 @@ class Result:
 _RESULT_NAMES = {v: k for k, v in vars(Result).items() if k.isupper()}
 
 
+def iteration_result(moved, failed, f_new, f_old, g_new, evaluations, iteration, o):
+    """The result code after one iteration of a descent solver (BFGS, Gauss–Newton), from
+    the options' stop rules: CONVERGED when it moved and |f_new − f_old| < cost_tol or
+    ‖g_new‖_∞ < grad_tol (or g = 0); LINE_SEARCH_FAILED when `failed` (within the evaluation
+    budget); MAX_EVALUATIONS, MAX_ITERATIONS when a budget is spent; RUNNING otherwise."""
+    gnorm = jnp.max(jnp.abs(g_new))
+    small = (jnp.abs(f_new - f_old) < o.cost_tol) | (gnorm < o.grad_tol) | (gnorm == 0)
+    out_eval = evaluations >= o.max_evaluations
+    return jnp.select(
+        [moved & small, failed & ~out_eval, out_eval, iteration >= o.max_iterations],
+        [
+            Result.CONVERGED,
+            Result.LINE_SEARCH_FAILED,
+            Result.MAX_EVALUATIONS,
+            Result.MAX_ITERATIONS,
+        ],
+        Result.RUNNING,
+    )
+
+
 def result_name(code: Any) -> str:
     """Name of a result code (a Python int or a concrete scalar array), e.g. ``"CONVERGED"``."""
     code = int(code)
@@ -283,20 +303,7 @@ def _iterate(fun, s: BFGSState, args, o: BFGSOptions) -> BFGSState:
 
     evaluations = s.evaluations + ls.evaluations
     iteration = s.iteration + 1
-    gnorm = jnp.max(jnp.abs(ls.g))
-    converged = moved & ((jnp.abs(ls.f - s.f) < o.cost_tol) | (gnorm < o.grad_tol) | (gnorm == 0))
-    out_eval = evaluations >= o.max_evaluations
-    out_iter = iteration >= o.max_iterations
-    code = jnp.select(
-        [converged, failed & ~out_eval, out_eval, out_iter],
-        [
-            Result.CONVERGED,
-            Result.LINE_SEARCH_FAILED,
-            Result.MAX_EVALUATIONS,
-            Result.MAX_ITERATIONS,
-        ],
-        Result.RUNNING,
-    )
+    code = iteration_result(moved, failed, ls.f, s.f, ls.g, evaluations, iteration, o)
     return BFGSState(
         x=ls.x.reshape(shape),
         f=ls.f,
@@ -308,7 +315,7 @@ def _iterate(fun, s: BFGSState, args, o: BFGSOptions) -> BFGSState:
         skipped_updates=s.skipped_updates + (moved & ~curv_ok).astype(jnp.int32),
         f_prev=s.f,
         result=code.astype(jnp.int32),
-        done=converged | failed | out_eval | out_iter,
+        done=code != Result.RUNNING,  # one of the four stop rules fired
         step=ls.step,
         scale_pending=pending,
     )

@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from nmpc_jax.bfgs import BFGSStats, Result, Solution
+from nmpc_jax.bfgs import BFGSStats, Result, Solution, iteration_result
 from nmpc_jax.objective import model_objective, value_objective
 from nmpc_jax.riccati import StageModel, riccati_direction
 from nmpc_jax.rollout import check_shapes
@@ -215,22 +215,7 @@ def _iterate(model, value, s: GaussNewtonState, args, o: GaussNewtonOptions):
 
     evaluations = s.evaluations + trials + 1
     iteration = s.iteration + 1
-    gnorm = jnp.max(jnp.abs(g_new))
-    small = (jnp.abs(f_new - s.f) < o.cost_tol) | (gnorm < o.grad_tol) | (gnorm == 0)
-    converged = moved & small
-    failed = ~moved
-    out_eval = evaluations >= o.max_evaluations
-    out_iter = iteration >= o.max_iterations
-    code = jnp.select(
-        [converged, failed & ~out_eval, out_eval, out_iter],
-        [
-            Result.CONVERGED,
-            Result.LINE_SEARCH_FAILED,
-            Result.MAX_EVALUATIONS,
-            Result.MAX_ITERATIONS,
-        ],
-        Result.RUNNING,
-    )
+    code = iteration_result(moved, ~moved, f_new, s.f, g_new, evaluations, iteration, o)
     keep = lambda new, old: jnp.where(moved, new, old)  # noqa: E731
     return GaussNewtonState(
         x=keep(x_new, s.x),
@@ -244,7 +229,7 @@ def _iterate(model, value, s: GaussNewtonState, args, o: GaussNewtonOptions):
         fallbacks=s.fallbacks + (~descent).astype(jnp.int32),
         f_prev=s.f,
         result=code.astype(jnp.int32),
-        done=converged | failed | out_eval | out_iter,
+        done=code != Result.RUNNING,  # one of the four stop rules fired
         step=jnp.where(moved, a, jnp.zeros_like(a)),
     )
 
