@@ -47,5 +47,22 @@ def random_case(seed, horizon, integral, current=(0.0, 0.0, 0.0), bounds=None, w
     return prob, U, x0, ref
 
 
+def active_bounds(nx, lateral):
+    """Bounds that random_case's U and x0 violate, so F_S is active in x and u: the lateral
+    error within ±lateral [m], the surge error ≤ 0.1 (one-sided), the delay state's n_c
+    within ±5, and the inputs within ±[8, 3]."""
+    inf = np.inf
+    lower, upper = np.full(nx, -inf), np.full(nx, inf)
+    lower[4], upper[4] = -lateral, lateral  # lateral error
+    upper[0] = 0.1  # surge error, one-sided
+    lower[nx - 2], upper[nx - 2] = -5.0, 5.0  # delay state n_c
+    weight = np.zeros(nx)
+    weight[[0, 4, nx - 2]] = [50.0, 10.0, 0.01]
+    return nj.Bounds(
+        jnp.asarray(lower), jnp.asarray(upper), jnp.asarray(weight),
+        jnp.asarray([-8.0, -3.0]), jnp.asarray([8.0, 3.0]), jnp.asarray([0.02, 0.05]),
+    )  # fmt: skip
+
+
 def stage(ref, i):
     return jax.tree_util.tree_map(lambda a: a[i], ref)

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import compile_count, random_case
+from helpers import active_bounds, compile_count, random_case
 
 import nmpc_jax as nj
 from nmpc_jax.differentiable import DifferentiableNMPC, implicit_solution
@@ -29,18 +29,8 @@ BFGS_TIGHT = nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-10, max_iterations=500, ma
 
 
 def penalties(nx):
-    """Bounds that random_case's U and x0 violate: F_S is active in x and u."""
-    inf = np.inf
-    lower, upper = np.full(nx, -inf), np.full(nx, inf)
-    lower[4], upper[4] = -0.5, 0.5  # lateral error
-    upper[0] = 0.1  # surge error, one-sided
-    lower[nx - 2], upper[nx - 2] = -5.0, 5.0  # delay state n_c
-    weight = np.zeros(nx)
-    weight[[0, 4, nx - 2]] = [50.0, 10.0, 0.01]
-    return nj.Bounds(
-        jnp.asarray(lower), jnp.asarray(upper), jnp.asarray(weight),
-        jnp.asarray([-8.0, -3.0]), jnp.asarray([8.0, 3.0]), jnp.asarray([0.02, 0.05]),
-    )  # fmt: skip
+    """Bounds that the random U and x0 violate: F_S is active (tests/helpers.py)."""
+    return active_bounds(nx, lateral=0.5)
 
 
 def paper_case(integral, k=356):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import active_bounds
 
 import nmpc_jax as nj
 from nmpc_jax.reference import horizon_window
@@ -20,19 +21,8 @@ CHANGE = 360  # the paper's first trim change (72 s) lies inside the window k = 
 
 
 def _bounds(nx):
-    """Bounds that the random U and x0 below violate: F_S is active."""
-    inf = np.inf
-    lower = np.full(nx, -inf)
-    upper = np.full(nx, inf)
-    lower[4], upper[4] = -0.2, 0.2  # lateral error
-    upper[0] = 0.1  # surge error, one-sided
-    lower[nx - 2], upper[nx - 2] = -5.0, 5.0  # delay state n_c
-    weight = np.zeros(nx)
-    weight[[0, 4, nx - 2]] = [50.0, 10.0, 0.01]
-    return nj.Bounds(
-        jnp.asarray(lower), jnp.asarray(upper), jnp.asarray(weight),
-        jnp.asarray([-8.0, -3.0]), jnp.asarray([8.0, 3.0]), jnp.asarray([0.02, 0.05]),
-    )  # fmt: skip
+    """Bounds that the random U and x0 violate: F_S is active (tests/helpers.py)."""
+    return active_bounds(nx, lateral=0.2)
 
 
 @pytest.fixture(scope="module")
