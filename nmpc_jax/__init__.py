@@ -12,6 +12,7 @@ from nmpc_jax.bfgs import BFGSOptions, Result, Solution, result_name
 from nmpc_jax.closed_loop import Trajectory, closed_loop
 from nmpc_jax.controller import Abort, Controller, ControlOutput, Fallback
 from nmpc_jax.cost import Bounds, Weights, box_penalty, stage_cost, terminal_cost, unbounded
+from nmpc_jax.craft import Craft, actuator_command, is_craft
 from nmpc_jax.error_model import (
     StageReference,
     error_step,
@@ -41,6 +42,7 @@ from nmpc_jax.otter import (
     otter_saturate,
     otter_trim_surge,
 )
+from nmpc_jax.otter_trim import otter_project_trim, otter_trim, otter_trim_unchecked
 from nmpc_jax.plant import Plant, plant_step
 from nmpc_jax.plant import initial_state as plant_initial_state
 from nmpc_jax.problem import TrackingProblem, bryson_weights, default_weights
@@ -85,6 +87,7 @@ __all__ = [
     "Bounds",
     "ControlOutput",
     "Controller",
+    "Craft",
     "CurrentEKF",
     "EKFState",
     "Fallback",
@@ -108,6 +111,7 @@ __all__ = [
     "Trim",
     "Vehicle",
     "Weights",
+    "actuator_command",
     "ad_gradient",
     "ad_value_and_gradient",
     "adjoint_gradient",
@@ -130,6 +134,7 @@ __all__ = [
     "gauss_newton_solve",
     "horizon_cost",
     "horizon_window",
+    "is_craft",
     "linearize",
     "load_vehicle",
     "lqr_gain",
@@ -138,9 +143,12 @@ __all__ = [
     "otter_acceleration",
     "otter_forces",
     "otter_mass_matrix",
+    "otter_project_trim",
     "otter_propeller_rate",
     "otter_saturate",
+    "otter_trim",
     "otter_trim_surge",
+    "otter_trim_unchecked",
     "paper_sections",
     "perturb_vehicle",
     "piecewise_reference",

@@ -3,10 +3,11 @@ and the inertial current (offset-free MPC with a disturbance model, Pannocchia &
 2007; the bias is kept in {I}, where the current is constant, as in Fossen's observers).
 
 Filter state z = [x, y, ψ, u, v, r, V_fx, V_fy]: (8,). Process model: the predictor's own
-vehicle, `plant_vector_field`, with the current [V_fx, V_fy, 0] and the modes the propellers
-are asked for by the command actually sent, n̄ = modes(clip(n_c ± n_d, 0, n_max)) (the
-actuators' clip, `nmpc_jax.plant.actuator_command`; a motor lag τ > 0 is not modelled), the
-current a random walk:
+vehicle, `plant_vector_field`, with the current [V_fx, V_fy, 0] and the inputs the actuators
+are asked for by the command actually sent, n̄ = inputs(clip(speeds(n), limits)) (the
+actuators' clip, `nmpc_jax.craft.actuator_command`: the catamaran's
+modes(clip(n_c ± n_d, 0, n_max)), the Otter's clip(n_i, n_min, n_max); a motor lag τ > 0, the
+Otter's T_n included, is not modelled), the current a random walk:
 
     z_{k+1} = F(z_k, n_k) + w_k,   F = RK4 over T_s (`substeps` sub-steps) of
               d/dt [η, ν_r] = plant_vector_field(vehicle, [η, ν_r], n̄_k, [V_fx, V_fy, 0]),
@@ -42,11 +43,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nmpc_jax import craft as _craft
 from nmpc_jax.error_model import wrap_angle
 from nmpc_jax.integrators import rk4
 from nmpc_jax.pytree import frozen_pytree, static
 from nmpc_jax.sensors import SUITES, measurement_model
-from nmpc_jax.vehicle import Vehicle, plant_vector_field, propeller_modes, propeller_speeds
+from nmpc_jax.vehicle import plant_vector_field
 
 ESTIMATE_DIM = 8
 #: default process noise per sample: pose [m, m, rad], velocity [m/s, m/s, rad/s], current [m/s]
@@ -72,7 +74,7 @@ class CurrentEKF:
     (2,) the guess [V_fx, V_fy] [m/s]; initial_std: (8,) std of the initial estimate, > 0;
     suite (static): `paper` or `gnss`; substeps (static): RK4 sub-steps of the process model."""
 
-    vehicle: Vehicle
+    vehicle: _craft.Craft
     sample_time: float = 0.2
     measurement_noise: jax.Array = dataclasses.field(default_factory=lambda: jnp.full(6, 1e-3))
     process_noise: jax.Array = dataclasses.field(
@@ -115,7 +117,7 @@ class CurrentEKF:
     def transition(self, z, command):
         """F(z, n): (8,) the process model over one sample with the command n: (2,) held."""
         vehicle = self.vehicle
-        modes = propeller_modes(jnp.clip(propeller_speeds(command), 0.0, vehicle.n_max))
+        modes = vehicle.actuator_inputs(_craft.actuator_command(vehicle, command))
 
         def field(q, n):
             current = jnp.concatenate([q[6:8], jnp.zeros_like(q[:1])])

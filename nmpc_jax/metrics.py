@@ -27,6 +27,7 @@ over its record only: the errors over samples 0 … k_s, the per-step figures ov
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.bfgs import Result
@@ -46,11 +47,18 @@ def heading_error(traj) -> np.ndarray:
 
 
 def tracking_metrics(
-    traj, sample_time: float, settle_time: float = 30.0, solver: bool = True, current=None
+    traj,
+    sample_time: float,
+    settle_time: float = 30.0,
+    solver: bool = True,
+    current=None,
+    vehicle=None,
 ):
     """A flat dict of floats and ints (JSON-ready) for one run. With an estimator's records
     (`traj.estimate` not None) and the true current ν_f: (3,) given, also
-    `current_estimate_error_rms_after_30s_mps` (module docstring)."""
+    `current_estimate_error_rms_after_30s_mps` (module docstring). `vehicle`: the craft whose
+    `invalid_commands` define the validity violations (default: the catamaran's rule
+    |n_d| > n_c; the Otter's is a propeller outside [n_min, n_max])."""
     stopped = np.asarray(traj.stopped, bool)
     live = ~stopped  # the steps whose solves ran
     k_s = int(np.argmax(stopped)) if stopped.any() else None
@@ -59,6 +67,10 @@ def tracking_metrics(
     cmd = np.asarray(traj.command)[live]
     trim_next = np.asarray(traj.trim_n)[1:][live]
     settle = min(int(round(settle_time / sample_time)), e.size - 1)
+    if vehicle is None:
+        invalid = np.abs(cmd[:, 1]) > cmd[:, 0]
+    else:
+        invalid = np.asarray(vehicle.invalid_commands(jnp.asarray(cmd)))
     out = {
         "position_error_mean_m": float(e.mean()),
         "position_error_max_m": float(e.max()),
@@ -66,7 +78,7 @@ def tracking_metrics(
         "position_error_mean_after_30s_m": float(e[settle:].mean()),
         "position_error_max_after_30s_m": float(e[settle:].max()),
         "heading_error_mean_rad": float(h.mean()),
-        "validity_violations": int(np.sum(np.abs(cmd[:, 1]) > cmd[:, 0])),
+        "validity_violations": int(np.sum(invalid)),
         "control_effort": float(np.sqrt(_mean(np.sum((cmd - trim_next) ** 2, axis=1)))),
         "control_variation": _mean(np.linalg.norm(np.diff(cmd, axis=0), axis=1)),
         "finite": bool(np.all(np.isfinite(np.asarray(traj.state)))),

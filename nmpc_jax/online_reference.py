@@ -14,9 +14,11 @@ For a current estimate V̂_f = [V̂_fx, V̂_fy] the craft must fly, through the 
 the trim ξ_i = [V_i, χ̇_i] (`trim_unchecked`: a Newton solve of the sway equation, vectorised
 over the stages by `vmap`), with the heading crabbed to ψ_i = atan2(w_i) − β_i, β_i =
 atan2(v_i, u_i) the trim's sideslip, on the 2π branch nearest to the offline ψ_c,i. Where the
-quasi-trim needs a reversed propeller (a thrust < 0) or |n_d| beyond the saturation's linear
-range, it is projected onto the feasible set: thrusts clipped at 0, then |n_d| ≤ d(n_c) =
-max(min(n_c, n_max − n_c) − ε, 0); such stages are flagged infeasible. This is, stage for
+quasi-trim cannot be flown it is projected onto the feasible set by the craft's `project_trim`
+(the catamaran, where it needs a reversed propeller (a thrust < 0) or |n_d| beyond the
+saturation's linear range: thrusts clipped at 0, then |n_d| ≤ d(n_c) =
+max(min(n_c, n_max − n_c) − ε, 0); the Otter: each propeller clipped into
+[n_min + ε, n_max − ε]); such stages are flagged infeasible. This is, stage for
 stage, the rule of `piecewise_reference(..., current_aware=True)` (its `_current_aware_trims`),
 so at the true current the two agree (tests/test_online_reference.py).
 
@@ -37,7 +39,6 @@ import jax.numpy as jnp
 
 from nmpc_jax.reference import Reference
 from nmpc_jax.trim import trim_unchecked
-from nmpc_jax.vehicle import Vehicle
 
 
 class AwareStages(NamedTuple):
@@ -51,7 +52,7 @@ class AwareStages(NamedTuple):
     feasible: jax.Array
 
 
-def current_aware_stages(vehicle: Vehicle, eta, nu, current) -> AwareStages:
+def current_aware_stages(vehicle, eta, nu, current) -> AwareStages:
     """The trims through the water (module docstring) for the ground reference eta: (M, 3),
     nu: (M, 3) (the no-current reference's poses and trims) under the current current: (≥ 2,)
     [V_fx, V_fy(, 0)] in {I}."""
@@ -65,25 +66,19 @@ def current_aware_stages(vehicle: Vehicle, eta, nu, current) -> AwareStages:
     speed = jnp.hypot(w[:, 0], w[:, 1])
     rate = (w[:, 0] * w_dot[:, 1] - w[:, 1] * w_dot[:, 0]) / speed**2
     trims, diag = jax.vmap(lambda V, r: trim_unchecked(vehicle, V, r))(speed, rate)
-    thrusts = diag.thrusts
-    props = jnp.sqrt(jnp.maximum(thrusts, 0.0) / vehicle.k_T)
-    n_c = 0.5 * (props[:, 0] + props[:, 1])
-    n_d_raw = 0.5 * (props[:, 0] - props[:, 1])
-    limit = jnp.maximum(jnp.minimum(n_c, vehicle.n_max - n_c) - vehicle.eps, 0.0)
-    n_d = jnp.clip(n_d_raw, -limit, limit)
-    feasible = jnp.all(thrusts >= 0.0, axis=1) & (jnp.abs(n_d_raw) <= limit)
+    n, feasible = vehicle.project_trim(trims, diag)
     beta = jnp.arctan2(trims.nu[:, 1], trims.nu[:, 0])
     heading = jnp.arctan2(w[:, 1], w[:, 0]) - beta
     heading = heading + 2 * jnp.pi * jnp.round((psi - heading) / (2 * jnp.pi))
     return AwareStages(
         eta=jnp.concatenate([eta[:, :2], heading[:, None]], axis=1),
         nu=trims.nu,
-        n=jnp.stack([n_c, n_d], axis=1),
+        n=n,
         feasible=feasible,
     )
 
 
-def current_aware_reference(vehicle: Vehicle, ref: Reference, k, horizon: int, current):
+def current_aware_reference(vehicle, ref: Reference, k, horizon: int, current):
     """`ref` (the no-current, ground reference) with its samples k … k + N (N = horizon)
     re-trimmed for `current` (`current_aware_stages`): a `Reference` of the same shapes, for a
     controller at sample k (k: () int, traced or not), and the AwareStages of the window.

@@ -62,8 +62,8 @@ How each number follows from otter.py (ρ = 1025 kg/m³ there for the displaceme
   z = φ = θ = 0 (G's columns x, y, ψ vanish; the payload gives a pitch moment only).
 
 The smooth saturation ε (not in otter.py, which clips n hard) is this project's: 0.01 n_max.
-Not included: heave, roll, pitch, waves, wind, and the vehicle interface that will feed this to
-the NMPC (the current issue's later step).
+Not included: heave, roll, pitch, waves, wind. The vehicle interface (`nmpc_jax.craft`) is
+implemented by the methods of `Otter`; its trims are in `nmpc_jax.otter_trim`.
 """
 
 from __future__ import annotations
@@ -114,6 +114,55 @@ class Otter:
     def __post_init__(self):
         if not any(isinstance(getattr(self, f.name), jax.core.Tracer) for f in _FIELDS):
             validate_otter(self)
+
+    # ---- the vehicle interface (`nmpc_jax.craft.Craft`): inputs [n_port, n_stbd] [rad/s].
+    # No hand-derived Jacobians: `nmpc_jax.craft` takes them by forward-mode AD.
+
+    input_dim = 2
+    input_names = ("n_port", "n_stbd")
+
+    @property
+    def actuator_time_constant(self):
+        """T_n: the plant's propeller lag (`nmpc_jax.Plant` uses it unless told another)."""
+        return self.T_n
+
+    def acceleration(self, nu_r, n):
+        return otter_acceleration(self, nu_r, n)
+
+    def saturate(self, n):
+        return otter_saturate(self, n)
+
+    def actuator_speeds(self, n):
+        return jnp.asarray(n)
+
+    def actuator_inputs(self, speeds):
+        return jnp.asarray(speeds)
+
+    def actuator_limits(self):
+        """Each propeller in [n_min, n_max] (both reverse)."""
+        return self.n_min, self.n_max
+
+    def trim_unchecked(self, speed, yaw_rate):
+        from nmpc_jax.otter_trim import otter_trim_unchecked
+
+        return otter_trim_unchecked(self, speed, yaw_rate)
+
+    def trim(self, speed, yaw_rate):
+        from nmpc_jax.otter_trim import otter_trim
+
+        return otter_trim(self, speed, yaw_rate)
+
+    def project_trim(self, trim, diagnostics, xp=jnp):
+        from nmpc_jax.otter_trim import otter_project_trim
+
+        return otter_project_trim(self, trim, diagnostics, xp)
+
+    def invalid_commands(self, commands):
+        """(K,) bool: commands with a propeller outside [n_min, n_max]."""
+        return jnp.any((commands < self.n_min) | (commands > self.n_max), axis=1)
+
+    def validate(self) -> None:
+        validate_otter(self)
 
 
 _FIELDS = [f for f in dataclasses.fields(Otter) if f.name != "strips"]

@@ -61,20 +61,36 @@ def position_error_figure(runs: Mapping[str, object], title: str = ""):
     return fig
 
 
-def actuation_figure(runs: Mapping[str, object], title: str = ""):
-    """Commanded n_c and n_d over time, with the validity boundary |n_d| = n_c marked."""
+def actuation_figure(runs: Mapping[str, object], title: str = "", vehicle=None):
+    """Commanded n_c and n_d over time, with the validity boundary |n_d| = n_c marked; for a
+    craft with other inputs (`vehicle` given and not the catamaran: the Otter's n_port,
+    n_stbd) its two inputs, its actuator limits and the commands beyond them."""
     fig, axes = plt.subplots(
         len(runs), 1, figsize=(8.0, 2.6 * len(runs)), sharex=True, squeeze=False
     )
+    names = getattr(vehicle, "input_names", ("n_c", "n_d"))
+    modes = names == ("n_c", "n_d")
     for i, (ax, (label, tr)) in enumerate(zip(axes[:, 0], runs.items())):
         t = np.asarray(tr.time)[1:]
         cmd = np.asarray(tr.command)
-        ax.plot(t, cmd[:, 0], color=colour(label, i), lw=1.1, label="$n_c$")
-        ax.plot(t, cmd[:, 1], color="tab:green", lw=1.1, label="$n_d$")
-        ax.fill_between(t, cmd[:, 0], -cmd[:, 0], color="0.85", label="valid: $|n_d| \\leq n_c$")
-        bad = np.abs(cmd[:, 1]) > cmd[:, 0]
+        first, second = (f"${n[0]}_{{{n[2:]}}}$" for n in names)
+        ax.plot(t, cmd[:, 0], color=colour(label, i), lw=1.1, label=first)
+        ax.plot(t, cmd[:, 1], color="tab:green", lw=1.1, label=second)
+        if modes:
+            ax.fill_between(
+                t, cmd[:, 0], -cmd[:, 0], color="0.85", label="valid: $|n_d| \\leq n_c$"
+            )
+            bad = np.abs(cmd[:, 1]) > cmd[:, 0]
+            marks = cmd[bad, 1]
+            what = f"$|n_d| > n_c$ ({bad.sum()})"
+        else:
+            lo, hi = (float(b) for b in vehicle.actuator_limits())
+            ax.axhspan(lo, hi, color="0.92", label=f"limits [{lo:.0f}, {hi:.0f}]")
+            bad = np.asarray(vehicle.invalid_commands(cmd))
+            marks = cmd[bad, 0]
+            what = f"beyond the limits ({bad.sum()})"
         if np.any(bad):
-            ax.plot(t[bad], cmd[bad, 1], "x", color="k", ms=4, label=f"$|n_d| > n_c$ ({bad.sum()})")
+            ax.plot(t[bad], marks, "x", color="k", ms=4, label=what)
         ax.set_ylabel(f"{label}\n[rad/s]")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8, ncol=4)

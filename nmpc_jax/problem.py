@@ -27,9 +27,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.cost import Bounds, Weights, check_bounds, check_spd
+from nmpc_jax.craft import Craft, is_craft
 from nmpc_jax.error_model import state_dim as _state_dim
 from nmpc_jax.pytree import frozen_pytree, static
-from nmpc_jax.vehicle import Vehicle, validate_vehicle
 
 INPUT_DIM = 2
 
@@ -50,7 +50,7 @@ def bryson_weights(
     input_scale=DEFAULT_SCALES["input_scale"],
     terminal: str = "riccati",
     terminal_factor: float = 10.0,
-    vehicle: Vehicle | None = None,
+    vehicle: Craft | None = None,
     sample_time: float = 0.2,
     trim=None,
 ) -> Weights:
@@ -93,7 +93,7 @@ def bryson_weights(
 
 
 def default_weights(
-    integral: bool = True, vehicle: Vehicle | None = None, sample_time=0.2
+    integral: bool = True, vehicle: Craft | None = None, sample_time=0.2
 ) -> Weights:
     """The project's defaults: `bryson_weights` with DEFAULT_SCALES and the Riccati terminal
     weight at the 1 m/s straight-line trim (P = 10 Q if no vehicle is given).
@@ -115,7 +115,8 @@ def _is_concrete(tree) -> bool:
 class TrackingProblem:
     """The finite-horizon tracking problem of paper §III.
 
-    vehicle: the predictor's model; horizon N ≥ 1 (static); sample_time T_s > 0 [s];
+    vehicle: the predictor's model, any `nmpc_jax.craft.Craft` with 2 inputs; horizon N ≥ 1
+    (static); sample_time T_s > 0 [s];
     integral: integral action on the position error (static; state_dim 10, else 8);
     weights: Weights(Q, R, P) (default `default_weights`: Bryson Q, R and a Riccati P);
     bounds: Bounds or None (no F_S);
@@ -125,7 +126,7 @@ class TrackingProblem:
     Stored as an int32 array when concrete; it may be a tracer (e.g. under `vmap`).
     """
 
-    vehicle: Vehicle
+    vehicle: Craft
     horizon: int = static(30)
     sample_time: float = 0.2
     integral: bool = static(True)
@@ -143,8 +144,16 @@ class TrackingProblem:
         if not isinstance(self.integral, (bool, np.bool_)):
             raise ValueError(f"integral: must be True or False, got {self.integral!r}")
         object.__setattr__(self, "integral", bool(self.integral))
-        if not isinstance(self.vehicle, Vehicle):
-            raise ValueError(f"vehicle: expected a nmpc_jax.Vehicle, got {type(self.vehicle)}")
+        if not is_craft(self.vehicle):
+            raise ValueError(
+                f"vehicle: expected a craft (nmpc_jax.craft.Craft: nmpc_jax.Vehicle, "
+                f"nmpc_jax.Otter, …), got {type(self.vehicle)}"
+            )
+        if self.vehicle.input_dim != INPUT_DIM:
+            raise ValueError(
+                f"vehicle.input_dim: the error model has {INPUT_DIM} inputs, the craft "
+                f"{type(self.vehicle).__name__} has {self.vehicle.input_dim}"
+            )
         nx = self.state_dim
         if self.weights is None:
             vehicle = self.vehicle if _is_concrete(self.vehicle) else None
@@ -154,7 +163,7 @@ class TrackingProblem:
             object.__setattr__(self, "current", jnp.zeros(3))
         if not _is_concrete(self):
             return
-        validate_vehicle(self.vehicle)
+        self.vehicle.validate()
         ts = self.sample_time
         if not (np.ndim(ts) == 0 and math.isfinite(float(ts)) and float(ts) > 0.0):
             raise ValueError(f"sample_time: must be a finite number > 0 s, got {ts!r}")

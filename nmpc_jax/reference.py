@@ -35,7 +35,6 @@ import numpy as np
 
 from nmpc_jax.error_model import StageReference
 from nmpc_jax.trim import InfeasibleTrimError, Trim, trim, trim_unchecked
-from nmpc_jax.vehicle import Vehicle
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,7 +86,7 @@ def _advance(pose: np.ndarray, nu: np.ndarray, r: float, dt: np.ndarray) -> np.n
     return np.stack([pose[..., 0] + dx, pose[..., 1] + dy, psi1], axis=-1)
 
 
-def section_trims(vehicle: Vehicle, sections: Sequence[Section]) -> list[Trim]:
+def section_trims(vehicle, sections: Sequence[Section]) -> list[Trim]:
     """The trim of each section; raises ValueError naming an infeasible or malformed section."""
     if len(sections) == 0:
         raise ValueError("sections: the reference needs at least one section, got none")
@@ -107,7 +106,7 @@ def section_trims(vehicle: Vehicle, sections: Sequence[Section]) -> list[Trim]:
 
 
 def piecewise_reference(
-    vehicle: Vehicle,
+    vehicle,
     sections: Sequence[Section],
     sample_time: float,
     horizon: int,
@@ -173,16 +172,10 @@ def _current_aware_trims(vehicle, section, eta, nu, current):
     new_trims, diag = jax.vmap(lambda V, r: trim_unchecked(vehicle, V, r))(
         jnp.asarray(speed), jnp.asarray(rate)
     )
-    thrusts = np.asarray(diag.thrusts)
-    feasible = np.all(thrusts >= 0.0, axis=1)
-    # Where the quasi-trim would need a reversed propeller, project onto what the craft can
-    # do: thrusts clipped at zero and |n_d| kept inside the saturation's linear range.
-    props = np.sqrt(np.maximum(thrusts, 0.0) / float(vehicle.k_T))
-    n_c = 0.5 * (props[:, 0] + props[:, 1])
-    limit = np.maximum(np.minimum(n_c, float(vehicle.n_max) - n_c) - float(vehicle.eps), 0.0)
-    n_d = np.clip(0.5 * (props[:, 0] - props[:, 1]), -limit, limit)
-    feasible &= np.abs(0.5 * (props[:, 0] - props[:, 1])) <= limit
-    n_new = np.stack([n_c, n_d], axis=1)
+    # Where the quasi-trim cannot be flown (the catamaran: a reversed propeller), project onto
+    # what the craft can do (`project_trim`: the catamaran's thrusts clipped at zero and |n_d|
+    # kept inside the saturation's linear range; the Otter's propellers clipped into theirs).
+    n_new, feasible = vehicle.project_trim(new_trims, diag, xp=np)
     nu_new = np.asarray(new_trims.nu)
     beta = np.arctan2(nu_new[:, 1], nu_new[:, 0])
     heading = np.unwrap(np.arctan2(w[:, 1], w[:, 0]) - beta)

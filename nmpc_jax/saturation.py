@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from nmpc_jax import craft as _craft
 from nmpc_jax.vehicle import Vehicle
 
 
@@ -72,13 +73,16 @@ def _differential_bound(vehicle: Vehicle, nc_bar):
     return d, d_slope, eps_d, eps_slope
 
 
-def saturate(vehicle: Vehicle, n):
-    """n̄(n): (2,) for n = [n_c, n_d]: (2,).
+def saturate(vehicle, n):
+    """n̄(n): (2,) of any craft (`nmpc_jax.craft.Craft`: the Otter's per propeller box), for the
+    catamaran n = [n_c, n_d]: (2,) as follows.
 
     Against rounding: n̄_c is kept in [n_c_min, n_c_max], and where d falls below the floor of
     ε_d (n̄_c within 1e-9 n_max of 0 or of n_max) the smooth n̄_d, which could overshoot ±d
     by rounding-size amounts, is clipped to [−d, d] (flat pieces there), so |n̄_d| ≤ n̄_c and
     both propellers stay in [0, n_max] exactly."""
+    if not isinstance(vehicle, Vehicle):
+        return vehicle.saturate(n)
     nc_bar, _ = _clip_common(
         vehicle, smooth_saturation(n[0], vehicle.n_c_min, vehicle.n_c_max, vehicle.eps)
     )
@@ -101,13 +105,16 @@ def _clip_to_bound(nd, d):
     return jnp.where(clipped, jnp.where(nd > 0, d, -d), nd), clipped
 
 
-def saturate_with_jacobian(vehicle: Vehicle, n):
-    """n̄(n): (2,) and its Jacobian ∂n̄/∂n: (2, 2), derived by hand.
+def saturate_with_jacobian(vehicle, n):
+    """n̄(n): (2,) and its Jacobian ∂n̄/∂n: (2, 2); for a craft other than the catamaran
+    `nmpc_jax.craft.saturate_with_jacobian` (its own or by AD). The catamaran's, by hand:
 
     ∂n̄_d/∂n_c ≠ 0 because the bound d and the transition length ε_d move with n̄_c:
     with hi = d − ε_d and lo = −d + ε_d,
     ∂n̄_d/∂d = ∂s/∂hi (1 − ε_d') − ∂s/∂lo (1 − ε_d') + ∂s/∂ε ε_d'.
     """
+    if not isinstance(vehicle, Vehicle):
+        return _craft.saturate_with_jacobian(vehicle, n)
     nc_raw, dc_a, _, _, _ = _saturation_parts(n[0], vehicle.n_c_min, vehicle.n_c_max, vehicle.eps)
     nc_bar, clipped_c = _clip_common(vehicle, nc_raw)
     dc_a = jnp.where(clipped_c, 0.0, dc_a)

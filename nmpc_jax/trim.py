@@ -49,9 +49,12 @@ class TrimDiagnostics(NamedTuple):
 
 
 @jax.jit
-def trim_unchecked(vehicle: Vehicle, speed, yaw_rate) -> tuple[Trim, TrimDiagnostics]:
+def trim_unchecked(vehicle, speed, yaw_rate) -> tuple[Trim, TrimDiagnostics]:
     """The trim for ξ = [speed, yaw_rate], jittable and differentiable, without feasibility
-    checks (a reversed propeller shows as a negative thrust in the diagnostics and a NaN in n)."""
+    checks, for any craft (`nmpc_jax.craft.Craft.trim_unchecked`). The catamaran's: a reversed
+    propeller shows as a negative thrust in the diagnostics and a NaN in n."""
+    if not isinstance(vehicle, Vehicle):
+        return vehicle.trim_unchecked(speed, yaw_rate)
     m11, m22 = vehicle.m11, vehicle.m22
     speed = jnp.asarray(speed)
     yaw_rate = jnp.asarray(yaw_rate, dtype=speed.dtype)
@@ -78,9 +81,12 @@ def trim_unchecked(vehicle: Vehicle, speed, yaw_rate) -> tuple[Trim, TrimDiagnos
     return Trim(speed, yaw_rate, nu, n), TrimDiagnostics(thrusts, residual)
 
 
-def trim(vehicle: Vehicle, speed: float, yaw_rate: float) -> Trim:
-    """The trim for V_c = speed [m/s] > 0 and r_c = yaw_rate [rad/s], with both propellers
-    forward. Raises InfeasibleTrimError (a ValueError) naming the limit broken."""
+def trim(vehicle, speed: float, yaw_rate: float) -> Trim:
+    """The trim for V_c = speed [m/s] > 0 and r_c = yaw_rate [rad/s] of any craft (its
+    `trim` method); the catamaran's with both propellers forward. Raises InfeasibleTrimError
+    (a ValueError) naming the limit broken."""
+    if not isinstance(vehicle, Vehicle):
+        return vehicle.trim(speed, yaw_rate)
     speed_f, yaw_f = float(speed), float(yaw_rate)
     where = f"trim(speed={speed_f:g} m/s, yaw_rate={math.degrees(yaw_f):g} deg/s)"
     if not (math.isfinite(speed_f) and speed_f > 0.0):

@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from nmpc_jax import craft as _craft
 from nmpc_jax.checks import require
 
 
@@ -63,6 +64,72 @@ class Vehicle(NamedTuple):
     @property
     def m33(self):
         return self.I_z - self.N_rdot
+
+    # ---- the vehicle interface (`nmpc_jax.craft.Craft`): inputs are the modes [n_c, n_d]
+
+    input_dim = 2
+    input_names = ("n_c", "n_d")
+    actuator_time_constant = 0.0  # the plant's `motor_time_constant` sets the lag
+
+    def acceleration(self, nu_r, n):
+        """ν̇_r(ν_r, n̄): (3,) for the modes n̄ = [n_c, n_d] that turn (`body_acceleration`)."""
+        return _catamaran_acceleration(self, nu_r, n)
+
+    def acceleration_jacobians(self, nu_r, n):
+        return body_acceleration_jacobians(self, nu_r, n)
+
+    def saturate(self, n):
+        from nmpc_jax.saturation import saturate
+
+        return saturate(self, n)
+
+    def saturate_with_jacobian(self, n):
+        from nmpc_jax.saturation import saturate_with_jacobian
+
+        return saturate_with_jacobian(self, n)
+
+    def actuator_speeds(self, n):
+        """[n_c, n_d] → [n_p, n_s]."""
+        return propeller_speeds(n)
+
+    def actuator_inputs(self, speeds):
+        """[n_p, n_s] → [n_c, n_d]."""
+        return propeller_modes(speeds)
+
+    def actuator_limits(self):
+        """Each propeller in [0, n_max] (they do not reverse)."""
+        return 0.0, self.n_max
+
+    def trim_unchecked(self, speed, yaw_rate):
+        from nmpc_jax.trim import trim_unchecked
+
+        return trim_unchecked(self, speed, yaw_rate)
+
+    def trim(self, speed, yaw_rate):
+        from nmpc_jax.trim import trim
+
+        return trim(self, speed, yaw_rate)
+
+    def project_trim(self, trim, diagnostics, xp=jnp):
+        """(n: (M, 2), feasible: (M,)) for batched trims: thrusts clipped at zero (no reversed
+        propeller) and |n_d| kept inside the saturation's linear range
+        max(min(n_c, n_max − n_c) − ε, 0). xp: the array namespace (jnp, or numpy offline)."""
+        del trim
+        thrusts = xp.asarray(diagnostics.thrusts)
+        props = xp.sqrt(xp.maximum(thrusts, 0.0) / self.k_T)
+        n_c = 0.5 * (props[:, 0] + props[:, 1])
+        n_d_raw = 0.5 * (props[:, 0] - props[:, 1])
+        limit = xp.maximum(xp.minimum(n_c, self.n_max - n_c) - self.eps, 0.0)
+        n_d = xp.clip(n_d_raw, -limit, limit)
+        feasible = xp.all(thrusts >= 0.0, axis=1) & (xp.abs(n_d_raw) <= limit)
+        return xp.stack([n_c, n_d], axis=1), feasible
+
+    def invalid_commands(self, commands):
+        """(K,) bool: commands asking for a reversed propeller, |n_d| > n_c."""
+        return jnp.abs(commands[:, 1]) > commands[:, 0]
+
+    def validate(self) -> None:
+        validate_vehicle(self)
 
 
 # The spec's surrogate DELFIMx, version 2 (not identified data: see docs/vehicle.md). Version 2
@@ -212,7 +279,20 @@ def propeller_modes(n_ps):
     )
 
 
-def body_acceleration(vehicle: Vehicle, nu_r, n):
+def body_acceleration(vehicle, nu_r, n):
+    """ν̇_r(ν_r, n): (3,) of any craft (`nmpc_jax.craft.Craft`), for ν_r: (3,) and the craft's
+    own inputs n, the ones that act (saturate a command first):
+
+    * the catamaran (`Vehicle`): the propeller modes n = [n_c, n_d]: (2,), ν̇_r = M3⁻¹ τ2(ν_r, n);
+    * the Otter (`Otter`): the propeller speeds n = [n_port, n_stbd]: (2,) [rad/s],
+      ν̇_r = M⁻¹ F(ν_r, n) (`otter_acceleration`).
+    """
+    if not isinstance(vehicle, Vehicle):
+        return vehicle.acceleration(nu_r, n)
+    return _catamaran_acceleration(vehicle, nu_r, n)
+
+
+def _catamaran_acceleration(vehicle: Vehicle, nu_r, n):
     """ν̇_r = M3⁻¹ τ2(ν_r, n): (3,), for ν_r: (3,) and propeller modes n = [n_c, n_d]: (2,)."""
     u, v, r = nu_r[0], nu_r[1], nu_r[2]
     n_p, n_s = n[0] + n[1], n[0] - n[1]
@@ -230,11 +310,15 @@ def body_acceleration(vehicle: Vehicle, nu_r, n):
     return jnp.stack([du, dv, dr])
 
 
-def body_acceleration_jacobians(vehicle: Vehicle, nu_r, n):
-    """Hand-derived Jacobians of `body_acceleration`: (∂ν̇_r/∂ν_r: (3, 3), ∂ν̇_r/∂n: (3, 2)).
+def body_acceleration_jacobians(vehicle, nu_r, n):
+    """Jacobians of `body_acceleration`: (∂ν̇_r/∂ν_r: (3, 3), ∂ν̇_r/∂n: (3, m)); for a craft
+    other than the catamaran, `nmpc_jax.craft.acceleration_jacobians` (its own or by AD).
 
-    d|a|a/da = 2|a|, so every entry is explicit; used by the adjoint sweep and the LQR.
+    The catamaran's are hand-derived: d|a|a/da = 2|a|, so every entry is explicit; used by the
+    adjoint sweep and the LQR.
     """
+    if not isinstance(vehicle, Vehicle):
+        return _craft.acceleration_jacobians(vehicle, nu_r, n)
     u, v, r = nu_r[0], nu_r[1], nu_r[2]
     m11, m22, m33 = vehicle.m11, vehicle.m22, vehicle.m33
     dm = m11 - m22
@@ -260,7 +344,8 @@ def body_acceleration_jacobians(vehicle: Vehicle, nu_r, n):
     return a_nu, a_n
 
 
-def plant_vector_field(vehicle: Vehicle, state, n, current):
-    """d/dt [η, ν_r] for state = [x, y, ψ, u, v, r]: (6,), modes n: (2,), current ν_f: (3,)."""
+def plant_vector_field(vehicle, state, n, current):
+    """d/dt [η, ν_r] for state = [x, y, ψ, u, v, r]: (6,), the craft's inputs that act n: (2,)
+    (the catamaran's modes, the Otter's propeller speeds), current ν_f: (3,)."""
     eta_dot = rotation(state[2]) @ state[3:] + current
     return jnp.concatenate([eta_dot, body_acceleration(vehicle, state[3:], n)])
