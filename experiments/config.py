@@ -38,29 +38,53 @@ MODES = ("blind", "aware", "told", "estimated")
 
 @dataclasses.dataclass
 class VehicleConfig:
-    """The fields of `nmpc_jax.Vehicle` (SI units) plus a name; the values come from the
-    `vehicle` config group, so none is defaulted here. The group's options are the library's
-    built-in vehicles (`nmpc_jax.vehicle.VEHICLES`, registered below, the one copy of their
-    numbers) and any conf/vehicle/<name>.yaml."""
+    """A craft's parameters (SI units), its `craft` kind and a name; the values come from the
+    `vehicle` config group, so no number is defaulted here. The group's options are the
+    library's built-in crafts (`nmpc_jax.vehicle.VEHICLES` for the catamarans and
+    `nmpc_jax.otter()`, registered below, the one copy of their numbers) and any
+    conf/vehicle/<name>.yaml. `craft: catamaran` takes the fields of `nmpc_jax.Vehicle`,
+    `craft: otter` those of `nmpc_jax.Otter`; the fields of the other kind stay null."""
 
     name: str = MISSING
+    craft: str = "catamaran"  # catamaran | otter
+    # fields of both kinds
     m: float = MISSING
     I_z: float = MISSING
     X_udot: float = MISSING
     Y_vdot: float = MISSING
     N_rdot: float = MISSING
     X_u: float = MISSING
-    X_uu: float = MISSING
     Y_v: float = MISSING
-    Y_vv: float = MISSING
     N_r: float = MISSING
     N_rr: float = MISSING
-    l: float = MISSING
-    k_T: float = MISSING
     n_max: float = MISSING
-    n_c_min: float = MISSING
-    n_c_max: float = MISSING
     eps: float = MISSING
+    # the catamaran's own
+    X_uu: float | None = None
+    Y_vv: float | None = None
+    l: float | None = None
+    k_T: float | None = None
+    n_c_min: float | None = None
+    n_c_max: float | None = None
+    # the Otter's own
+    x_g: float | None = None
+    L: float | None = None
+    draft: float | None = None
+    C_d: float | None = None
+    rho: float | None = None
+    y_p: float | None = None
+    k_pos: float | None = None
+    k_neg: float | None = None
+    n_min: float | None = None
+    T_n: float | None = None
+    strips: int | None = None
+
+
+# the fields each kind of craft takes (the rest of VehicleConfig must stay null)
+CRAFT_FIELDS = {
+    "catamaran": tuple(nj.Vehicle._fields),
+    "otter": tuple(f.name for f in dataclasses.fields(nj.Otter)),
+}
 
 
 # The solvers of `controller.solver` and their options classes.
@@ -147,7 +171,8 @@ class InitialConfig:
 @dataclasses.dataclass
 class PlantConfig:
     substeps: int = 4  # RK4 sub-steps per T_s
-    motor_time_constant: float = 0.0  # first-order propeller lag [s]
+    # first-order propeller lag [s]; null: the craft's own (catamaran 0, the Otter's T_n = 0.1)
+    motor_time_constant: float | None = None
     pose_noise: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
     velocity_noise: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
     mismatch: float = 0.0  # relative error of every hydrodynamic coefficient and k_T
@@ -238,14 +263,19 @@ class Case:
 
 
 ConfigStore.instance().store(name="track_schema", node=TrackConfig)
-# The `vehicle` group's built-in options, `vehicle=delfimx` (the default) and
-# `vehicle=delfimx_v1`, from the library's table, so the numbers live only in nmpc_jax/vehicle.py.
+# The `vehicle` group's built-in options, `vehicle=delfimx` (the default), `vehicle=delfimx_v1`
+# and `vehicle=otter`, from the library's own tables, so the numbers live only in nmpc_jax/.
 for _name in VEHICLES:
     ConfigStore.instance().store(
         group="vehicle",
         name=_name,
-        node=VehicleConfig(name=_name, **nj.load_vehicle(_name)._asdict()),
+        node=VehicleConfig(name=_name, craft="catamaran", **nj.load_vehicle(_name)._asdict()),
     )
+ConfigStore.instance().store(
+    group="vehicle",
+    name="otter",
+    node=VehicleConfig(name="otter", craft="otter", **dataclasses.asdict(nj.otter())),
+)
 
 
 def to_object(cfg) -> TrackConfig:
@@ -380,8 +410,15 @@ def validate(cfg: TrackConfig) -> None:
     vector("scenario.initial.nu", sc.initial.nu, 3)
     p = sc.plant
     integer("scenario.plant.substeps", p.substeps, 1)
-    number("scenario.plant.motor_time_constant", p.motor_time_constant, "≥ 0 s", lambda v: v >= 0)
+    if p.motor_time_constant is not None:
+        number("scenario.plant.motor_time_constant", p.motor_time_constant, "≥ 0 s or null",
+               lambda v: v >= 0)  # fmt: skip
     number("scenario.plant.mismatch", p.mismatch, "in [0, 1)", lambda v: 0 <= v < 1)
+    if p.mismatch > 0 and not isinstance(vehicle, nj.Vehicle):
+        raise ValueError(
+            f"scenario.plant.mismatch: must be 0 for a {cfg.vehicle.craft} (the perturbed plant "
+            f"scales the catamaran's coefficients), got {p.mismatch}"
+        )
     for key in ("pose_noise", "velocity_noise"):
         vector(
             f"scenario.plant.{key}",
@@ -445,11 +482,7 @@ def validate(cfg: TrackConfig) -> None:
 
 def _validate_vehicle(vcfg: VehicleConfig):
     """The vehicle of the config; a ValueError naming `vehicle.<field>` for a value that is
-    not a finite number (a MISSING field, "???", included)."""
-    fields = {k: v for k, v in dataclasses.asdict(vcfg).items() if k != "name"}
-    for name, value in fields.items():
-        if not is_number(value):
-            raise ValueError(f"vehicle.{name}: must be a finite number, got {value!r}")
+    not a finite number (a MISSING field, "???", included), or a field of the other kind."""
     return build_vehicle(vcfg)
 
 
@@ -488,8 +521,32 @@ def steps(cfg: TrackConfig, ref) -> int:
 
 
 def build_vehicle(vcfg: VehicleConfig):
-    fields = {k: v for k, v in dataclasses.asdict(vcfg).items() if k != "name"}
-    return nj.vehicle_from_mapping(fields)
+    """The craft of `vehicle` (`craft: catamaran` → `nmpc_jax.Vehicle`, `otter` →
+    `nmpc_jax.Otter`), validated: a ValueError names `vehicle.<field>` and its allowed range."""
+    kind = vcfg.craft
+    if kind not in CRAFT_FIELDS:
+        raise ValueError(f"vehicle.craft: unknown kind {kind!r}; allowed: {list(CRAFT_FIELDS)}")
+    values = {k: v for k, v in dataclasses.asdict(vcfg).items() if k not in ("name", "craft")}
+    own = CRAFT_FIELDS[kind]
+    for name, value in values.items():
+        if name not in own and value is not None:
+            raise ValueError(
+                f"vehicle.{name}: not a parameter of craft {kind}; its fields are {list(own)}"
+            )
+    fields = {k: values[k] for k in own}
+    for name, value in fields.items():
+        if name == "strips":
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"vehicle.strips: must be an integer ≥ 1, got {value!r}")
+        elif not is_number(value):
+            raise ValueError(f"vehicle.{name}: must be a finite number, got {value!r}")
+    if kind == "catamaran":
+        return nj.vehicle_from_mapping(fields)
+    try:
+        return nj.Otter(**{k: (v if k == "strips" else float(v)) for k, v in fields.items()})
+    except ValueError as err:
+        message = str(err)
+        raise ValueError(message.replace("otter.", "vehicle.", 1)) from None
 
 
 def load_weights_file(path, state_dim: int):

@@ -67,7 +67,7 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
         jax.block_until_ready(traj)
         log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
         metrics = nj.tracking_metrics(
-            traj, cfg.sample_time, solver=name == "nmpc", current=case.current
+            traj, cfg.sample_time, solver=name == "nmpc", current=case.current, vehicle=vehicle
         )
         out[name] = (traj, metrics)
     return out
@@ -121,7 +121,9 @@ def write_figures(cfg: config.TrackConfig, case: config.Case, results: dict, out
     figures = {
         "trajectory": plotting.trajectories_figure(runs, f"2-D trajectory — {title}"),
         "position_error": plotting.position_error_figure(runs, f"Position error — {title}"),
-        "actuation": plotting.actuation_figure(runs, f"Actuation — {title}"),
+        "actuation": plotting.actuation_figure(
+            runs, f"Actuation — {title}", config.build_vehicle(cfg.vehicle)
+        ),
     }
     if "nmpc" in results and np.all(np.isfinite(np.asarray(results["nmpc"][0].solve_time))):
         figures["solve_time"] = plotting.solve_time_figure(

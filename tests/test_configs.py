@@ -19,8 +19,10 @@ CONF = ROOT / "conf"
 GROUPS = ["vehicle", "scenario", "controller", "solver", "weights", "current", "experiment"]
 # the files of conf/<group>/, and the built-in vehicles that experiments/config.py registers
 OPTIONS = [(g, p.stem) for g in GROUPS for p in sorted((CONF / g).glob("*.yaml"))] + [
-    ("vehicle", name) for name in VEHICLES
+    ("vehicle", name) for name in [*VEHICLES, "otter"]
 ]
+# options made for one craft, composed with it
+NEEDS = {("scenario", "otter"): ["vehicle=otter"]}
 
 
 @pytest.fixture
@@ -53,7 +55,7 @@ def default_weights():
 
 @pytest.mark.parametrize("group, option", OPTIONS)
 def test_option_composes_and_builds(config, group, option, tmp_path, default_weights):
-    overrides = [f"{group}={option}", "controller.horizon=5"]
+    overrides = [f"{group}={option}", "controller.horizon=5", *NEEDS.get((group, option), [])]
     if (group, option) == ("weights", "from_file"):  # needs its file
         overrides.append(f"weights.file={_weights_file(tmp_path / 'w.json', default_weights)}")
     with initialize_config_dir(config_dir=str(CONF), version_base=None):

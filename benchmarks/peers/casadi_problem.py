@@ -12,7 +12,9 @@ Single shooting: the decision variables are U: (N, 2) alone, as for our BFGS; th
 expressions of U (CasADi SX graph). The parameters of one solve are x0: (n_x,) and the horizon
 window (ν_c: (N + 1, 3), n_c: (N + 1, 2), ψ_c: (N + 1,)); every other number (vehicle,
 sample time, weights, bounds, current) is baked into the graph as a constant, from the
-`TrackingProblem` given. A padded problem (`active_horizon`) is not supported.
+`TrackingProblem` given. A padded problem (`active_horizon`) is not supported. Two crafts:
+the catamaran (`nmpc_jax.Vehicle`) and the Otter (`nmpc_jax.Otter`: its box saturation and
+its 3-DOF model, cross-flow strips included, written again in CasADi from its equations).
 
 It lives in benchmarks/ (not in the library) because it exists only to compare solvers: the
 library must not grow an optional dependency that it never uses itself. tests/test_peers.py
@@ -22,10 +24,13 @@ imports it (`benchmarks.peers.casadi_problem`), and is skipped when casadi is mi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import casadi as ca
 import numpy as np
+
+import nmpc_jax as nj
 
 
 def _f(value) -> float:
@@ -64,6 +69,47 @@ def _body_acceleration(v: dict, u, vv, r, n_c, n_d):
     return du, dv, dr
 
 
+def _otter_saturate(v: dict, n_port, n_stbd):
+    """`nmpc_jax.Otter.saturate`: each propeller smoothly into [n_min, n_max]."""
+    return tuple(_smooth_saturation(a, v["n_min"], v["n_max"], v["eps"]) for a in (n_port, n_stbd))
+
+
+def _otter_acceleration(v: dict, u, vv, r, n_port, n_stbd):
+    """`nmpc_jax.otter_acceleration` for ν_r = (u, v, r) and propeller speeds (n_port, n_stbd):
+    M ν̇_r = τ(n) − C_RB ν_r − C_A ν_r + D ν_r + N_rr |r| r e₃ + τ_cf(ν_r), written again from
+    the model's equations (nmpc_jax/otter.py's docstring)."""
+    m = v["m"]
+
+    def thrust(a):
+        return ca.if_else(a > 0, v["k_pos"], v["k_neg"]) * a * ca.fabs(a)
+
+    t_p, t_s = thrust(n_port), thrust(n_stbd)
+    strips = int(v["strips"])
+    dx = v["L"] / strips
+    y_cf, n_cf = 0, 0
+    for i in range(strips + 1):
+        x_i = -0.5 * v["L"] + dx * i
+        local = vv + x_i * r
+        drag = -0.5 * v["rho"] * v["draft"] * v["C_d"] * ca.fabs(local) * local * dx
+        y_cf += drag
+        n_cf += x_i * drag
+    f_u = t_p + t_s + m * (vv * r + v["x_g"] * r**2) - v["Y_vdot"] * vv * r + v["X_u"] * u
+    f_v = -m * u * r + v["X_udot"] * u * r + v["Y_v"] * vv + y_cf
+    f_r = (
+        v["y_p"] * (t_p - t_s)
+        - m * v["x_g"] * u * r
+        - (v["X_udot"] - v["Y_vdot"]) * u * vv
+        + v["N_r"] * r
+        + v["N_rr"] * ca.fabs(r) * r
+        + n_cf
+    )
+    m11 = m - v["X_udot"]
+    m22, m26 = m - v["Y_vdot"], m * v["x_g"]
+    m66 = v["I_z"] + m * v["x_g"] ** 2 - v["N_rdot"]
+    det = m22 * m66 - m26**2
+    return f_u / m11, (m66 * f_v - m26 * f_r) / det, (m22 * f_r - m26 * f_v) / det
+
+
 def _rotate_transpose(psi, w):
     c, s = ca.cos(psi), ca.sin(psi)
     return c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]
@@ -84,7 +130,18 @@ class CasadiProblem:
         self.horizon = n = prob.horizon
         self.integral = bool(prob.integral)
         self.state_dim = nx = prob.state_dim
-        v = {name: _f(getattr(prob.vehicle, name)) for name in prob.vehicle._fields}
+        vehicle = prob.vehicle
+        if isinstance(vehicle, nj.Otter):
+            names = [f.name for f in dataclasses.fields(vehicle)]
+            self._saturate, self._acceleration = _otter_saturate, _otter_acceleration
+        elif isinstance(vehicle, nj.Vehicle):
+            names = vehicle._fields
+            self._saturate, self._acceleration = _saturate, _body_acceleration
+        else:
+            raise ValueError(
+                f"prob.vehicle: CasADi builds the catamaran and the Otter, got {type(vehicle)}"
+            )
+        v = {name: _f(getattr(vehicle, name)) for name in names}
         ts = _f(prob.sample_time)
         current = np.asarray(prob.current, dtype=float)
         Q, R, P = (np.asarray(m, dtype=float) for m in prob.weights)
@@ -114,8 +171,8 @@ class CasadiProblem:
         ref_n = [n_c[2 * i], n_c[2 * i + 1]]
         nu_e, eta_e, x_n = x[0:3], x[3:6], x[self.state_dim - 2 :]
         u_r, v_r, r = nu_e[0] + ref_nu[0], nu_e[1] + ref_nu[1], nu_e[2] + ref_nu[2]
-        nc_bar, nd_bar = _saturate(v, ref_n[0] + x_n[0], ref_n[1] + x_n[1])
-        acc = _body_acceleration(v, u_r, v_r, r, nc_bar, nd_bar)
+        n_bar = self._saturate(v, ref_n[0] + x_n[0], ref_n[1] + x_n[1])
+        acc = self._acceleration(v, u_r, v_r, r, *n_bar)
         rot_c = _rotate_transpose(eta_e[2], ref_nu)
         rot_f = _rotate_transpose(eta_e[2] + psi_c[i], current)
         skew = (-r * eta_e[1], r * eta_e[0], 0.0)

@@ -9,7 +9,7 @@ initial:
   nu: [0.6, 0.0, 0.0]                      # ν0 = [u, v, r]
 plant:
   substeps: 4                   # RK4 sub-steps per sample
-  motor_time_constant: 0.0
+  motor_time_constant: null    # the craft's own lag (catamaran: none; the Otter: T_n = 0.1 s)
   pose_noise: [0.0, 0.0, 0.0]
   velocity_noise: [0.0, 0.0, 0.0]
   mismatch: 0.0
