@@ -4,6 +4,7 @@
 # by run(). Outputs: gradients.{csv,md,png}, metrics.json in hydra.run.dir.
 defaults:
   - compare_gradients_schema
+  - vehicle: delfimx              # the craft: vehicle=delfimx | delfimx_v1 | otter | <file>
   - _self_
 
 horizons: [10, 30, 50, 100, 200]  # N, integers ≥ 1

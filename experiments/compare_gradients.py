@@ -15,7 +15,8 @@
              the rounding of U ± h e_j from the quotient.
 
 for every horizon N in `horizons`, dtype in `dtypes` and integral-action setting in `integral`,
-on `n_samples` random (U, x0) per case. A case is the surrogate DELFIMx vehicle, a reference
+on `n_samples` random (U, x0) per case. A case is the `vehicle` (a built-in craft: the surrogate
+DELFIMx by default, `vehicle=otter` for the Otter), a reference
 that switches trim mid-horizon (`reference`, with a continuous heading) and the predictor's
 current `predictor_current` (the paper's [-0.1, 0.2, 0] m/s by default; not `current`, the
 name of the closed-loop experiments' config group). For float32 every leaf of the problem,
@@ -66,7 +67,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 import nmpc_jax as nj
-from experiments import common
+from experiments import common, config
 from nmpc_jax.checks import is_int, is_number
 from nmpc_jax.checks import require as need
 
@@ -133,14 +134,32 @@ class CompareGradientsConfig:
     state_scale: float = 1.0  # x0 ~ state_scale · STATE_SCALE · N(0, 1)
     fd_relative_step: float | None = None  # c in h_j = c max(|U_j|, 1); None: ε^(1/3)
     reference: ReferenceConfig = dataclasses.field(default_factory=ReferenceConfig)
+    vehicle: Any = None  # the `vehicle` group's craft (conf: delfimx); None: delfimx
     plot: bool = True
 
 
 ConfigStore.instance().store(name="compare_gradients_schema", node=CompareGradientsConfig)
 
 
+def craft(cfg: CompareGradientsConfig):
+    """The craft of the `vehicle` group (`vehicle=otter`, …), delfimx when none is given."""
+    if cfg.vehicle is None:
+        return nj.delfimx()
+    vcfg = cfg.vehicle
+    if not isinstance(vcfg, config.VehicleConfig):
+        schema = OmegaConf.structured(config.VehicleConfig)
+        vcfg = OmegaConf.to_object(OmegaConf.merge(schema, vcfg))
+    return config.build_vehicle(vcfg)
+
+
+def craft_name(cfg: CompareGradientsConfig) -> str:
+    return "delfimx" if cfg.vehicle is None else str(cfg.vehicle["name"] if isinstance(
+        cfg.vehicle, dict) else cfg.vehicle.name)  # fmt: skip
+
+
 def validate(cfg: CompareGradientsConfig) -> None:
     """Raise ValueError naming the first key whose value is out of range."""
+    craft(cfg)  # ValueError naming vehicle.<field>
 
     need(len(cfg.horizons) > 0, "horizons", "must list at least one horizon", cfg.horizons)
     for n in cfg.horizons:
@@ -206,7 +225,7 @@ def as_config(cfg: CompareGradientsConfig | DictConfig | dict) -> CompareGradien
 # ----------------------------------------------------------------------------- cases
 
 
-def reference_trims(vehicle: nj.Vehicle, cfg: ReferenceConfig) -> tuple[nj.Trim, nj.Trim]:
+def reference_trims(vehicle, cfg: ReferenceConfig) -> tuple[nj.Trim, nj.Trim]:
     """The two trims of the reference. Raises ValueError naming the `reference` keys of a trim
     the vehicle cannot fly."""
     trims = []
@@ -231,11 +250,12 @@ def build_reference(prob: nj.TrackingProblem, trims: tuple[nj.Trim, nj.Trim]):
 
 
 def base_problem(cfg: CompareGradientsConfig, integral: bool) -> nj.TrackingProblem:
-    """The delfimx problem with the library's default weights (no bounds), horizon 1; the cases
+    """The `vehicle` problem with the library's default weights (no bounds), horizon 1; the cases
     use `.replace(horizon=N)`, which keeps the weights (computed once: they include a Riccati
     solve)."""
     return nj.TrackingProblem(
-        vehicle=nj.delfimx(), horizon=1, sample_time=float(cfg.sample_time), integral=integral,
+        vehicle=craft(cfg), horizon=1,
+        sample_time=float(cfg.sample_time), integral=integral,
         current=jnp.asarray(cfg.predictor_current, dtype=jnp.float64),
     )  # fmt: skip
 
@@ -476,7 +496,7 @@ def run(
     validate(cfg)
     common.enable_x64()  # idempotent; the entry point has already done it
     jax.clear_caches()  # so that compile times are those of new signatures, in a multirun too
-    trims = reference_trims(nj.delfimx(), cfg.reference)
+    trims = reference_trims(craft(cfg), cfg.reference)
     out = pathlib.Path(out_dir) if out_dir is not None else common.output_dir()
     rows, samples = [], []
     for integral in cfg.integral:
@@ -505,7 +525,8 @@ def run(
     env = environment()
     if cfg.plot:
         title = (
-            f"AD vs adjoint vs central differences (FD); delfimx, n_samples={cfg.n_samples}, "
+            f"AD vs adjoint vs central differences (FD); {craft_name(cfg)}, "
+            f"n_samples={cfg.n_samples}, "
             f"seed={cfg.seed}, repeats={cfg.repeats}; {env['backend']}"
             + (f" ({env['device_kind']})" if env["device_kind"] != env["backend"] else "")
             + f", {env['cpu_count']} CPU cores"
@@ -517,7 +538,7 @@ def run(
     metrics = dict(
         config=dataclasses.asdict(cfg),
         environment=env,
-        vehicle="delfimx",
+        vehicle=craft_name(cfg),
         weights="the library default, nj.default_weights(integral, vehicle, sample_time)",
         fd_relative_step={d: fd_relative_step(cfg, DTYPES[d]) for d in cfg.dtypes},
         wall_time_s=wall,

@@ -268,7 +268,7 @@ def propeller_forces(p: Otter, n):
 def cross_flow_drag(p: Otter, nu_r):
     """τ_cf = [0, Y_cf, N_cf]: (3,), the strip sum of the module docstring for ν_r: (3,)."""
     dx = p.L / p.strips
-    x = -0.5 * p.L + dx * jnp.arange(p.strips + 1, dtype=jnp.result_type(float))
+    x = -0.5 * p.L + dx * jnp.arange(p.strips + 1, dtype=jnp.result_type(nu_r, float))
     v_local = nu_r[1] + x * nu_r[2]
     drag = -0.5 * p.rho * p.draft * p.C_d * jnp.abs(v_local) * v_local * dx
     return jnp.stack([jnp.zeros_like(nu_r[0]), jnp.sum(drag), jnp.sum(x * drag)])

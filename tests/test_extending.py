@@ -7,7 +7,7 @@ import re
 def test_the_worked_examples_run(repo_root):
     text = (repo_root / "docs" / "extending.md").read_text(encoding="utf-8")
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
-    assert len(blocks) == 3  # a vehicle, a controller, a solver
+    assert len(blocks) == 4  # a vehicle, a craft, a controller, a solver
     namespace: dict = {"__name__": "extending_examples"}
     for i, block in enumerate(blocks):
         exec(compile(block, f"docs/extending.md[block {i}]", "exec"), namespace)

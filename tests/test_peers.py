@@ -4,6 +4,8 @@ unless the `bench` extra (casadi) is installed."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -97,3 +99,33 @@ def test_gauss_newton_reaches_ipopt_optimum(ref, penalties):
     assert status == "Solve_Succeeded" and iterations > 0
     assert cost == pytest.approx(float(ours.cost), rel=1e-8)
     np.testing.assert_allclose(U, ours.x, rtol=0, atol=1e-4)
+
+
+def test_otter_casadi_cost_and_ipopt_optimum():
+    """The Otter's OCP (`craft: otter` in the CasADi build): the same J̄(U) as ours with the
+    propellers deep in their soft zones, and BFGS (tight) reaches IPOPT's optimum. Four
+    cross-flow strips instead of 20 keep the CasADi graph small (the sum is the same code)."""
+    otter = dataclasses.replace(nj.otter(), strips=4)
+    ref = nj.piecewise_reference(
+        otter, [nj.Section(1.0, 0.0, 4.0), nj.Section(1.2, np.deg2rad(-6.0), 4.0)], TS, N
+    )
+    window = horizon_window(ref, 20 - N // 2, N, TS, False)  # a trim change inside
+    prob = nj.TrackingProblem(vehicle=otter, horizon=N, sample_time=TS,
+                              current=jnp.asarray([-0.1, 0.2, 0.0]))  # fmt: skip
+    peer = CasadiProblem(prob)
+    rng = np.random.default_rng(11)
+    U = rng.normal(scale=30.0, size=(N, 2))
+    x0 = rng.normal(scale=0.3, size=10)
+    x0[8:] = [48.0, -165.0]  # the port propeller in its soft zone, the starboard one astern
+    ours = float(nj.horizon_cost(prob, jnp.asarray(U), jnp.asarray(x0), window))
+    assert peer.cost(U, x0, window.nu, window.n, window.psi) == pytest.approx(ours, rel=1e-9)
+    x0 = jnp.asarray([0.3, 0.0, 0.0, 0.0, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    U0 = jnp.zeros((N, 2))
+    tight = nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-9, max_iterations=500)
+    bfgs = nj.bfgs_solve(prob, U0, x0, window, tight)
+    U, cost, iterations, status = IpoptSolver(prob).solve(
+        np.asarray(U0), x0, window.nu, window.n, window.psi
+    )
+    assert status == "Solve_Succeeded" and iterations > 0
+    assert cost == pytest.approx(float(bfgs.cost), rel=1e-8)
+    np.testing.assert_allclose(U, bfgs.x, rtol=0, atol=1e-4)
