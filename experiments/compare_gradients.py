@@ -117,6 +117,11 @@ class ReferenceConfig:
     yaw_rate_2_deg: float = -3.0
 
 
+def _builtin(name: str) -> config.VehicleConfig:
+    """The `vehicle` group's node of a built-in catamaran."""
+    return config.VehicleConfig(name=name, craft="catamaran", **nj.load_vehicle(name)._asdict())
+
+
 @dataclasses.dataclass
 class CompareGradientsConfig:
     """The schema of conf/compare_gradients.yaml (types checked by Hydra, ranges by `run`)."""
@@ -134,7 +139,8 @@ class CompareGradientsConfig:
     state_scale: float = 1.0  # x0 ~ state_scale · STATE_SCALE · N(0, 1)
     fd_relative_step: float | None = None  # c in h_j = c max(|U_j|, 1); None: ε^(1/3)
     reference: ReferenceConfig = dataclasses.field(default_factory=ReferenceConfig)
-    vehicle: Any = None  # the `vehicle` group's craft (conf: delfimx); None: delfimx
+    # the `vehicle` group's craft (vehicle=otter, …); None: delfimx
+    vehicle: Any = dataclasses.field(default_factory=lambda: _builtin("delfimx"))
     plot: bool = True
 
 

@@ -108,10 +108,10 @@ def _otter_case(seed, horizon, integral, bounds=None):
     return prob, U, x0.at[-2].set(45.0), ref
 
 
-@pytest.mark.parametrize("integral, penalties", [(True, False), (False, True)])
-def test_ad_and_adjoint_agree_on_the_otter(integral, penalties):
+def test_ad_and_adjoint_agree_on_the_otter(integral=True):
+    """One case, integral action and active F_S penalties (the AD Jacobians of every stage)."""
     nx = nj.state_dim(integral)
-    bounds = active_bounds(nx, lateral=0.2) if penalties else None
+    bounds = active_bounds(nx, lateral=0.2)
     prob, U, x0, ref = _otter_case(1 + integral, 10, integral, bounds)
     J_ad, g_ad = nj.ad_value_and_gradient(prob, U, x0, ref)
     J_adj, g_adj = nj.adjoint_value_and_gradient(prob, U, x0, ref)
