@@ -93,6 +93,17 @@ SolverConfig.__doc__ = (
 
 
 @dataclasses.dataclass
+class RecoveryConfig:
+    """The recovery supervisor (`nmpc_jax.RecoverySupervisor`): with `enabled`, the NMPC hands
+    over to the LQR law of the same error model while the position error exceeds `enter` [m],
+    and takes back below `leave` [m]."""
+
+    enabled: bool = False
+    enter: float = 10.0
+    leave: float = 3.0
+
+
+@dataclasses.dataclass
 class ControllerConfig:
     kind: str = "nmpc"  # nmpc | lqr (the LQR gain-switching controller alone)
     horizon: int = 30  # N
@@ -110,6 +121,8 @@ class ControllerConfig:
     abort_policy: str = DEFAULT_ABORT_POLICY  # command on a budget abort: iterate|keep_once|keep
     slowdown: float = 1.0  # the runner's measured times × slowdown (simulates a slower computer)
     baseline: bool = True  # with kind=nmpc: also run the LQR baseline (same Q, R)
+    # the NMPC hands over to the LQR law while far off (nmpc_jax.supervisor)
+    recovery: RecoveryConfig = dataclasses.field(default_factory=RecoveryConfig)
 
 
 WEIGHT_SOURCES = ("bryson", "file")
@@ -328,6 +341,14 @@ def validate(cfg: TrackConfig) -> None:
     integer("controller.chunk", c.chunk, 1)
     choice("controller.abort_policy", c.abort_policy, nj.ABORT_POLICIES)
     number("controller.slowdown", c.slowdown, "> 0 (1: this computer)", lambda v: v > 0)
+    flag("controller.recovery.enabled", c.recovery.enabled)
+    number("controller.recovery.enter", c.recovery.enter, "> 0 m", lambda v: v > 0)
+    number(
+        "controller.recovery.leave",
+        c.recovery.leave,
+        f"in (0, controller.recovery.enter = {c.recovery.enter}) m",
+        lambda v: 0 < v < c.recovery.enter,
+    )
     s = cfg.solver
     integer("solver.max_iterations", s.max_iterations, 1)
     integer("solver.max_evaluations", s.max_evaluations, 2)
@@ -607,8 +628,25 @@ def build_options(cfg: TrackConfig):
     return built
 
 
-def build_nmpc(cfg: TrackConfig, prob):
-    """The NMPC of `controller` and `solver` on the predictor `prob`."""
+def build_nmpc(cfg: TrackConfig, prob, trims=None):
+    """The NMPC of `controller` and `solver` on the predictor `prob`; with
+    `controller.recovery.enabled`, inside a `RecoverySupervisor` whose recovery law is the LQR
+    of `prob` at `trims` (one gain per section; then required)."""
+    c = cfg.controller
+    nmpc = _nmpc(cfg, prob)
+    if not c.recovery.enabled:
+        return nmpc
+    if trims is None:
+        raise ValueError(
+            "controller.recovery.enabled: this job builds its NMPC without section trims, so "
+            "it has no LQR law to recover with; set controller.recovery.enabled=false"
+        )
+    return nj.RecoverySupervisor(
+        nmpc, build_lqr(cfg, prob, trims), enter=c.recovery.enter, leave=c.recovery.leave
+    )
+
+
+def _nmpc(cfg: TrackConfig, prob):
     c = cfg.controller
     return nj.NMPC(
         prob,
@@ -638,7 +676,7 @@ def build_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
     prob = build_problem(cfg, vehicle, case, trims)
     out = {}
     if c.kind == "nmpc":
-        out["nmpc"] = build_nmpc(cfg, prob)
+        out["nmpc"] = build_nmpc(cfg, prob, trims)
     if c.kind == "lqr" or c.baseline:
         out["lqr"] = build_lqr(cfg, prob, trims)
     return out

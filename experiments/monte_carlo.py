@@ -79,6 +79,7 @@ import logging
 import math
 import pathlib
 import time
+import typing
 import zipfile
 
 import hydra
@@ -109,6 +110,9 @@ log = logging.getLogger(__name__)
 # NMPC without / with integral action, LQR (integral), all blind to the current as in the paper;
 # `<name>_estimated`: the same controller fed by the current EKF with current-aware trims online
 # (mode `estimated`, docs/results/current_estimation.md)
+# `<nmpc name>_recovery`: that NMPC inside the recovery supervisor, handing over to the LQR law
+# of the same error model while far off (`controller.recovery.enter` / `leave`,
+# nmpc_jax.supervisor)
 CONTROLLERS = (
     "nmpc",
     "nmpc_integral",
@@ -116,7 +120,29 @@ CONTROLLERS = (
     "nmpc_estimated",
     "nmpc_integral_estimated",
     "lqr_estimated",
+    "nmpc_integral_recovery",
+    "nmpc_estimated_recovery",
+    "nmpc_integral_estimated_recovery",
 )
+
+
+class Kind(typing.NamedTuple):
+    """What a controller name says: base (nmpc | nmpc_integral | lqr), estimated (fed by the
+    current EKF), recovery (inside the recovery supervisor)."""
+
+    base: str
+    estimated: bool
+    recovery: bool
+
+
+def kind(name: str) -> Kind:
+    """Parse a name of CONTROLLERS: `<base>[_estimated][_recovery]`."""
+    recovery = name.endswith("_recovery")
+    stem = name.removesuffix("_recovery")
+    estimated = stem.endswith("_estimated")
+    return Kind(stem.removesuffix("_estimated"), estimated, recovery)
+
+
 DEFAULT_CONTROLLERS = ("nmpc", "nmpc_integral", "lqr", "nmpc_integral_estimated")
 MISMATCH_FIELDS = nj.vehicle.MODEL_COEFFICIENTS  # each drawn × (1 + U(−m, m)), in this order
 N_UNIFORMS = 16
@@ -205,13 +231,20 @@ def validate(cfg: MonteCarloConfig) -> None:
         f"null (weights.terminal) or one of {list(config.TERMINALS)}",
         o.estimated_terminal,
     )
-    blind = [c for c in o.controllers if not c.endswith("_estimated")]
+    blind = [c for c in o.controllers if not kind(c).estimated]
     need(
         cfg.sensors.suite == "paper" or not blind,
         "controllers",
         f"with sensors.suite={cfg.sensors.suite!r} (ν_r is not measured) only the *_estimated "
         f"controllers can run; drop {blind}",
         o.controllers,
+    )
+    require(
+        not cfg.controller.recovery.enabled,
+        "controller.recovery.enabled",
+        "must be false in a campaign: the names say which NMPCs run supervised (the "
+        "*_recovery controllers); controller.recovery.enter / leave set their hysteresis",
+        cfg.controller.recovery.enabled,
     )
     interval("current_speed", o.current_speed, 0.0)
     interval("current_direction_deg", o.current_direction_deg, -360.0, 720.0)
@@ -344,7 +377,7 @@ def build_observer(cfg: MonteCarloConfig, vehicle, name: str):
     """(sensors, estimator) of controller `name`: (None, None) unless it is `*_estimated`; then
     the current EKF of the nominal vehicle (`estimator.*`, R = diag(max(std, noise_floor)²) of
     the campaign's measurement noise) and, for gnss, the `Sensors` suite that measures."""
-    if not name.endswith("_estimated"):
+    if not kind(name).estimated:
         return None, None
     est = cfg.estimator
     noise = measurement_noise(cfg)
@@ -371,12 +404,13 @@ def setup(cfg: MonteCarloConfig) -> Setup:
     trims = nj.section_trims(vehicle, config.build_sections(cfg))
     controllers, observers = {}, {}
     for name in cfg.monte_carlo.controllers:
-        base = name.removesuffix("_estimated")
+        base, estimated, recovery = kind(name)
         integral = base != "nmpc"
-        c = dataclasses.replace(cfg.controller, integral=integral)
+        rec = dataclasses.replace(cfg.controller.recovery, enabled=recovery)
+        c = dataclasses.replace(cfg.controller, integral=integral, recovery=rec)
         one = dataclasses.replace(cfg, controller=c)
         terminal = cfg.monte_carlo.estimated_terminal
-        if name.endswith("_estimated") and terminal is not None:
+        if estimated and terminal is not None:
             one = dataclasses.replace(
                 one, weights=dataclasses.replace(cfg.weights, terminal=terminal)
             )
@@ -384,7 +418,7 @@ def setup(cfg: MonteCarloConfig) -> Setup:
         if base == "lqr":
             controllers[name] = config.build_lqr(one, prob, trims)
         else:
-            controllers[name] = config.build_nmpc(one, prob)
+            controllers[name] = config.build_nmpc(one, prob, trims)
         observers[name] = build_observer(cfg, vehicle, name)
     return Setup(vehicle, ref, controllers, config.steps(cfg, ref), observers)
 
@@ -481,13 +515,17 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
     o = dataclasses.asdict(cfg.monte_carlo)
     for key in ("runs", "controllers", "worst", "histogram_bins", "replay", "shard"):
         o.pop(key)
-    if not name.endswith("_estimated"):
+    k = kind(name)
+    if not k.estimated:
         o.pop("estimated_terminal")  # it changes only the estimated NMPCs
+    controller = dataclasses.asdict(cfg.controller)
+    if not k.recovery:  # only the supervised controllers read it (the names say which)
+        controller.pop("recovery")
     relevant = {
         "controller_name": name,
         "vehicle": dataclasses.asdict(cfg.vehicle),
         "sample_time": cfg.sample_time,
-        "controller": dataclasses.asdict(cfg.controller),
+        "controller": controller,
         "solver": dataclasses.asdict(cfg.solver),
         "weights": dataclasses.asdict(cfg.weights),
         "sections": [dataclasses.asdict(sec) for sec in cfg.scenario.sections],
@@ -502,7 +540,7 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
                 "sensors": dataclasses.asdict(cfg.sensors),
                 "estimator": dataclasses.asdict(cfg.estimator),
             }
-            if name.endswith("_estimated")
+            if k.estimated
             else {}
         ),
         "float64": True,
@@ -583,7 +621,9 @@ def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
                 continue
             tc = time.perf_counter()
             traj, d = simulate(cfg, s, name, range(a, b), pad_to=o.chunk_size)
-            m = run_metrics(traj, cfg.sample_time, o.divergence_m, d["current"])
+            m = run_metrics(
+                traj, cfg.sample_time, o.divergence_m, d["current"], kind(name).recovery
+            )
             seconds = time.perf_counter() - tc
             common.write_npz(
                 chunk_path(outdir, name, a, b),
@@ -641,7 +681,7 @@ def replay(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
     stop = min(start + o.chunk_size, o.runs)
     for name in o.controllers:
         traj, d = replay_alone(cfg, s, name, i)
-        m = run_metrics(traj, cfg.sample_time, o.divergence_m, d["current"])
+        m = run_metrics(traj, cfg.sample_time, o.divergence_m, d["current"], kind(name).recovery)
         one = {k: v[0].tolist() for k, v in m.items()}
         entry = {"metrics": one, "draws": {k: v[0].tolist() for k, v in d.items()}}
         path = chunk_path(outdir, name, start, stop)

@@ -34,12 +34,17 @@ N_FALLBACKS = 3  # nmpc_jax.Fallback codes 0 … 2
 # --------------------------------------------------------------------------- per-run metrics
 
 
-def run_metrics(traj, sample_time: float, divergence_m: float, current=None) -> dict:
+def run_metrics(
+    traj, sample_time: float, divergence_m: float, current=None, recovery: bool = False
+) -> dict:
     """Per-run metrics of a batched Trajectory (numpy leaves with a leading axis B): arrays.
     With an estimator's records (`traj.estimate`) and the runs' true currents (B, 3), also
     `current_estimate_error_rms_after_30s`: the RMS of ‖V̂_f − V_f‖ over the run's record
     after 30 s [m/s] (`nmpc_jax.metrics`' definition, run by run; over the whole record for a
-    run with no sample after 30 s), and `estimate_updates_skipped`."""
+    run with no sample after 30 s), and `estimate_updates_skipped`. recovery: a supervised
+    controller's runs (`nmpc_jax.supervisor`), which also get `recovery_steps`, the steps its
+    recovery law was in charge (only those: the other controllers' chunk files keep their
+    fields)."""
     e = nj.metrics.position_error(traj)  # (B, K + 1)
     B, K = traj.stopped.shape
     stopped = np.asarray(traj.stopped, bool)  # (B, K)
@@ -75,6 +80,8 @@ def run_metrics(traj, sample_time: float, divergence_m: float, current=None) -> 
         est_after = np.where(after[:, :K].any(axis=1)[:, None], after[:, :K], record[:, :K])
         extra["current_estimate_error_rms_after_30s"] = np.sqrt(_masked_mean(sq, est_after))
         extra["estimate_updates_skipped"] = np.sum(live & np.asarray(traj.skipped), axis=1)
+    if recovery:
+        extra["recovery_steps"] = np.sum(live & (traj.fallback == nj.Fallback.RECOVERY), axis=1)
     return extra | {
         "error_mean": _masked_mean(e_finite, record),
         "error_max": err_max,
@@ -93,7 +100,7 @@ def run_metrics(traj, sample_time: float, divergence_m: float, current=None) -> 
         "iterations_mean": np.where(live, traj.iterations, 0).sum(axis=1) / n_live,
         "iterations_max": np.where(live, traj.iterations, 0).max(axis=1),
         "result_counts": codes,  # (B, 6): steps per nmpc_jax.Result code
-        "fallback_counts": falls,  # (B, 3): steps per nmpc_jax.Fallback code
+        "fallback_counts": falls,  # (B, 3): steps per nmpc_jax.Fallback code 0 … 2
         "validity_violations": np.sum(live & (np.abs(cmd[..., 1]) > cmd[..., 0]), axis=1),
         "control_effort": np.sqrt(effort),
     }

@@ -139,7 +139,7 @@ def simulate_case(cfg: StressConfig, case: config.Case) -> list[dict]:
     plant = config.build_plant(cfg, vehicle, case)
     s0 = config.build_initial_state(cfg, plant, ref)
     trims = nj.section_trims(vehicle, config.build_sections(cfg))
-    controller = config.build_nmpc(cfg, config.build_problem(cfg, vehicle, case, trims))
+    controller = config.build_nmpc(cfg, config.build_problem(cfg, vehicle, case, trims), trims)
     key = jax.random.PRNGKey(cfg.seed)
     steps = config.steps(cfg, ref)
     c = cfg.controller

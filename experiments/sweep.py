@@ -126,7 +126,7 @@ def build_batch(cfg: SweepConfig, runs: list[Run], kind: str):
             if padded:  # every run masked, so that all share one pytree structure
                 prob = prob.replace(active_horizon=jnp.asarray(r.horizon, jnp.int32))
             if kind == "nmpc":
-                cache[key] = config.build_nmpc(cfg, prob)
+                cache[key] = config.build_nmpc(cfg, prob, trims)
             else:
                 cache[key] = config.build_lqr(cfg, prob, trims)
         controllers.append(cache[key])

@@ -59,6 +59,7 @@ from nmpc_jax.rollout import ad_gradient, ad_value_and_gradient, horizon_cost, r
 from nmpc_jax.saturation import saturate, saturate_with_jacobian, smooth_saturation
 from nmpc_jax.sensors import SUITES, Sensors, measurement_model
 from nmpc_jax.solver import Solver
+from nmpc_jax.supervisor import Mode, RecoverySupervisor, SupervisorState
 from nmpc_jax.trim import InfeasibleTrimError, Trim, trim, trim_unchecked
 from nmpc_jax.vehicle import (
     Vehicle,
@@ -92,9 +93,11 @@ __all__ = [
     "InfeasibleTrimError",
     "LQRState",
     "LQRSwitching",
+    "Mode",
     "NMPCState",
     "Otter",
     "Plant",
+    "RecoverySupervisor",
     "Reference",
     "Result",
     "Section",
@@ -103,6 +106,7 @@ __all__ = [
     "Solver",
     "StageModel",
     "StageReference",
+    "SupervisorState",
     "TrackingProblem",
     "Trajectory",
     "Trim",

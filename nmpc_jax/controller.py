@@ -40,6 +40,7 @@ class Fallback:
     NONE = 0  #: the controller's own solution is used
     SHIFTED = 1  #: the solve failed: the previous solution shifted one stage (the warm start)
     TRIM = 2  #: no finite solution: the window's trim inputs
+    RECOVERY = 3  #: a recovery supervisor's feedback law was in charge (nmpc_jax.supervisor)
 
 
 class Abort:

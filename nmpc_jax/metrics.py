@@ -17,8 +17,10 @@ Definitions (per run of K samples, t_k = k T_s):
   k ≥ 30 s of the record of ‖V̂_f,k − V_f‖ [m/s], the filter's current estimate after its
   update at k against the true current (`current_estimate_error_rms_after_30s_mps`), and the
   updates skipped for a non-finite measurement (`estimate_updates_skipped`);
-- fallbacks: steps where the controller did not use its own solution (`Trajectory.fallback`
-  ≠ 0: a failed solve, see `nmpc_jax.controller.Fallback`).
+- fallbacks: steps where the controller did not use its own solution because its solve failed
+  (`Trajectory.fallback` SHIFTED or TRIM, see `nmpc_jax.controller.Fallback`);
+  `recovery_steps`: steps where a recovery supervisor's feedback law was in charge
+  (`Fallback.RECOVERY`, `nmpc_jax.supervisor`).
 
 A run ended by the closed loop's stop rule (`Trajectory.stopped`, at sample k_s) is measured
 over its record only: the errors over samples 0 … k_s, the per-step figures over steps
@@ -70,7 +72,8 @@ def tracking_metrics(
         "control_effort": float(np.sqrt(_mean(np.sum((cmd - trim_next) ** 2, axis=1)))),
         "control_variation": _mean(np.linalg.norm(np.diff(cmd, axis=0), axis=1)),
         "finite": bool(np.all(np.isfinite(np.asarray(traj.state)))),
-        "fallbacks": int(np.sum(np.asarray(traj.fallback)[live] != 0)),
+        "fallbacks": int(np.sum(np.isin(np.asarray(traj.fallback)[live], (1, 2)))),
+        "recovery_steps": int(np.sum(np.asarray(traj.fallback)[live] == 3)),
         "stopped_at_s": None if k_s is None else float(np.asarray(traj.time)[k_s]),
     }
     if getattr(traj, "estimate", None) is not None and current is not None:
