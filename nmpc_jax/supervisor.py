@@ -10,19 +10,22 @@ inside the horizon, and no terminal weight that is quadratic in the body-frame e
 u = −K x, applied far outside its linear region, saturates into a full-thrust turn back and
 keeps the craft (it loses 0.1 % of the Monte Carlo runs against the NMPC's 1.6 %).
 
-The supervisor runs both controllers on the same measurement at every sample and sends the
-primary's command in mode TRACK and the recovery law's in mode RECOVER, with hysteresis on the
+The supervisor sends the primary's command in mode TRACK and the recovery law's in mode
+RECOVER, with hysteresis on the
 measured position error e = ‖Π η_e‖ = ‖p − p_c,k‖:
 
     TRACK → RECOVER when e > enter,      RECOVER → TRACK when e < leave   (leave < enter).
 
 The mode is chosen from the measurement before any solve, so in RECOVER the primary's solve is
 skipped (its `active=False`: no iteration runs, result SKIPPED) and the sample costs one
-matrix-vector product. Both controllers see the command actually sent: after each step the
-primary's and the recovery law's `previous` (their delay state n_{k−1}) are set to the decided
-command, and the integral state to the one in charge's (both integrate the same error by the
-same rules). While recovering, the primary's stored plan is the recovery law's command held
-over the horizon, so the hand-back warm starts from what the craft is doing.
+matrix-vector product (the recovery law runs at every sample, so its state stays current).
+In RECOVER the command sent is the recovery law's as the actuators deliver it (each propeller
+clipped into [0, n_max], the plant's own rule: the same thrust, and a valid command). Both
+controllers see it: after each step the primary's `previous` (its delay state n_{k−1}) is the
+command that acts, the recovery law's its own decided command (as when it runs alone), and
+both integral states are the one in charge's (both integrate the same error by the same
+rules). While recovering, the primary's stored plan is the acting command held over the
+horizon, so the hand-back warm starts from what the craft is doing.
 
 The supervisor is a `Controller` (init/step) and, with an `NMPC` primary, also offers the
 prepare/iterate/finish split of the wall-clock runner (`nmpc_jax.realtime`): the recovery
@@ -40,6 +43,13 @@ import jax.numpy as jnp
 from nmpc_jax.controller import Abort, ControlOutput, Fallback
 from nmpc_jax.pytree import frozen_pytree
 from nmpc_jax.reference import Reference
+from nmpc_jax.vehicle import propeller_modes, propeller_speeds
+
+
+def actuator_modes(vehicle, n):
+    """The modes the actuators deliver for a command n = [n_c, n_d]: each propeller clipped
+    into [0, n_max] (as `nmpc_jax.plant`), back in modes: (2,)."""
+    return propeller_modes(jnp.clip(propeller_speeds(n), 0.0, vehicle.n_max))
 
 
 class Mode:
@@ -123,8 +133,11 @@ class RecoverySupervisor:
         recover = mode == Mode.RECOVER
         rec_state, rec_out = prepared.recovery_state, prepared.recovery_out
         pick = lambda a, b: jnp.where(recover, a, b)  # noqa: E731
+        # what the actuators make of the recovery law's command (each propeller clipped into
+        # its range): the same thrust, and a command inside the input set
+        clipped = actuator_modes(self.primary.problem.vehicle, rec_out.command)
         out = ControlOutput(
-            command=pick(rec_out.command, primary_out.command),
+            command=pick(clipped, primary_out.command),
             decided=pick(rec_out.decided, primary_out.decided),
             iterations=primary_out.iterations,
             result=primary_out.result,
@@ -134,10 +147,13 @@ class RecoverySupervisor:
             abort=jnp.where(recover, Abort.NONE, primary_out.abort).astype(jnp.int32),
         )
         integral = pick(rec_state.integral, primary_state.integral)
-        held = jnp.broadcast_to(out.decided, primary_state.commands.shape)
+        # the primary predicts from the command that acts (the clipped one); the recovery law
+        # keeps its own decided command, as when it runs alone
+        acting = pick(clipped, primary_out.decided)
+        held = jnp.broadcast_to(acting, primary_state.commands.shape)
         primary_state = primary_state._replace(
             commands=jnp.where(recover, held, primary_state.commands),
-            previous=out.decided,
+            previous=acting,
             integral=integral,
         )
         rec_state = rec_state._replace(previous=out.decided, integral=integral)

@@ -163,6 +163,8 @@ def test_unknown_key_fails_at_composition(modules, name):
         ("controller.horizon=0", "controller.horizon"),
         ("controller.abort_policy=hold", "controller.abort_policy"),
         ("controller.slowdown=0", "controller.slowdown"),
+        ("controller.recovery.leave=20", "controller.recovery.leave"),
+        ("controller.recovery.enter=-1", "controller.recovery.enter"),
         ("current.modes=[nowhere]", "current.modes"),
         ("scenario.plant.mismatch=1.5", "scenario.plant.mismatch"),
         ("scenario.sections=[]", "scenario.sections"),
