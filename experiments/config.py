@@ -99,8 +99,8 @@ class RecoveryConfig:
     and takes back below `leave` [m]."""
 
     enabled: bool = False
-    enter: float = 10.0
-    leave: float = 3.0
+    enter: float = 3.0
+    leave: float = 1.0
 
 
 @dataclasses.dataclass

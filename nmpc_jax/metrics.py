@@ -9,7 +9,8 @@ Definitions (per run of K samples, t_k = k T_s):
 - control effort: the RMS over samples of ‖n_cmd,k − n_c,k+1‖ [rad/s], the commanded modes'
   distance from the trim input of the sample they act on (a steady trim costs nothing);
 - control variation: the mean of ‖n_cmd,k − n_cmd,k−1‖ [rad/s] (how much the actuators move);
-- solver statistics over the steps: iterations, budget hits (any result other than CONVERGED),
+- solver statistics over the steps: iterations, budget hits (any result other than CONVERGED,
+  not counting SKIPPED: the steps a recovery supervisor's feedback law was in charge),
   and, where the steps were timed (the wall-clock runner), the wall time per step, the aborts
   (steps whose solve the runner aborted at its budget, `Trajectory.abort` ≠ 0) and
   `aborts_kept` (those of them that sent the previous command again, `Abort.KEEP`);
@@ -87,7 +88,7 @@ def tracking_metrics(
         out.update(
             iterations_mean=float(it.mean()),
             iterations_max=int(it.max()),
-            budget_hits=int(np.sum(res != Result.CONVERGED)),
+            budget_hits=int(np.sum((res != Result.CONVERGED) & (res != Result.SKIPPED))),
         )
         times = np.asarray(traj.solve_time)[live]
         if np.all(np.isfinite(times)):

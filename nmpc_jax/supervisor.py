@@ -92,8 +92,8 @@ class RecoverySupervisor:
 
     primary: Any
     recovery: Any
-    enter: float = 10.0
-    leave: float = 3.0
+    enter: float = 3.0
+    leave: float = 1.0
 
     def __post_init__(self):
         for name in ("enter", "leave"):
