@@ -19,8 +19,9 @@ measured position error e = ‖Π η_e‖ = ‖p − p_c,k‖:
 The mode is chosen from the measurement before any solve, so in RECOVER the primary's solve is
 skipped (its `active=False`: no iteration runs, result SKIPPED) and the sample costs one
 matrix-vector product (the recovery law runs at every sample, so its state stays current).
-In RECOVER the command sent is the recovery law's as the actuators deliver it (each propeller
-clipped into [0, n_max], the plant's own rule: the same thrust, and a valid command). Both
+In RECOVER the command sent is the recovery law's as the actuators deliver it (each actuator
+clipped into its limits, the plant's own rule — the catamaran's propellers into [0, n_max]: the
+same thrust, and a valid command). Both
 controllers see it: after each step the primary's `previous` (its delay state n_{k−1}) is the
 command that acts, the recovery law's its own decided command (as when it runs alone), and
 both integral states are the one in charge's (both integrate the same error by the same
@@ -41,15 +42,16 @@ import jax
 import jax.numpy as jnp
 
 from nmpc_jax.controller import Abort, ControlOutput, Fallback
+from nmpc_jax.craft import actuator_command
 from nmpc_jax.pytree import frozen_pytree
 from nmpc_jax.reference import Reference
-from nmpc_jax.vehicle import propeller_modes, propeller_speeds
 
 
-def actuator_modes(vehicle, n):
-    """The modes the actuators deliver for a command n = [n_c, n_d]: each propeller clipped
-    into [0, n_max] (as `nmpc_jax.plant`), back in modes: (2,)."""
-    return propeller_modes(jnp.clip(propeller_speeds(n), 0.0, vehicle.n_max))
+def delivered_input(craft, n):
+    """The input the actuators deliver for a command n: each actuator's speed clipped into its
+    limits (`nmpc_jax.plant`'s rule), back in the craft's inputs: (m,). The catamaran: each
+    propeller in [0, n_max], back in modes [n_c, n_d]."""
+    return craft.actuator_inputs(actuator_command(craft, n))
 
 
 class Mode:
@@ -135,7 +137,7 @@ class RecoverySupervisor:
         pick = lambda a, b: jnp.where(recover, a, b)  # noqa: E731
         # what the actuators make of the recovery law's command (each propeller clipped into
         # its range): the same thrust, and a command inside the input set
-        clipped = actuator_modes(self.primary.problem.vehicle, rec_out.command)
+        clipped = delivered_input(self.primary.problem.vehicle, rec_out.command)
         out = ControlOutput(
             command=pick(clipped, primary_out.command),
             decided=pick(rec_out.decided, primary_out.decided),
