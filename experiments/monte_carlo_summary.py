@@ -356,7 +356,8 @@ def replay_figure(runs: dict, sample_time: float, title: str = ""):
     """One replayed run, every controller: the position error, then per controller its sent
     command n̄ = [n̄_c, n̄_d] (solid) and its decided, unsaturated n = [n_c, n_d] (dotted: for
     the NMPC the argument of the intrinsic saturation, whose slope vanishes far past a bound),
-    with the samples whose current-aware window cannot be flown shaded (estimated runs); a
+    with the samples whose current-aware window cannot be flown shaded (estimated runs) and
+    those where a supervisor's recovery law was in charge hatched (`Fallback.RECOVERY`); a
     lost run's panels end where it was stopped (dashed line)."""
     from nmpc_jax import plotting
 
@@ -384,6 +385,14 @@ def replay_figure(runs: dict, sample_time: float, title: str = ""):
             bad = ~np.asarray(feasible, bool)[:end]
             lo, hi = ax.get_ylim()
             ax.fill_between(tc, lo, hi, where=bad, color="0.88", label="window not flyable")
+            ax.set_ylim(lo, hi)
+        recovering = np.asarray(tr.fallback)[:end] == nj.Fallback.RECOVERY
+        if recovering.any():
+            lo, hi = ax.get_ylim()
+            ax.fill_between(
+                tc, lo, hi, where=recovering, facecolor="none", hatch="///",
+                edgecolor="tab:red", lw=0.0, alpha=0.5, label="LQR law in charge",
+            )  # fmt: skip
             ax.set_ylim(lo, hi)
         ax.set_ylabel(f"{label}\n[rad/s]")
         ax.grid(alpha=0.3)
