@@ -69,7 +69,7 @@ from nmpc_jax.objective import objective
 from nmpc_jax.problem import TrackingProblem
 from nmpc_jax.pytree import frozen_pytree, static
 from nmpc_jax.reference import Reference, horizon_window
-from nmpc_jax.rollout import check_shapes, cost_unchecked, stage_masks, stage_pairs, step_fn
+from nmpc_jax.rollout import check_shapes, stage_masks
 from nmpc_jax.saturation import saturate
 from nmpc_jax.solver import Solver
 
@@ -131,7 +131,6 @@ class NMPC:
     tail: str = static("repeat")
     keep_hessian: bool = static(False)
     frozen: bool = static(False)
-    policy_gains: Any = None
 
     def __post_init__(self):
         objective(self.gradient, "controller.gradient")
@@ -173,8 +172,6 @@ class NMPC:
         else:
             U0, H0 = self._padded_warm_start(state, window)
         args = (prob, x0, window)
-        if self.policy_gains is not None:
-            U0 = self._better_start(U0, args, ref, k)
         solver = self.options.init(objective(self.gradient), U0, args, H0)
         if active is not True:  # the default keeps the ungated program as it is
             skip = ~jnp.asarray(active, bool)
@@ -206,29 +203,6 @@ class NMPC:
         U0 = jnp.where(keep, shifted, last) - window.n[1:]
         H0 = _shift_padded_inverse_hessian(state.H, w) if self.keep_hessian else None
         return U0, H0
-
-    def _better_start(self, U0, args, ref: Reference, k):
-        """The cheaper of the shifted warm start U0 and the policy candidate: the predictor
-        rolled out under the linear feedback u_i = −K_s(k+i) x_i (`policy_gains`: (S, 2, n_x),
-        scheduled by the reference's section of each stage)."""
-        prob, x0, window = args
-        f = step_fn(prob)
-        n = prob.horizon
-        last = ref.section.shape[0] - 1
-        sections = ref.section[jnp.clip(k + jnp.arange(n), 0, last)]
-        gains = self.policy_gains[sections]
-        now, nxt = stage_pairs(window)
-
-        def body(x, inputs):
-            K, r_i, r_next = inputs
-            u = -K @ x
-            return f(x, u, r_i, r_next), u
-
-        _, U_pol = jax.lax.scan(body, x0, (gains, now, nxt))
-        U_pol = jnp.where(jnp.isfinite(U_pol), U_pol, U0)
-        J0 = cost_unchecked(prob, U0, x0, window)
-        J1 = cost_unchecked(prob, U_pol, x0, window)
-        return jnp.where((J1 < J0) | ~jnp.isfinite(J0), U_pol, U0)
 
     def iterate(self, prepared: Prepared, max_iterations=None) -> Prepared:
         """Run up to max_iterations more iterations (all that the budget allows if None)."""
