@@ -4,6 +4,7 @@ the hand-back, the wall-clock runner equal to the jitted loop, and bad threshold
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -29,6 +30,13 @@ def setup():
     s0 = nj.plant_initial_state(plant, jnp.array([0.0, 6.0, 0.0]), ref.nu[0], ref.n[0])
     traj = nj.closed_loop(sup, plant, ref, s0, steps=150)
     return sup, plant, ref, s0, traj
+
+
+@pytest.fixture(scope="module")
+def step(setup):
+    """One jitted supervisor step at sample k (an eager step would run op by op)."""
+    sup, _, ref, _, _ = setup
+    return jax.jit(lambda state, y, k: sup.step(state, y, ref, k))
 
 
 def expected_modes(measured, ref_eta):
@@ -60,11 +68,11 @@ def test_modes_follow_the_hysteresis_and_hand_back(setup):
     assert np.all(np.isfinite(np.asarray(traj.state)))
 
 
-def test_recovering_sends_the_recovery_law_and_both_states_follow_it(setup):
+def test_recovering_sends_the_recovery_law_and_both_states_follow_it(setup, step):
     sup, _, ref, _, traj = setup
     y0 = jnp.asarray(traj.measured[0])
     state = sup.init(ref)
-    new, out = sup.step(state, y0, ref, 0)
+    new, out = step(state, y0, 0)
     _, lqr_out = sup.recovery.step(sup.recovery.init(ref), y0, ref, 0)
     # sent as the actuators deliver it: each propeller clipped into [0, n_max]
     props = np.clip(np.asarray(nj.propeller_speeds(lqr_out.command)), 0.0, 120.0)
@@ -106,10 +114,10 @@ def test_bad_thresholds_name_the_field(setup, enter, leave, key):
         nj.RecoverySupervisor(sup.primary, sup.recovery, enter=enter, leave=leave)
 
 
-def test_a_nan_measurement_keeps_the_mode(setup):
+def test_a_nan_measurement_keeps_the_mode(setup, step):
     sup, _, ref, _, _ = setup
     state = sup.init(ref)._replace(mode=jnp.asarray(nj.Mode.RECOVER, jnp.int32))
     y = jnp.full(6, jnp.nan)
-    new, out = sup.step(state, y, ref, 3)
+    new, out = step(state, y, 3)
     assert int(new.mode) == nj.Mode.RECOVER
     assert np.all(np.isfinite(np.asarray(out.command)))
