@@ -701,7 +701,8 @@ def replay(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
         out[name] = entry
         runs_traj[name.upper()] = jax.tree_util.tree_map(lambda a: a[0], traj)
     common.write_json(outdir / "replay" / f"run_{i:06d}.json", out)
-    fields = ("time", "state", "eta_ref", "command", "decided", "iterations", "result", "cost")
+    fields = ("time", "state", "eta_ref", "command", "decided", "iterations", "result", "cost",
+              "fallback")  # fmt: skip
     arrays = {
         f"{name}/{f}": np.asarray(getattr(tr, f)) for name, tr in runs_traj.items() for f in fields
     }
