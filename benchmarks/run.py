@@ -19,7 +19,9 @@ that compiled code, thread pools and x64 mode never leak between measurements):
 - gradients: one J̄ + ∂J̄/∂U evaluation, AD against the adjoint sweep, N = 30 … 200
   (per call including dispatch, and per evaluation inside a jitted loop).
 - batched: `batched_closed_loop` throughput (step-solves/s) at B = 1, 64, 1024, from the
-  reference (zero initial error), currents on a grid.
+  reference (zero initial error), currents on a grid, for BFGS, Gauss–Newton and the
+  real-time iteration (`RealTimeIteration`, one iteration a sample), in the modes of
+  BATCH_MODES; a second worker runs with two host devices (one per core).
 - peers: CasADi + IPOPT (exact Hessian, warm started from its shifted solution), scipy BFGS
   and optax L-BFGS on our cost and gradient, and our BFGS: a cold solve, and the closed loop's
   sequence of problems (x0_k, window_k of our closed loop, each solver warm started from its
@@ -139,23 +141,37 @@ def _paper_solve_problem(nmpc, ref, s0):
 
 
 def _options(solver: str, iterations_per_sample=None):
-    """The NMPC's options of `solver` (the defaults: the paper's stop rule |ΔJ̄| < 1e-2), with
-    `iterations_per_sample` the real-time iteration; and the jitted solve of that solver."""
+    """(the NMPC's options, the options of a cold solve, the jitted solve) of `solver` (the
+    defaults: the paper's stop rule |ΔJ̄| < 1e-2), with `iterations_per_sample` the real-time
+    iteration. solver "rti": `nj.RealTimeIteration` (no linearisation after its last step;
+    its cold solves are those of `GaussNewtonOptions.real_time`, the same iterates)."""
     import jax
 
     import nmpc_jax as nj
 
-    options = {"bfgs": nj.BFGSOptions, "gauss_newton": nj.GaussNewtonOptions}[solver]()
+    base = {
+        "bfgs": nj.BFGSOptions,
+        "gauss_newton": nj.GaussNewtonOptions,
+        "rti": nj.GaussNewtonOptions,
+    }
+    options = base[solver]()
+    if solver == "rti" and iterations_per_sample is None:
+        iterations_per_sample = 1
     if iterations_per_sample is not None:
         options = options._replace(max_iterations=iterations_per_sample, cost_tol=0.0,
                                    grad_tol=0.0)  # fmt: skip
     solve = nj.bfgs_solve if solver == "bfgs" else nj.gauss_newton_solve
-    return options, jax.jit(lambda prob, U, x, w, o: solve(prob, U, x, w, o))
+    nmpc_options = options
+    if solver == "rti":
+        nmpc_options = nj.RealTimeIteration(options, iterations_per_sample)
+    return nmpc_options, options, jax.jit(lambda prob, U, x, w, o: solve(prob, U, x, w, o))
 
 
 def _solver_label(solver: str, iterations_per_sample=None) -> str:
     if solver == "bfgs":
         return "bfgs" if iterations_per_sample is None else f"bfgs, {iterations_per_sample} it"
+    if solver == "rti":
+        return f"RealTimeIteration {iterations_per_sample or 1}"
     if iterations_per_sample is None:
         return "gauss-newton"
     return f"gauss-newton RTI {iterations_per_sample}"
@@ -180,8 +196,9 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     nmpc, plant, ref, s0 = _cast((nmpc, plant, ref, s0), dtype)
     if keep_hessian:  # warm start the BFGS matrix too (controller.keep_hessian=true)
         nmpc = dataclasses.replace(nmpc, keep_hessian=True)
-    options, solve = _options(solver, iterations_per_sample)
+    options, solve_options, solve = _options(solver, iterations_per_sample)
     nmpc = dataclasses.replace(nmpc, options=_cast(options, dtype))
+    solve_options = _cast(solve_options, dtype)
     available = ref.time.shape[0] - 1 - horizon
     steps = available if steps is None else min(steps, available)
     out = {"horizon": horizon, "dtype": jnp.dtype(dtype).name, "steps": steps,
@@ -258,10 +275,10 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     x0, window = _paper_solve_problem(nmpc, ref, s0)
     U0 = jnp.zeros((horizon, 2), dtype)
     t0 = time.perf_counter()
-    solve.lower(nmpc.problem, U0, x0, window, nmpc.options).compile()
+    solve.lower(nmpc.problem, U0, x0, window, solve_options).compile()
     out["solve_compile_s"] = time.perf_counter() - t0
     cold = {}
-    for name, opts in (("paper", nmpc.options), ("tight", nmpc.options._replace(**TIGHT))):
+    for name, opts in (("paper", solve_options), ("tight", solve_options._replace(**TIGHT))):
         sol = jax.block_until_ready(solve(nmpc.problem, U0, x0, window, opts))
         t = _median_s(lambda o=opts: jax.block_until_ready(
             solve(nmpc.problem, U0, x0, window, o)), cold_repeats)  # fmt: skip
@@ -357,11 +374,20 @@ def current_grid(size: int):
     return np.stack([radius * np.cos(angle), radius * np.sin(angle), np.zeros(size)], axis=1)
 
 
+# mode: (vectorize, devices) of `batched_closed_loop`. vmap: one vmap over the batch; map: each
+# run at its own pace (`lax.map`); groups64: vmapped groups of 64 runs one after another (a
+# vmapped group that fits the caches); "… devices": the batch sharded over every device
+# (run with XLA_FLAGS=--xla_force_host_platform_device_count=2: one device per core).
+BATCH_MODES = {"vmap": (None, None), "map": (1, None), "groups64": (64, None),
+               "groups64, devices": (64, "all"), "map, devices": (1, "all")}  # fmt: skip
+HOST_DEVICES = "--xla_force_host_platform_device_count=2"
+
+
 def bench_batch(clock, nmpc, vehicle, ref, s0, size: int, steps: int, mode: str) -> dict:
     """Step-solves per second of `batched_closed_loop` for B = size runs (currents on the grid,
-    start on the reference): `mode` vmap (one vmap over the batch) or map (`lax.map`, each run
-    at its own pace). The run time is a second call's when the first call's run part took
-    < SECOND_CALL_BELOW_S, else the first call's wall time less its compile time."""
+    start on the reference), in a `mode` of BATCH_MODES. The run time is a second call's when
+    the first call's run part took < SECOND_CALL_BELOW_S, else the first call's wall time less
+    its compile time."""
     import jax.numpy as jnp
     import numpy as np
 
@@ -371,10 +397,11 @@ def bench_batch(clock, nmpc, vehicle, ref, s0, size: int, steps: int, mode: str)
         [nj.Plant(vehicle, current=jnp.asarray(c)) for c in current_grid(size)]
     )
     s0b = jnp.broadcast_to(s0, (size, s0.shape[0]))
-    vectorize = 1 if mode == "map" else None
+    vectorize, devices = BATCH_MODES[mode]
 
     def call():
-        return nj.batched_closed_loop(nmpc, plants, ref, s0b, steps=steps, vectorize=vectorize)
+        return nj.batched_closed_loop(nmpc, plants, ref, s0b, steps=steps, vectorize=vectorize,
+                                      devices=devices)  # fmt: skip
 
     clock.start()
     t0 = time.perf_counter()
@@ -403,7 +430,7 @@ def bench_batch(clock, nmpc, vehicle, ref, s0, size: int, steps: int, mode: str)
     }
 
 
-def worker_batched(batches, steps: int, solvers=("bfgs",)) -> dict:
+def worker_batched(batches, steps: int, solvers=("bfgs",), modes=("vmap", "map")) -> dict:
     import jax
 
     import nmpc_jax as nj
@@ -417,12 +444,13 @@ def worker_batched(batches, steps: int, solvers=("bfgs",)) -> dict:
     s0 = nj.plant_initial_state(nj.Plant(vehicle), ref.eta[0], ref.nu[0], ref.n[0])
     rows = []
     for solver in solvers:
-        options, _ = _options(solver)
+        options, _, _ = _options(solver)
         nmpc = nj.NMPC(prob, options, integral_limit=10.0, integral_gate=2.0)
-        for mode in ("vmap", "map"):
+        for mode in modes:
             for size in batches:
                 row = bench_batch(clock, nmpc, vehicle, ref, s0, size, steps, mode)
-                row["solver"] = solver
+                row["solver"] = _solver_label(solver)
+                row["devices"] = len(jax.devices()) if BATCH_MODES[mode][1] else 1
                 rows.append(row)
                 print(f"batched {solver} {mode} B={size}: {row['step_solves_per_s']:.0f}/s",
                       file=sys.stderr)  # fmt: skip
@@ -483,7 +511,7 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
     paper, tight = nmpc.options, nmpc.options._replace(**TIGHT)
     U0 = np.zeros((horizon, 2))
 
-    _, solve_gn = _options("gauss_newton")
+    _, _, solve_gn = _options("gauss_newton")
 
     def run_ours(opts, solve=solve):
         opts = jax.tree_util.tree_map(jax.device_put, opts)
@@ -615,12 +643,10 @@ def plan(quick: bool, only):
                              f"nmpc N={n} {dtype}"))  # fmt: skip
         kw = {"horizon": 30, "steps": steps, "cold_repeats": 20, "keep_hessian": True}
         jobs.append(("nmpc", kw, {}, (), "nmpc N=30 float64 keep_hessian"))
-        for k in (None, 1):
-            kw = {"horizon": 30, "steps": steps, "cold_repeats": 20, "solver": "gauss_newton",
+        for solver, k in (("gauss_newton", None), ("gauss_newton", 1), ("rti", 1)):
+            kw = {"horizon": 30, "steps": steps, "cold_repeats": 20, "solver": solver,
                   "iterations_per_sample": k}  # fmt: skip
-            jobs.append(
-                ("nmpc", kw, {}, (), f"nmpc N=30 float64 {_solver_label('gauss_newton', k)}")
-            )
+            jobs.append(("nmpc", kw, {}, (), f"nmpc N=30 float64 {_solver_label(solver, k)}"))
     if "threads" in only:
         kw = {"horizon": 30, "steps": 300 if quick else 800, "cold_repeats": 20}
         jobs.append(("nmpc", kw, {}, (), "threads: as is"))
@@ -633,8 +659,13 @@ def plan(quick: bool, only):
         jobs.append(("gradients", {"horizons": hs, "repeats": 200}, {}, (), "gradients"))
     if "batched" in only:
         b = [1, 64, 256] if quick else [1, 64, 1024]
-        kw = {"batches": b, "steps": 20 if quick else 40, "solvers": ["bfgs", "gauss_newton"]}
+        steps_b = 20 if quick else 40
+        kw = {"batches": b, "steps": steps_b, "solvers": ["bfgs", "gauss_newton", "rti"]}
         jobs.append(("batched", kw, {}, (), "batched"))
+        kw = {"batches": b[1:], "steps": steps_b, "solvers": ["bfgs", "rti"],
+              "modes": ["groups64, devices", "map, devices"]}  # fmt: skip
+        flags = (os.environ.get("XLA_FLAGS", "") + " " + HOST_DEVICES).strip()
+        jobs.append(("batched", kw, {"XLA_FLAGS": flags}, (), "batched: 2 host devices"))
     if "peers" in only:
         kw = {"horizon": 30, "steps": 60 if quick else 300, "cold_repeats": 5 if quick else 10}
         jobs.append(("peers", kw, {}, (), "peers"))
@@ -705,11 +736,13 @@ def report(results: dict) -> str:
             )
     for r in by("batched"):
         lines += ["", f"### Batched closed loop (N = 30, float64, {r['steps']} steps from the "
-                  "reference)", "", "| solver | mode | B | step-solves/s | ms/step-solve | "
-                  "iter mean | batch-max iter mean | compile [s] |", "|" + "---|" * 8]  # fmt: skip
+                  f"reference; {r['label']})", "", "| solver | mode | devices | B | "
+                  "step-solves/s | ms/step-solve | iter mean | batch-max iter mean | compile [s] "
+                  "|", "|" + "---|" * 9]  # fmt: skip
         for b in r["rows"]:
             lines.append(
-                f"| {b.get('solver', 'bfgs')} | {b['mode']} | {b['batch']} | "
+                f"| {b.get('solver', 'bfgs')} | {b['mode']} | {b.get('devices', 1)} | "
+                f"{b['batch']} | "
                 f"{b['step_solves_per_s']:.0f} | "
                 f"{b['ms_per_step_solve']:.4f} | {b['iterations_mean']:.2f} | "
                 f"{b['iterations_batch_max_mean']:.2f} | {b['compile_s']:.1f} |"

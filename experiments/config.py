@@ -594,7 +594,8 @@ def build_problem(cfg: TrackConfig, vehicle, case: Case, trims):
 def build_options(cfg: TrackConfig):
     """The options of `controller.solver` from the `solver` fields it has; with
     `solver.iterations_per_sample` = k the real-time iteration (k iterations, no
-    convergence test)."""
+    convergence test): for gauss_newton a `nmpc_jax.RealTimeIteration`, for bfgs its
+    options with that budget."""
     name = cfg.controller.solver
     if name not in SOLVERS:
         raise ValueError(f"controller.solver: unknown option {name!r}, allowed: {list(SOLVERS)}")
@@ -602,8 +603,12 @@ def build_options(cfg: TrackConfig):
     values = dataclasses.asdict(cfg.solver)
     built = options(**{k: values[k] for k in options._fields})
     k = values["iterations_per_sample"]
-    if k is not None:
-        built = built._replace(max_iterations=k, cost_tol=0.0, grad_tol=0.0)
+    if k is None:
+        return built
+    built = built._replace(max_iterations=k, cost_tol=0.0, grad_tol=0.0)
+    if name == "gauss_newton":
+        # the real-time iteration without the linearisation after its last step
+        return nj.RealTimeIteration(built, iterations_per_sample=k)
     return built
 
 

@@ -56,6 +56,7 @@ from nmpc_jax.reference import (
 )
 from nmpc_jax.riccati import StageModel, riccati_direction
 from nmpc_jax.rollout import ad_gradient, ad_value_and_gradient, horizon_cost, rollout
+from nmpc_jax.rti import RealTimeIteration
 from nmpc_jax.saturation import saturate, saturate_with_jacobian, smooth_saturation
 from nmpc_jax.sensors import SUITES, Sensors, measurement_model
 from nmpc_jax.solver import Solver
@@ -95,6 +96,7 @@ __all__ = [
     "NMPCState",
     "Otter",
     "Plant",
+    "RealTimeIteration",
     "Reference",
     "Result",
     "Section",

@@ -184,8 +184,11 @@ def gauss_newton_init(model, x0: Array, args: Any) -> GaussNewtonState:
     )
 
 
-def _iterate(model, value, s: GaussNewtonState, args, o: GaussNewtonOptions):
-    """One Gauss–Newton iteration from a state that is not done."""
+def _iterate(model, value, s: GaussNewtonState, args, o: GaussNewtonOptions, linearise=True):
+    """One Gauss–Newton iteration from a state that is not done. linearise=False (static)
+    skips the linearisation at the accepted point: f is the line search's cost there, and g
+    and the model stay those of the iterate the step was taken from (the real-time
+    iteration's last step, `nmpc_jax.rti`)."""
     dtype = s.x.dtype
     d = riccati_direction(s.model, o.damping).reshape(s.x.shape)
     dp = jnp.sum(d * s.g)
@@ -199,23 +202,30 @@ def _iterate(model, value, s: GaussNewtonState, args, o: GaussNewtonOptions):
     budget = jnp.minimum(o.max_linesearch_steps, o.max_evaluations - s.evaluations - 1)
 
     def cond(c):
-        _, t, found = c
+        _, t, found, _ = c
         return ~found & (t < budget)
 
     def body(c):
-        a, t, _ = c
+        a, t, _, _ = c
         f_t = value(s.x + a * d, args)
         ok = jnp.isfinite(f_t) & (f_t <= s.f + o.c1 * a * dp + allowance)
-        return jnp.where(ok, a, o.shrink * a), t + 1, ok
+        return jnp.where(ok, a, o.shrink * a), t + 1, ok, f_t
 
-    a, trials, found = lax.while_loop(cond, body, (a0, _i32(0), jnp.asarray(False)))
+    start = (a0, _i32(0), jnp.asarray(False), s.f)
+    a, trials, found, f_trial = lax.while_loop(cond, body, start)
     x_new = jnp.where(found, s.x + a * d, s.x)
-    f_new, g_new, m_new = _evaluate(model, x_new, args)
+    if linearise:
+        f_new, g_new, m_new = _evaluate(model, x_new, args)
+        evaluations = s.evaluations + trials + 1
+    else:
+        f_new, g_new, m_new = jnp.where(found, f_trial, s.f), s.g, s.model
+        evaluations = s.evaluations + trials
     moved = found & jnp.isfinite(f_new) & jnp.all(jnp.isfinite(g_new))
 
-    evaluations = s.evaluations + trials + 1
     iteration = s.iteration + 1
     code = iteration_result(moved, ~moved, f_new, s.f, g_new, evaluations, iteration, o)
+    if not linearise:  # a stale model cannot be stepped from: the state is done
+        code = jnp.where(code == Result.RUNNING, Result.MAX_ITERATIONS, code)
     keep = lambda new, old: jnp.where(moved, new, old)  # noqa: E731
     return GaussNewtonState(
         x=keep(x_new, s.x),
@@ -235,11 +245,18 @@ def _iterate(model, value, s: GaussNewtonState, args, o: GaussNewtonOptions):
 
 
 def gauss_newton_step(
-    model, value, state: GaussNewtonState, args, options: GaussNewtonOptions = GaussNewtonOptions()
+    model,
+    value,
+    state: GaussNewtonState,
+    args,
+    options: GaussNewtonOptions = GaussNewtonOptions(),
+    linearise: bool = True,
 ) -> GaussNewtonState:
     """Advance by one iteration (identity on a done state). Before stepping, a state with
     ‖g‖∞ < grad_tol (or g = 0) is marked CONVERGED and one whose budget is used up is marked
-    MAX_EVALUATIONS / MAX_ITERATIONS, without evaluating anything."""
+    MAX_EVALUATIONS / MAX_ITERATIONS, without evaluating anything. linearise=False (static):
+    no linearisation at the new iterate (`_iterate`); only for a step after which the state
+    is done (its g and model are then stale)."""
     o = _cast(options, state.x.dtype)
     gnorm = jnp.max(jnp.abs(state.g))
     converged = (gnorm < o.grad_tol) | (gnorm == 0)
@@ -252,7 +269,9 @@ def gauss_newton_step(
     state = state._replace(
         done=state.done | stop, result=jnp.where(stop, code, state.result).astype(jnp.int32)
     )
-    return lax.cond(state.done, lambda s: s, lambda s: _iterate(model, value, s, args, o), state)
+    return lax.cond(
+        state.done, lambda s: s, lambda s: _iterate(model, value, s, args, o, linearise), state
+    )
 
 
 def gauss_newton_run(

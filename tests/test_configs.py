@@ -160,7 +160,8 @@ def test_gauss_newton_solver_and_real_time_iteration(config):
     assert gn == nj.GaussNewtonOptions()
     rti = config.build_options(typed_track(config, ["controller.solver=gauss_newton",
                                                     "solver=rti"]))  # fmt: skip
-    assert rti == nj.GaussNewtonOptions.real_time(1)
+    assert rti == nj.RealTimeIteration(nj.GaussNewtonOptions.real_time(1), 1)
+    assert rti.real_time_options() == nj.GaussNewtonOptions.real_time(1)
     bfgs_rti = config.build_options(typed_track(config, ["solver.iterations_per_sample=3"]))
     assert bfgs_rti == nj.BFGSOptions(max_iterations=3, cost_tol=0.0, grad_tol=0.0)
     for override, match in [

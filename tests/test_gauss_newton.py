@@ -303,6 +303,31 @@ def test_closed_loop_tracks_as_bfgs_when_both_solve_tight():
     np.testing.assert_allclose(rti.state[:, :2], gn.state[:, :2], rtol=0, atol=0.1)
 
 
+def test_real_time_iteration_solver_skips_only_the_last_linearisation():
+    """`RealTimeIteration(k)` gives the iterate of `GaussNewtonOptions.real_time(k)` with one
+    linearisation fewer, alone and under vmap (lane by lane)."""
+    prob, U0, x0, ref = make_case("random", True, 3)
+    k = 2
+    rti = nj.RealTimeIteration(iterations_per_sample=k)
+
+    def solve(U, x):
+        args = (prob, x, ref)
+        return rti.solution(rti.run(None, rti.init(None, U, args), args))
+
+    plain = nj.gauss_newton_solve(prob, U0, x0, ref, nj.GaussNewtonOptions.real_time(k))
+    sol = jax.jit(solve)(U0, x0)
+    np.testing.assert_allclose(sol.x, plain.x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(sol.cost, plain.cost, rtol=1e-12)
+    assert int(sol.iterations) == k and int(sol.result) == int(plain.result)
+    assert int(sol.stats.evaluations) == int(plain.stats.evaluations) - 1
+    xs = jnp.stack([x0, 0.5 * x0])
+    lanes = jax.jit(jax.vmap(solve, in_axes=(None, 0)))(U0, xs)
+    np.testing.assert_allclose(lanes.x[0], sol.x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(lanes.x[1], jax.jit(solve)(U0, xs[1]).x, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="^solver.iterations_per_sample: must be an integer"):
+        nj.RealTimeIteration(iterations_per_sample=0)
+
+
 def test_implicit_derivative_works_with_the_gauss_newton_solution():
     """d(c·U*)/d(Q scale) by the IFT at the Gauss–Newton solution equals that at BFGS's."""
     prob, U0, x0, ref = make_case("random", True, 3)
