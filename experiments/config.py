@@ -188,7 +188,7 @@ class PlantConfig:
     motor_time_constant: float | None = None
     pose_noise: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
     velocity_noise: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    mismatch: float = 0.0  # relative error of every hydrodynamic coefficient and k_T
+    mismatch: float = 0.0  # relative error of each of the craft's model coefficients
 
 
 @dataclasses.dataclass
@@ -435,10 +435,10 @@ def validate(cfg: TrackConfig) -> None:
         number("scenario.plant.motor_time_constant", p.motor_time_constant, "≥ 0 s or null",
                lambda v: v >= 0)  # fmt: skip
     number("scenario.plant.mismatch", p.mismatch, "in [0, 1)", lambda v: 0 <= v < 1)
-    if p.mismatch > 0 and not isinstance(vehicle, nj.Vehicle):
+    if p.mismatch > 0 and getattr(vehicle, "model_coefficients", None) is None:
         raise ValueError(
-            f"scenario.plant.mismatch: must be 0 for a {cfg.vehicle.craft} (the perturbed plant "
-            f"scales the catamaran's coefficients), got {p.mismatch}"
+            f"scenario.plant.mismatch: must be 0 for a {type(vehicle).__name__}: it declares no "
+            f"`model_coefficients` for a perturbed plant to scale, got {p.mismatch}"
         )
     for key in ("pose_noise", "velocity_noise"):
         vector(

@@ -5,7 +5,9 @@
 
 The "true" plant is the nominal vehicle with c_j,true = c_j,nom (1 + truth_j) (a current
 component: ν_f,j = truth_j [m/s]); it is driven open loop for `duration` seconds by the trim
-input of a straight line plus sinusoids on both modes, and its states are recorded (optionally
+input of a straight line plus sinusoids on both inputs (the catamaran's modes n_c, n_d; the
+Otter's propellers n_port, n_stbd: `vehicle=otter`, coefficients among its
+`model_coefficients`), and its states are recorded (optionally
 with Gaussian noise of std `noise` × the scales). Starting from the nominal model (θ = 0),
 `nmpc_jax.identification.fit` minimises the one-step prediction error E(θ) with the configured
 optax optimiser (clipped). Writes identify.json (truth, estimate and error per coefficient, the
@@ -41,7 +43,8 @@ class IdentifyConfig:
     sample_time: float = 0.2
     duration: float = 60.0  # [s] of recorded data
     speed: float = 1.0  # trim speed of the excitation [m/s]
-    amplitude: list[float] = dataclasses.field(default_factory=lambda: [8.0, 6.0])  # n_c, n_d
+    # on the craft's two inputs (the catamaran's n_c, n_d; the Otter's n_port, n_stbd)
+    amplitude: list[float] = dataclasses.field(default_factory=lambda: [8.0, 6.0])
     periods: list[float] = dataclasses.field(default_factory=lambda: [17.0, 7.0])  # [s]
     coefficients: list[str] = dataclasses.field(default_factory=lambda: ["N_r", "Y_v"])
     truth: dict[str, float] = dataclasses.field(default_factory=lambda: {"N_r": 0.3, "Y_v": -0.2})
@@ -58,8 +61,11 @@ class IdentifyConfig:
 ConfigStore.instance().store(name="identify_schema", node=IdentifyConfig)
 
 
-def validate(cfg: IdentifyConfig) -> tuple[str, ...]:
-    names = ident.check_names(cfg.coefficients)
+def validate(cfg: IdentifyConfig, vehicle=None) -> tuple[str, ...]:
+    """The coefficient names, checked against `vehicle`'s (default: the configured craft's)."""
+    if vehicle is None:
+        vehicle = config.build_vehicle(cfg.vehicle)
+    names = ident.check_names(cfg.coefficients, vehicle)
     for key in cfg.truth:
         if key not in names:
             raise ValueError(f"truth.{key}: not among coefficients {list(names)}")
@@ -73,12 +79,15 @@ def validate(cfg: IdentifyConfig) -> tuple[str, ...]:
         if not ok:
             raise ValueError(f"{key}: out of range, got {getattr(cfg, key)!r}")
     if len(cfg.amplitude) != 2 or len(cfg.periods) != 2 or min(cfg.periods) <= 0:
-        raise ValueError("amplitude, periods: two numbers each (n_c, n_d), periods > 0 s")
+        raise ValueError(
+            f"amplitude, periods: two numbers each ({', '.join(vehicle.input_names)}), "
+            f"periods > 0 s, got {list(cfg.amplitude)}, {list(cfg.periods)}"
+        )
     return names
 
 
 def record(cfg: IdentifyConfig, plant: nj.Plant):
-    """(states: (K + 1, 8), modes: (K, 2)): the plant driven by trim + sinusoids."""
+    """(states: (K + 1, 8), inputs: (K, 2)): the plant driven by trim + sinusoids."""
     trim = nj.trim(plant.vehicle, cfg.speed, 0.0)
     steps = int(round(cfg.duration / cfg.sample_time))
     t = np.arange(steps) * cfg.sample_time
@@ -98,9 +107,9 @@ def record(cfg: IdentifyConfig, plant: nj.Plant):
 
 def run(cfg: IdentifyConfig) -> dict:
     common.enable_x64()
-    names = validate(cfg)
-    outdir = common.output_dir()
     vehicle = config.build_vehicle(cfg.vehicle)
+    names = validate(cfg, vehicle)
+    outdir = common.output_dir()
     nominal = nj.Plant(vehicle)
     truth = jnp.asarray([float(cfg.truth.get(n, 0.0)) for n in names])
     states, modes = record(cfg, ident.model_plant(nominal, names, truth))

@@ -9,15 +9,19 @@ lag, sensor noise and initial errors, for the NMPC without and with integral act
     taskset -c 1 python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.shard=[1,2]
 
 Run i (0 ≤ i < runs) draws everything from its own key, k_i = fold_in(PRNGKey(seed), i),
-split into a draw key and a noise key: u = uniform(k_draw, (16,)) gives
+split into a draw key and a noise key: u = uniform(k_draw, (6 + K,)) gives, with K the number
+of the craft's `model_coefficients` (`nmpc_jax.craft`; the catamaran's and the Otter's K = 10,
+so u: (16,)):
 - the current ν_f = V [cos χ, sin χ, 0], V = V_lo + (V_hi − V_lo) u_0 [m/s] (default 0–0.6),
   χ = χ_lo + (χ_hi − χ_lo) u_1 (default 0–360°, any direction);
-- the plant's mismatch: each hydrodynamic coefficient (added masses, linear and quadratic
-  damping) and k_T scaled by 1 + m (2 u_j − 1), j = 2 … 11 (default m = 0.2: ±20 %, each
-  independently; the predictor keeps the nominal model, blind to the current as in the paper);
-- the motor time constant τ = τ_lo + (τ_hi − τ_lo) u_12 [s] (first-order propeller lag);
-- the initial pose: the reference's start plus an offset of radius ρ_max √u_13 (uniform in
-  the disc) in the direction 2π u_14, and a heading error ψ_max (2 u_15 − 1);
+- the plant's mismatch: each model coefficient, in the craft's order, scaled by
+  1 + m (2 u_j − 1), j = 2 … K + 1 (default m = 0.2: ±20 %, each independently; the predictor
+  keeps the nominal model, blind to the current as in the paper). The catamaran's: its
+  hydrodynamic coefficients (added masses, linear and quadratic damping) and k_T; the Otter's
+  (`vehicle=otter scenario=otter`): added masses, damping, C_d, k_pos, k_neg;
+- the motor time constant τ = τ_lo + (τ_hi − τ_lo) u_{K+2} [s] (first-order propeller lag);
+- the initial pose: the reference's start plus an offset of radius ρ_max √u_{K+3} (uniform in
+  the disc) in the direction 2π u_{K+4}, and a heading error ψ_max (2 u_{K+5} − 1);
 and the noise key seeds the Gaussian measurement noise of the whole run (fixed stds
 `monte_carlo.pose_noise`, `velocity_noise`). The draws are the same for every controller (common
 random numbers), so the controllers are compared run by run.
@@ -73,6 +77,7 @@ first, then the largest max error) with their keys and replay commands.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -144,8 +149,15 @@ def kind(name: str) -> Kind:
 
 
 DEFAULT_CONTROLLERS = ("nmpc", "nmpc_integral", "lqr", "nmpc_integral_estimated")
-MISMATCH_FIELDS = nj.vehicle.MODEL_COEFFICIENTS  # each drawn × (1 + U(−m, m)), in this order
-N_UNIFORMS = 16
+# the catamaran's, each drawn × (1 + U(−m, m)), in this order; a campaign uses its craft's
+# `model_coefficients` (`campaign_fields`)
+MISMATCH_FIELDS = nj.vehicle.MODEL_COEFFICIENTS
+N_UNIFORMS = 6 + len(MISMATCH_FIELDS)  # the catamaran's: 16
+
+
+def campaign_fields(vehicle) -> tuple[str, ...]:
+    """The coefficients the campaign perturbs: the craft's `model_coefficients`, in order."""
+    return nj.craft.model_coefficients(vehicle)
 
 
 @dataclasses.dataclass
@@ -308,24 +320,26 @@ def run_keys(seed: int, indices) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(indices, jnp.uint32))
 
 
-@jax.jit
-def _uniforms_and_noise_keys(keys):
-    """Per run: u: (16,) uniforms in [0, 1) and the noise key (integer arithmetic only, so a
+@functools.partial(jax.jit, static_argnums=1)
+def _uniforms_and_noise_keys(keys, count: int = N_UNIFORMS):
+    """Per run: u: (count,) uniforms in [0, 1) and the noise key (integer arithmetic only, so a
     run's numbers do not depend on the batch it is drawn in)."""
 
     def one(key):
         k_draw, k_noise = jax.random.split(key)
-        return jax.random.uniform(k_draw, (N_UNIFORMS,), dtype=jnp.float64), k_noise
+        return jax.random.uniform(k_draw, (count,), dtype=jnp.float64), k_noise
 
     return jax.vmap(one)(keys)
 
 
-def draw(o: MonteCarloOptions, indices, seed: int) -> dict:
+def draw(o: MonteCarloOptions, indices, seed: int, fields=MISMATCH_FIELDS) -> dict:
     """The physical draws of the runs `indices` (see the module docstring), as numpy arrays:
-    current (B, 3), factors (B, 10) the mismatch scale of each MISMATCH_FIELDS entry,
-    motor_time_constant (B,), offset (B, 3) [x, y, ψ] added to the reference's start pose,
-    noise_key (B, 2). The transforms run in Python floats, run by run."""
-    u, noise_keys = _uniforms_and_noise_keys(run_keys(seed, indices))
+    current (B, 3), factors (B, K) the mismatch scale of each of `fields` (the craft's model
+    coefficients, default the catamaran's), motor_time_constant (B,), offset (B, 3) [x, y, ψ]
+    added to the reference's start pose, noise_key (B, 2). The transforms run in Python
+    floats, run by run."""
+    k = len(fields)
+    u, noise_keys = _uniforms_and_noise_keys(run_keys(seed, indices), 6 + k)
     u = np.asarray(u)
     current, factors, tau, offset = [], [], [], []
     v_lo, v_hi = o.current_speed
@@ -335,11 +349,11 @@ def draw(o: MonteCarloOptions, indices, seed: int) -> dict:
         speed = v_lo + (v_hi - v_lo) * row[0]
         chi = d_lo + (d_hi - d_lo) * row[1]
         current.append([speed * math.cos(chi), speed * math.sin(chi), 0.0])
-        factors.append([1.0 + o.mismatch * (2.0 * a - 1.0) for a in row[2:12]])
-        tau.append(t_lo + (t_hi - t_lo) * row[12])
-        rho = o.initial_position_error_m * math.sqrt(row[13])
-        theta = 2.0 * math.pi * row[14]
-        psi = math.radians(o.initial_heading_error_deg) * (2.0 * row[15] - 1.0)
+        factors.append([1.0 + o.mismatch * (2.0 * a - 1.0) for a in row[2 : 2 + k]])
+        tau.append(t_lo + (t_hi - t_lo) * row[2 + k])
+        rho = o.initial_position_error_m * math.sqrt(row[3 + k])
+        theta = 2.0 * math.pi * row[4 + k]
+        psi = math.radians(o.initial_heading_error_deg) * (2.0 * row[5 + k] - 1.0)
         offset.append([rho * math.cos(theta), rho * math.sin(theta), psi])
     return {
         "current": np.asarray(current),
@@ -355,14 +369,16 @@ def draw(o: MonteCarloOptions, indices, seed: int) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class Setup:
-    """What every run shares: the nominal vehicle, the reference, the controllers, and per
-    controller its (sensors, estimator) pair ((None, None): the plant's `measure`, no filter)."""
+    """What every run shares: the nominal craft, the reference, the controllers, and per
+    controller its (sensors, estimator) pair ((None, None): the plant's `measure`, no filter);
+    fields: the craft's model coefficients the plants perturb (`campaign_fields`)."""
 
-    vehicle: nj.Vehicle
+    vehicle: nj.craft.Craft
     ref: nj.Reference
     controllers: dict
     steps: int
     observers: dict
+    fields: tuple[str, ...] = MISMATCH_FIELDS
 
 
 def measurement_noise(cfg: MonteCarloConfig) -> list[float]:
@@ -420,7 +436,8 @@ def setup(cfg: MonteCarloConfig) -> Setup:
         else:
             controllers[name] = config.build_nmpc(one, prob, trims)
         observers[name] = build_observer(cfg, vehicle, name)
-    return Setup(vehicle, ref, controllers, config.steps(cfg, ref), observers)
+    fields = campaign_fields(vehicle)
+    return Setup(vehicle, ref, controllers, config.steps(cfg, ref), observers, fields)
 
 
 def plants_and_states(cfg: MonteCarloConfig, s: Setup, d: dict):
@@ -430,11 +447,8 @@ def plants_and_states(cfg: MonteCarloConfig, s: Setup, d: dict):
     eta_start = np.asarray(s.ref.eta[0])
     nu0 = jnp.asarray(cfg.scenario.initial.nu, dtype=jnp.float64)
     for b in range(d["current"].shape[0]):
-        true = s.vehicle._replace(
-            **{
-                name: getattr(s.vehicle, name) * float(f)
-                for name, f in zip(MISMATCH_FIELDS, d["factors"][b])
-            }
+        true = nj.craft.scale_coefficients(
+            s.vehicle, {name: float(f) for name, f in zip(s.fields, d["factors"][b])}
         )
         plant = nj.Plant(
             true,
@@ -468,7 +482,7 @@ def simulate(cfg: MonteCarloConfig, s: Setup, name: str, indices, pad_to: int | 
     n_real = len(indices)
     if pad_to is not None and n_real < pad_to:
         indices = indices + [indices[-1]] * (pad_to - n_real)
-    d = draw(o, indices, cfg.seed)
+    d = draw(o, indices, cfg.seed, s.fields)
     plants, s0 = plants_and_states(cfg, s, d)
     vectorize = None if o.vectorize >= len(indices) else o.vectorize
     sensors, estimator = s.observers[name]
@@ -485,7 +499,7 @@ def replay_alone(cfg: MonteCarloConfig, s: Setup, name: str, index: int):
     """Run `index` alone, with the campaign's numbers (module docstring): (Trajectory, draws)."""
     o = cfg.monte_carlo
     if o.vectorize == 1 and o.chunk_size > 1:  # the campaign ran each run unbatched
-        d = draw(o, [index], cfg.seed)
+        d = draw(o, [index], cfg.seed, s.fields)
         plants, s0 = plants_and_states(cfg, s, d)
         plant = plants.run(0)
         sensors, estimator = s.observers[name]
@@ -737,7 +751,7 @@ def run(cfg: MonteCarloConfig) -> dict:
         log.info("shard %s done; %d chunks missing in the folder; no summary", o.shard, left)
         return {"timing": timing, "chunks_missing": left}
     per = {name: gather(cfg, outdir, name) for name in o.controllers}
-    summary = {name: summarise(cfg, r, outdir, MISMATCH_FIELDS) for name, r in per.items()}
+    summary = {name: summarise(cfg, r, outdir, s.fields) for name, r in per.items()}
     for t in timing.values():
         n = t["runs_computed"]
         t["step_solves_per_s"] = n * s.steps / t["wall_s"] if n and t["wall_s"] > 0 else None

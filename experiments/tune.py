@@ -278,12 +278,14 @@ def build(cfg: TuneConfig) -> dict:
                 track=tc)  # fmt: skip
 
 
-def weights_json(weights, integral: bool | None = None) -> dict:
+def weights_json(weights, integral: bool | None = None, inputs=("n_c", "n_d")) -> dict:
+    """Q, R, P, their SPD report and (integral given) the state order; the delay states are
+    named after the craft's `inputs` (the catamaran's n_c, n_d; the Otter's n_port, n_stbd)."""
     out = {name: np.asarray(w) for name, w in zip(("Q", "R", "P"), weights)}
     if integral is not None:
         integral_states = ["x_i x", "x_i y"] if integral else []
         out["state_order"] = ["nu_e u", "nu_e v", "nu_e r", "eta_e x", "eta_e y", "eta_e psi",
-                              *integral_states, "x_n n_c", "x_n n_d"]  # fmt: skip
+                              *integral_states, *(f"x_n {n}" for n in inputs)]  # fmt: skip
     return out | {"spd": spd_report(weights)}
 
 
@@ -427,6 +429,7 @@ def run(cfg: TuneConfig) -> dict:
     outdir = common.output_dir()
     t_job = time.perf_counter()
     parts = build(cfg)
+    inputs = parts["vehicle"].input_names  # names the delay states in the weights files
     settle = int(round(cfg.loss.settle / cfg.sample_time))
     loss = LossWeights(cfg.loss.heading, cfg.loss.effort, settle, cfg.loss.position)
     nx = parts["nmpc"].problem.state_dim
@@ -443,7 +446,8 @@ def run(cfg: TuneConfig) -> dict:
     optimizer = optax.chain(
         optax.clip_by_global_norm(cfg.clip), hydra.utils.instantiate(dict(cfg.optimizer))
     )
-    common.write_json(outdir / "weights_before.json", weights_json(parts["weights"], cfg.integral))
+    before = weights_json(parts["weights"], cfg.integral, inputs)
+    common.write_json(outdir / "weights_before.json", before)
 
     fprint = fingerprint(cfg)
     ckpt = outdir / CHECKPOINT
@@ -462,7 +466,7 @@ def run(cfg: TuneConfig) -> dict:
         pending.update({f"min_eig_{k}": v["min_eigenvalue"] for k, v in spd.items()})
         common.write_json(outdir / "weights_last_good.json",
                           {"step": step, "train_loss": value,
-                           **weights_json(weights, cfg.integral)})  # fmt: skip
+                           **weights_json(weights, cfg.integral, inputs)})  # fmt: skip
 
     t_loop = time.perf_counter()
 
@@ -489,7 +493,7 @@ def run(cfg: TuneConfig) -> dict:
     after_file = common.write_json(
         outdir / "weights_after.json",
         {"train_loss": best_loss, "horizon": cfg.horizon, "integral": cfg.integral,
-         **weights_json(after, cfg.integral)},
+         **weights_json(after, cfg.integral, inputs)},
     )  # fmt: skip
 
     summary = {
@@ -547,7 +551,9 @@ def run(cfg: TuneConfig) -> dict:
         )
         common.write_figure(outdir / "loss_curve.png", fig, dpi=120)
         plotting.plt.close(fig)
-        fig = tune_plots.weights_figure(parts["weights"], after, weights_json(after, cfg.integral))
+        fig = tune_plots.weights_figure(
+            parts["weights"], after, weights_json(after, cfg.integral, inputs)
+        )
         common.write_figure(outdir / "weights_change.png", fig, dpi=120)
         plotting.plt.close(fig)
     log.info("training objective %.6g -> %.6g (%.1f s of optimisation); results in %s",

@@ -1,16 +1,17 @@
 """Gradients with respect to the vehicle's physical coefficients: identification from recorded
 trajectories, and the closed-loop objective as a function of the predictor's model.
 
-Coefficients are addressed by name — Vehicle fields (damping X_u, X_uu, Y_v, Y_vv, N_r, N_rr;
-added masses X_udot, Y_vdot, N_rdot; k_T, …) and "current_x", "current_y" (the plant's current
-ν_f [m/s]) — and parameterised relative to a nominal value:
+Coefficients are addressed by name — the craft's `model_coefficients` (`nmpc_jax.craft`; the
+catamaran's damping X_u, X_uu, Y_v, Y_vv, N_r, N_rr, added masses X_udot, Y_vdot, N_rdot and
+k_T; the Otter's added masses, damping, C_d, k_pos, k_neg) and "current_x", "current_y" (the
+plant's current ν_f [m/s]) — and parameterised relative to a nominal value:
 
     c_j = c_j,nom (1 + θ_j)            (current: ν_f,j = ν_f,nom,j + θ_j [m/s]),
 
 so θ = 0 is the nominal model and every θ_j is of order one whatever the coefficient's units.
 
 Prediction error (one-step, "equation error") of recorded plant states s_0 … s_K: (K + 1, 8)
-with the modes n_0 … n_{K−1}: (K, 2) that acted during each sample:
+with the craft's inputs n_0 … n_{K−1}: (K, 2) (the catamaran's modes) that acted during each sample:
 
     E(θ) = (1/K) Σ_k ‖W (ŝ_{k+1}(θ) − s_{k+1})‖²,   ŝ_{k+1} = plant_step(model(θ), s_k, n_k),
 
@@ -28,16 +29,18 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from nmpc_jax import craft as _craft
 from nmpc_jax.plant import Plant, plant_step
-from nmpc_jax.vehicle import MODEL_COEFFICIENTS, Vehicle
+from nmpc_jax.vehicle import MODEL_COEFFICIENTS
 
 CURRENT_NAMES = ("current_x", "current_y")
-COEFFICIENTS = MODEL_COEFFICIENTS
+COEFFICIENTS = MODEL_COEFFICIENTS  # the catamaran's (a craft's own: `coefficient_names`)
 DEFAULT_SCALES = (0.1, 0.1, 0.05, 0.05, 0.05, 0.02)  # x, y [m], ψ [rad], u, v [m/s], r [rad/s]
 
 __all__ = [
     "COEFFICIENTS",
     "check_names",
+    "coefficient_names",
     "fit",
     "model_controller",
     "model_plant",
@@ -54,10 +57,18 @@ def replace_leaves(obj, **changes):
     return new
 
 
-def check_names(names: Sequence[str]) -> tuple[str, ...]:
-    """Validate coefficient names; raise ValueError naming an unknown or repeated one."""
+def coefficient_names(vehicle=None) -> tuple[str, ...]:
+    """The names a fit may address: the craft's `model_coefficients` (default: the
+    catamaran's `COEFFICIENTS`) and CURRENT_NAMES."""
+    own = COEFFICIENTS if vehicle is None else _craft.model_coefficients(vehicle)
+    return (*own, *CURRENT_NAMES)
+
+
+def check_names(names: Sequence[str], vehicle=None) -> tuple[str, ...]:
+    """Validate coefficient names (of `vehicle`, default the catamaran: `coefficient_names`);
+    raise ValueError naming an unknown or repeated one."""
     names = tuple(names)
-    allowed = (*COEFFICIENTS, *CURRENT_NAMES)
+    allowed = coefficient_names(vehicle)
     for name in names:
         if name not in allowed:
             raise ValueError(f"coefficients: unknown name {name!r}; allowed: {list(allowed)}")
@@ -68,14 +79,14 @@ def check_names(names: Sequence[str]) -> tuple[str, ...]:
     return names
 
 
-def model_vehicle(vehicle: Vehicle, names: Sequence[str], theta) -> Vehicle:
-    """The vehicle with c_j = c_j,nom (1 + θ_j) for each Vehicle field among `names`."""
+def model_vehicle(vehicle, names: Sequence[str], theta):
+    """The craft with c_j = c_j,nom (1 + θ_j) for each of its fields among `names`."""
     changes = {
         name: getattr(vehicle, name) * (1.0 + theta[i])
         for i, name in enumerate(names)
         if name not in CURRENT_NAMES
     }
-    return vehicle._replace(**changes)
+    return _craft.replace_fields(vehicle, **changes)
 
 
 def model_current(current, names: Sequence[str], theta):

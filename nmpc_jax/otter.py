@@ -61,6 +61,15 @@ How each number follows from otter.py (ρ = 1025 kg/m³ there for the displaceme
 * Restoring forces and the payload's weight have no surge, sway or yaw component at
   z = φ = θ = 0 (G's columns x, y, ψ vanish; the payload gives a pitch moment only).
 
+Model coefficients (`model_coefficients`: what a perturbed plant scales, `perturb_vehicle`,
+and what the Monte Carlo campaign draws, one factor each in this order): the hydrodynamic
+ones, X_u̇, Y_v̇, N_ṙ (added mass), X_u, Y_v, N_r (linear damping), N_rr (nonlinear yaw
+damping), C_d (cross-flow drag), and the thrust coefficients k_pos, k_neg. Not perturbed:
+the rigid body (m, x_g, I_z: weighed, not identified), the geometry (L, draft, y_p), ρ, the
+limits and T_n (the plant's lag has its own key). The pessimistic signs (`mismatch_signs`):
++1 for the hydrodynamic ones (more added mass, more damping and drag than the model), −1 for
+k_pos and k_neg (weaker propellers), as the catamaran's.
+
 The smooth saturation ε (not in otter.py, which clips n hard) is this project's: 0.01 n_max.
 Not included: heave, roll, pitch, waves, wind. The vehicle interface (`nmpc_jax.craft`) is
 implemented by the methods of `Otter`; its trims are in `nmpc_jax.otter_trim`.
@@ -70,6 +79,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from types import MappingProxyType
 
 import jax
 import jax.numpy as jnp
@@ -120,6 +130,11 @@ class Otter:
 
     input_dim = 2
     input_names = ("n_port", "n_stbd")
+    # what a perturbed plant scales, in this order (module docstring); k_pos, k_neg weaker
+    model_coefficients = (
+        "X_udot", "Y_vdot", "N_rdot", "X_u", "Y_v", "N_r", "N_rr", "C_d", "k_pos", "k_neg",
+    )  # fmt: skip
+    mismatch_signs = MappingProxyType({"k_pos": -1.0, "k_neg": -1.0})
 
     @property
     def actuator_time_constant(self):

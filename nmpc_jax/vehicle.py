@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from types import MappingProxyType
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -70,6 +71,12 @@ class Vehicle(NamedTuple):
     input_dim = 2
     input_names = ("n_c", "n_d")
     actuator_time_constant = 0.0  # the plant's `motor_time_constant` sets the lag
+    # what a perturbed plant scales (`perturb_vehicle`, the Monte Carlo campaign's draws, in
+    # this order): the hydrodynamic coefficients and k_T; pessimistic signs: k_T weaker
+    model_coefficients = (
+        "X_udot", "Y_vdot", "N_rdot", "X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr", "k_T",
+    )  # fmt: skip
+    mismatch_signs = MappingProxyType({"k_T": -1.0})
 
     def acceleration(self, nu_r, n):
         """ν̇_r(ν_r, n̄): (3,) for the modes n̄ = [n_c, n_d] that turn (`body_acceleration`)."""
@@ -236,26 +243,12 @@ def load_vehicle(name: str) -> Vehicle:
     return Vehicle(**VEHICLES[name])
 
 
-_HYDRODYNAMIC = ("X_udot", "Y_vdot", "N_rdot", "X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr")
 # the model's identifiable coefficients: the hydrodynamic ones and the thrust coefficient
-MODEL_COEFFICIENTS = (*_HYDRODYNAMIC, "k_T")
+MODEL_COEFFICIENTS = Vehicle.model_coefficients
 
 
-def perturb_vehicle(vehicle: Vehicle, mismatch: float, signs=None) -> Vehicle:
-    """A plant that differs from the model: every hydrodynamic coefficient (added masses and
-    damping) scaled by (1 + s_j · mismatch) and k_T by (1 + s_kT · mismatch).
-
-    signs: a mapping of field → ±1 (default: +1 for the coefficients, the craft heavier and
-    more damped than the model, and −1 for k_T, its propellers weaker: the pessimistic case).
-    """
-    signs = {} if signs is None else dict(signs)
-    unknown = sorted(set(signs) - {*_HYDRODYNAMIC, "k_T"})
-    if unknown:
-        raise ValueError(f"signs: unknown field(s) {unknown}")
-    changes = {name: getattr(vehicle, name) * (1.0 + signs.get(name, 1.0) * mismatch)
-               for name in _HYDRODYNAMIC}  # fmt: skip
-    changes["k_T"] = vehicle.k_T * (1.0 + signs.get("k_T", -1.0) * mismatch)
-    return vehicle._replace(**changes)
+# the generic one: every craft's `model_coefficients` × (1 ± mismatch) (nmpc_jax.craft)
+perturb_vehicle = _craft.perturb_vehicle
 
 
 def rotation(psi):
