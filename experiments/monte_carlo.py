@@ -636,8 +636,9 @@ def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
             tc = time.perf_counter()
             traj, d = simulate(cfg, s, name, range(a, b), pad_to=o.chunk_size)
             m = run_metrics(
-                traj, cfg.sample_time, o.divergence_m, d["current"], kind(name).recovery
-            )
+                traj, cfg.sample_time, o.divergence_m, d["current"], kind(name).recovery,
+                vehicle=None if isinstance(s.vehicle, nj.Vehicle) else s.vehicle,
+            )  # fmt: skip
             seconds = time.perf_counter() - tc
             common.write_npz(
                 chunk_path(outdir, name, a, b),
@@ -695,7 +696,10 @@ def replay(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
     stop = min(start + o.chunk_size, o.runs)
     for name in o.controllers:
         traj, d = replay_alone(cfg, s, name, i)
-        m = run_metrics(traj, cfg.sample_time, o.divergence_m, d["current"], kind(name).recovery)
+        m = run_metrics(
+            traj, cfg.sample_time, o.divergence_m, d["current"], kind(name).recovery,
+            vehicle=None if isinstance(s.vehicle, nj.Vehicle) else s.vehicle,
+        )  # fmt: skip
         one = {k: v[0].tolist() for k, v in m.items()}
         entry = {"metrics": one, "draws": {k: v[0].tolist() for k, v in d.items()}}
         path = chunk_path(outdir, name, start, stop)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import pathlib
 
+import jax.numpy as jnp
 import numpy as np
 
 import nmpc_jax as nj
@@ -35,7 +36,12 @@ N_FALLBACKS = 3  # nmpc_jax.Fallback codes 0 … 2
 
 
 def run_metrics(
-    traj, sample_time: float, divergence_m: float, current=None, recovery: bool = False
+    traj,
+    sample_time: float,
+    divergence_m: float,
+    current=None,
+    recovery: bool = False,
+    vehicle=None,
 ) -> dict:
     """Per-run metrics of a batched Trajectory (numpy leaves with a leading axis B): arrays.
     With an estimator's records (`traj.estimate`) and the runs' true currents (B, 3), also
@@ -44,7 +50,8 @@ def run_metrics(
     run with no sample after 30 s), and `estimate_updates_skipped`. recovery: a supervised
     controller's runs (`nmpc_jax.supervisor`), which also get `recovery_steps`, the steps its
     recovery law was in charge (only those: the other controllers' chunk files keep their
-    fields)."""
+    fields). vehicle: the craft whose `invalid_commands` count the validity violations
+    (default: the catamaran's rule |n_d| > n_c, as its own)."""
     e = nj.metrics.position_error(traj)  # (B, K + 1)
     B, K = traj.stopped.shape
     stopped = np.asarray(traj.stopped, bool)  # (B, K)
@@ -101,9 +108,17 @@ def run_metrics(
         "iterations_max": np.where(live, traj.iterations, 0).max(axis=1),
         "result_counts": codes,  # (B, 6): steps per nmpc_jax.Result code
         "fallback_counts": falls,  # (B, 3): steps per nmpc_jax.Fallback code 0 … 2
-        "validity_violations": np.sum(live & (np.abs(cmd[..., 1]) > cmd[..., 0]), axis=1),
+        "validity_violations": np.sum(live & _invalid(vehicle, cmd), axis=1),
         "control_effort": np.sqrt(effort),
     }
+
+
+def _invalid(vehicle, cmd: np.ndarray) -> np.ndarray:
+    """(B, K) bool: the commands `vehicle` cannot obey (None: the catamaran's |n_d| > n_c)."""
+    if vehicle is None:
+        return np.abs(cmd[..., 1]) > cmd[..., 0]
+    flat = np.asarray(vehicle.invalid_commands(jnp.asarray(cmd.reshape(-1, cmd.shape[-1]))))
+    return flat.reshape(cmd.shape[:-1])
 
 
 def _masked_mean(x: np.ndarray, mask: np.ndarray) -> np.ndarray:

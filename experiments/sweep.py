@@ -142,6 +142,7 @@ def build_batch(cfg: SweepConfig, runs: list[Run], kind: str):
 def sweep(cfg: SweepConfig, runs: list[Run], kind: str) -> tuple[list[dict], float]:
     """Run every run of the grid for one controller kind; (rows of metrics, wall seconds)."""
     ctrl, plants, s0, ref = build_batch(cfg, runs, kind)
+    vehicle = config.build_vehicle(cfg.vehicle)  # its `invalid_commands`: validity violations
     base = dataclasses.replace(
         cfg.controller, horizon=max(r.horizon for r in runs) or cfg.controller.horizon
     )
@@ -160,7 +161,7 @@ def sweep(cfg: SweepConfig, runs: list[Run], kind: str) -> tuple[list[dict], flo
     rows = []
     for k, r in enumerate(runs):
         one = jax.tree_util.tree_map(lambda a, k=k: a[k], traj)
-        m = nj.tracking_metrics(one, cfg.sample_time, solver=kind == "nmpc")
+        m = nj.tracking_metrics(one, cfg.sample_time, solver=kind == "nmpc", vehicle=vehicle)
         vx, vy = r.case.current[0], r.case.current[1]
         rows.append({
             "controller": kind, "case": r.case.name, "current_speed": math.hypot(vx, vy),

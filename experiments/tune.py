@@ -370,7 +370,11 @@ def evaluate(parts: dict, weights, cfg: TuneConfig, loss: LossWeights) -> dict:
             plant = dataclasses.replace(parts["plant"], current=current)
             traj = nj.closed_loop(ctrl, plant, _unstack(sc.ref, i), s0, steps=cfg.samples)
             objectives.append(float(tracking_loss(traj, loss)))
-            metrics.append(nj.tracking_metrics(traj, cfg.sample_time, solver=name == "nmpc"))
+            metrics.append(
+                nj.tracking_metrics(
+                    traj, cfg.sample_time, solver=name == "nmpc", vehicle=parts["vehicle"]
+                )
+            )
         keys = [k for k, v in metrics[0].items() if isinstance(v, (int, float))]
         out[name] = {"objective": float(np.mean(objectives)), "objectives": objectives,
                      **{k: float(np.mean([m[k] for m in metrics])) for k in keys}}  # fmt: skip

@@ -1,8 +1,11 @@
 """The vehicle interface (`nmpc_jax.craft`) with its second implementation, the Otter: dispatch,
 the AD Jacobians it falls back on, the Otter's trims, AD against the adjoint sweep, the plant's
-lag and clip, the Gauss–Newton solver against BFGS, and the config's validation."""
+lag and clip, the Gauss–Newton solver against BFGS, the config's validation, and the
+craft-generic model mismatch."""
 
+import dataclasses
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -162,3 +165,59 @@ def test_otter_config_names_the_bad_field():
         config.build_vehicle(typed("track", ["vehicle=otter", "vehicle.k_T=0.1"]).vehicle)
     with pytest.raises(ValueError, match=r"scenario.sections\[1\]: infeasible"):
         config.validate(typed("track", ["scenario=otter"]))  # the catamaran cannot fly it
+
+
+# ------------------------------------------------------------------------ model mismatch
+
+
+@pytest.mark.parametrize("craft", [nj.delfimx(), OTTER], ids=["catamaran", "otter"])
+def test_perturb_vehicle_scales_exactly_the_model_coefficients(craft):
+    """Each of the craft's model coefficients × (1 ± m), the pessimistic sign by default (its
+    thrust coefficients −1, the rest +1); every other field bit-for-bit the nominal one."""
+    names = nj.craft.model_coefficients(craft)
+    thrust = {"k_T"} if isinstance(craft, nj.Vehicle) else {"k_pos", "k_neg"}
+    assert thrust <= set(names) and len(names) == 10
+    true = nj.perturb_vehicle(craft, 0.2)
+    flipped = nj.perturb_vehicle(craft, 0.2, {names[0]: -1.0})
+    if isinstance(craft, nj.Vehicle):
+        fields = craft._fields
+    else:
+        fields = [f.name for f in dataclasses.fields(nj.Otter)]
+    for name in fields:
+        nominal = getattr(craft, name)
+        sign = -1.0 if name in thrust else 1.0
+        want = nominal * (1.0 + sign * 0.2) if name in names else nominal
+        assert getattr(true, name) == want, name
+        if name == names[0]:
+            assert getattr(flipped, name) == nominal * 0.8
+    # heavier, more damped, weaker: less surge acceleration at the same propeller speeds
+    n, nu = craft.actuator_inputs(jnp.array([60.0, 60.0])), jnp.array([1.0, 0.0, 0.0])
+    assert nj.body_acceleration(true, nu, n)[0] < nj.body_acceleration(craft, nu, n)[0]
+
+
+def test_perturb_vehicle_names_bad_signs_and_a_craft_without_coefficients():
+    with pytest.raises(ValueError, match=r"signs: unknown field\(s\) \['k_T'\]; allowed"):
+        nj.perturb_vehicle(OTTER, 0.1, {"k_T": 1.0})
+    with pytest.raises(ValueError, match="signs: each sign must be"):
+        nj.perturb_vehicle(OTTER, 0.1, {"C_d": 0.5})
+    with pytest.raises(ValueError, match=r"factors: unknown field\(s\) \['m'\]"):
+        nj.craft.scale_coefficients(OTTER, {"m": 2.0})
+
+    class Bare(NamedTuple):
+        k: float
+
+    with pytest.raises(ValueError, match="declares no `model_coefficients`"):
+        nj.perturb_vehicle(Bare(1.0), 0.1)
+
+
+def test_otter_mismatch_reaches_the_plant_from_the_config():
+    """scenario.plant.mismatch builds the Otter's perturbed plant (it was refused before)."""
+    from test_experiments import typed_config as typed
+
+    config = pytest.importorskip("experiments.config")
+    cfg = typed("track", ["vehicle=otter", "scenario=otter", "scenario.plant.mismatch=0.1"])
+    config.validate(cfg)
+    vehicle = config.build_vehicle(cfg.vehicle)
+    plant = config.build_plant(cfg, vehicle, config.cases(cfg)[0])
+    assert plant.vehicle == nj.perturb_vehicle(OTTER, 0.1) != OTTER
+    assert plant.vehicle.C_d == OTTER.C_d * 1.1 and plant.vehicle.k_pos == OTTER.k_pos * 0.9

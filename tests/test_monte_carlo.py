@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
+import nmpc_jax as nj
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # 5 runs in chunks of 2 (the last padded), vmapped in pairs; 4 s of the paper's run, N = 5
 TINY = [
@@ -156,6 +158,45 @@ def test_draws_depend_only_on_the_run_index(mc):
     assert np.all(np.abs(all_runs["factors"] - 1) <= 0.2)
     assert np.all(np.hypot(*all_runs["offset"][:, :2].T) <= 2.0)
     assert not np.array_equal(all_runs["current"][0], all_runs["current"][1])
+
+
+def test_draws_follow_the_crafts_coefficients(mc):
+    """6 + K uniforms for a craft of K model coefficients: the factors take u_2 … u_{K+1},
+    the lag, offset and heading the next four; K = 10 (both crafts) is the 16 of before."""
+    o = typed(mc, TINY).monte_carlo
+    assert len(mc.campaign_fields(nj.otter())) == len(mc.MISMATCH_FIELDS) == 10
+    three = mc.draw(o, range(3), seed=7, fields=("a", "b", "c"))
+    u, _ = mc._uniforms_and_noise_keys(mc.run_keys(7, range(3)), 9)
+    u = np.asarray(u)
+    np.testing.assert_array_equal(three["factors"], 1.0 + 0.2 * (2.0 * u[:, 2:5] - 1.0))
+    t_lo, t_hi = o.motor_time_constant
+    np.testing.assert_array_equal(three["motor_time_constant"], t_lo + (t_hi - t_lo) * u[:, 5])
+    ten = mc.draw(o, range(3), seed=7, fields=mc.campaign_fields(nj.otter()))
+    u16, _ = mc._uniforms_and_noise_keys(mc.run_keys(7, range(3)), 16)
+    np.testing.assert_array_equal(ten["factors"], mc.draw(o, range(3), seed=7)["factors"])
+    np.testing.assert_array_equal(ten["motor_time_constant"],
+                                  t_lo + (t_hi - t_lo) * np.asarray(u16)[:, 12])  # fmt: skip
+
+
+def test_an_otter_campaign_perturbs_the_otters_coefficients(mc, monkeypatch, tmp_path):
+    """vehicle=otter scenario=otter: each run's plant is the Otter with its own coefficients
+    × the run's factors, and the summary names them."""
+    monkeypatch.chdir(tmp_path)
+    cfg = typed(mc, [*TINY, "vehicle=otter", "scenario=otter", "monte_carlo.controllers=[lqr]",
+                     "plots=false"])  # fmt: skip
+    s = mc.setup(cfg)
+    fields = mc.campaign_fields(nj.otter())
+    assert isinstance(s.vehicle, nj.Otter) and s.fields == fields
+    d = mc.draw(cfg.monte_carlo, [0, 1], cfg.seed, s.fields)
+    plants, _ = mc.plants_and_states(cfg, s, d)
+    for b in range(2):
+        true = plants.run(b).vehicle
+        for j, name in enumerate(fields):
+            assert float(getattr(true, name)) == getattr(s.vehicle, name) * d["factors"][b, j]
+        assert float(true.m) == s.vehicle.m
+    out = mc.run(cfg)["controllers"]["lqr"]
+    assert out["runs"] == 5 and out["nonfinite_runs"] == 0
+    assert list(out["worst"][0]["factors"]) == list(fields)
 
 
 def test_the_default_campaign(mc):
