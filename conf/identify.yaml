@@ -8,9 +8,9 @@ defaults:
 sample_time: 0.2
 duration: 60.0               # [s] of recorded data (300 samples)
 speed: 1.0                   # trim speed of the excitation [m/s]
-amplitude: [8.0, 6.0]        # sinusoid amplitudes on n_c, n_d [rad/s]
+amplitude: [8.0, 6.0]        # sinusoid amplitudes on the craft's inputs (n_c, n_d; Otter: n_port, n_stbd) [rad/s]
 periods: [17.0, 7.0]         # their periods [s]
-coefficients: [N_r, Y_v]     # Vehicle fields, or current_x / current_y
+coefficients: [N_r, Y_v]     # the craft's model_coefficients, or current_x / current_y
 truth: {N_r: 0.3, Y_v: -0.2} # relative perturbation of the true plant (current: [m/s])
 noise: 0.0                   # measurement noise in units of the prediction-error scales
 optimizer:

@@ -35,7 +35,7 @@ monte_carlo:
   estimated_terminal: riccati_split         # terminal weight of the *_estimated NMPCs (null: weights.terminal)
   current_speed: [0.0, 0.6]                 # uniform [m/s]
   current_direction_deg: [0.0, 360.0]       # uniform, from north
-  mismatch: 0.2            # each hydrodynamic coefficient and k_T × (1 + U(−0.2, 0.2))
+  mismatch: 0.2            # each of the craft's model coefficients × (1 + U(−0.2, 0.2))
   motor_time_constant: [0.1, 0.5]           # uniform [s]
   pose_noise: [0.05, 0.05, 0.01]            # std of x, y [m], ψ [rad]
   velocity_noise: [0.02, 0.02, 0.005]       # std of u, v [m/s], r [rad/s]
