@@ -168,7 +168,7 @@ class MonteCarloOptions:
     controllers: list[str] = dataclasses.field(default_factory=lambda: list(DEFAULT_CONTROLLERS))
     current_speed: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.6])  # m/s
     current_direction_deg: list[float] = dataclasses.field(default_factory=lambda: [0.0, 360.0])
-    mismatch: float = 0.2  # each coefficient and k_T × (1 ± mismatch), uniform
+    mismatch: float = 0.2  # each of the craft's model coefficients × (1 ± mismatch), uniform
     motor_time_constant: list[float] = dataclasses.field(default_factory=lambda: [0.1, 0.5])  # s
     pose_noise: list[float] = dataclasses.field(default_factory=lambda: [0.05, 0.05, 0.01])
     velocity_noise: list[float] = dataclasses.field(default_factory=lambda: [0.02, 0.02, 0.005])
