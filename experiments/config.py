@@ -252,6 +252,20 @@ class EstimatorConfig:
 
 
 @dataclasses.dataclass
+class BoundsConfig:
+    """The paper's penalty F_S (its eq. (6)): mission-specific box bounds on the error state and
+    the input errors, zero inside, ½ w h²(·) outside (`nmpc_jax.cost.Bounds`). Each entry is a
+    component's name → [lower, upper, weight] (±.inf for a one-sided bound); components not
+    named are unbounded. State names: u, v, r (ν_e), x, y, psi (η_e), integral_x, integral_y
+    (with integral action), delay_<input> (the craft's inputs: delay_n_c, delay_n_d for the
+    catamaran); input names: the craft's inputs (n_c, n_d). Both empty (the default): no F_S,
+    the problem the paper's runs solve. `bounds_names` lists them for a configuration."""
+
+    state: dict[str, list[float]] = dataclasses.field(default_factory=dict)
+    input: dict[str, list[float]] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass
 class TrackConfig:
     vehicle: VehicleConfig = dataclasses.field(default_factory=VehicleConfig)
     sample_time: float = 0.2  # T_s [s]
@@ -262,6 +276,7 @@ class TrackConfig:
     current: CurrentConfig = dataclasses.field(default_factory=CurrentConfig)
     sensors: SensorsConfig = dataclasses.field(default_factory=SensorsConfig)
     estimator: EstimatorConfig = dataclasses.field(default_factory=EstimatorConfig)
+    bounds: BoundsConfig = dataclasses.field(default_factory=BoundsConfig)  # F_S (none)
     seed: int = 0  # explicit key of the measurement noise
     plots: bool = True
 
@@ -353,6 +368,7 @@ def validate(cfg: TrackConfig) -> None:
     choice("controller.solver", c.solver, SOLVERS)
     choice("controller.gradient", c.gradient, GRADIENTS)
     choice("controller.tail", c.tail, TAILS)
+    _check_bounds(cfg, vehicle)
     number("controller.integral_limit", c.integral_limit, "> 0 m s", lambda v: v > 0)
     need(
         isinstance(c.integral_gate, (int, float))
@@ -655,8 +671,8 @@ def build_reference(cfg: TrackConfig, vehicle, case: Case):
 
 
 def build_problem(cfg: TrackConfig, vehicle, case: Case, trims):
-    """The predictor: Bryson/Riccati weights at the first section's trim; told the current
-    only in mode `told`."""
+    """The predictor: Bryson/Riccati weights at the first section's trim, the `bounds` of F_S
+    (none by default); told the current only in mode `told`."""
     c = cfg.controller
     predictor_current = case.current if case.mode == "told" else (0.0, 0.0, 0.0)
     return nj.TrackingProblem(
@@ -665,8 +681,65 @@ def build_problem(cfg: TrackConfig, vehicle, case: Case, trims):
         sample_time=cfg.sample_time,
         integral=c.integral,
         weights=build_weights(cfg, vehicle, trims[0]),
+        bounds=build_bounds(cfg, vehicle),
         current=jnp.asarray(predictor_current, dtype=float),
     )
+
+
+def bounds_names(integral: bool, vehicle) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(state names, input names) of the `bounds` section, in the error state's order."""
+    inputs = tuple(getattr(vehicle, "input_names", ("n_c", "n_d")))
+    state = ("u", "v", "r", "x", "y", "psi")
+    state += ("integral_x", "integral_y") if integral else ()
+    state += tuple(f"delay_{name}" for name in inputs)
+    return state, inputs
+
+
+def _check_bounds(cfg: TrackConfig, vehicle) -> None:
+    """ValueError naming `bounds.state.<name>` / `bounds.input.<name>` for an unknown
+    component or a value that is not [lower ≤ upper, weight ≥ 0] (finite weight)."""
+    state_names, input_names = bounds_names(cfg.controller.integral, vehicle)
+    for part, names in (("state", state_names), ("input", input_names)):
+        entries = getattr(cfg.bounds, part)
+        if not isinstance(entries, dict):
+            raise ValueError(f"bounds.{part}: must be a mapping name → [lower, upper, weight]")
+        for name, value in entries.items():
+            key = f"bounds.{part}.{name}"
+            if name not in names:
+                raise ValueError(f"{key}: unknown component; allowed: {list(names)}")
+            ok = (
+                isinstance(value, (list, tuple))
+                and len(value) == 3
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+                and not any(math.isnan(float(v)) for v in value)
+            )
+            if not ok:
+                raise ValueError(f"{key}: must be [lower, upper, weight] (numbers), got {value!r}")
+            lo, hi, w = (float(v) for v in value)
+            if not lo <= hi:
+                raise ValueError(f"{key}: needs lower ≤ upper, got [{lo}, {hi}]")
+            if not (math.isfinite(w) and w >= 0):
+                raise ValueError(f"{key}: the weight must be a finite number ≥ 0, got {w}")
+
+
+def build_bounds(cfg: TrackConfig, vehicle):
+    """`nmpc_jax.cost.Bounds` of the `bounds` section, or None when it names nothing (no F_S:
+    the same problem as without the section)."""
+    if not cfg.bounds.state and not cfg.bounds.input:
+        return None
+    _check_bounds(cfg, vehicle)
+    state_names, input_names = bounds_names(cfg.controller.integral, vehicle)
+    nx = len(state_names)
+    lower, upper, weight = np.full(nx, -np.inf), np.full(nx, np.inf), np.zeros(nx)
+    for name, (lo, hi, w) in cfg.bounds.state.items():
+        j = state_names.index(name)
+        lower[j], upper[j], weight[j] = lo, hi, w
+    u_lo, u_hi, u_w = np.full(2, -np.inf), np.full(2, np.inf), np.zeros(2)
+    for name, (lo, hi, w) in cfg.bounds.input.items():
+        j = input_names.index(name)
+        u_lo[j], u_hi[j], u_w[j] = lo, hi, w
+    as_array = lambda a: jnp.asarray(a, dtype=float)  # noqa: E731
+    return nj.Bounds(*(as_array(a) for a in (lower, upper, weight, u_lo, u_hi, u_w)))
 
 
 def build_options(cfg: TrackConfig):

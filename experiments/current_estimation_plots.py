@@ -4,8 +4,9 @@
 
 For each LABEL=RUN_DIR (a track.py run folder; CASE defaults to `current_estimated`) it reads
 the NMPC's and the LQR's records and writes, in OUT: current_estimation_error.png (position
-error of every run) and current_estimation_estimate.png (‖V̂_f − V_f‖ of the runs that have an
-estimate, the true current read from the run's .hydra/config.yaml).
+error of every run; shaded: the samples where a recovery supervisor's LQR law was in charge of
+the NMPC run, `Fallback.RECOVERY`) and current_estimation_estimate.png (‖V̂_f − V_f‖ of the runs
+that have an estimate, the true current read from the run's .hydra/config.yaml).
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ def load(run_dir: pathlib.Path, case: str):
             continue
         state, ref = data[prefix + "state"], data[prefix + "eta_ref"]
         rec = {"time": data[prefix + "time"], "error": np.hypot(*(state[:, :2] - ref[:, :2]).T)}
+        if prefix + "fallback" in data:
+            rec["recovering"] = data[prefix + "fallback"] == 3  # nmpc_jax.Fallback.RECOVERY
         if prefix + "estimate" in data:
             est = data[prefix + "estimate"]
             rec["miss"] = np.linalg.norm(est[:, 6:8] - current[:2], axis=1)
@@ -54,6 +57,11 @@ def main(argv: list[str]) -> None:
             style = "-" if ctrl == "nmpc" else "--"
             error = np.maximum(rec["error"], 1e-3)
             ax.semilogy(rec["time"], error, style, label=f"{label} {ctrl.upper()}", lw=1.0)
+            if ctrl == "nmpc" and rec.get("recovering", np.zeros(1, bool)).any():
+                ax.fill_between(
+                    rec["time"][1:], 0, 1, where=rec["recovering"], color="tab:red", alpha=0.12,
+                    transform=ax.get_xaxis_transform(), label=f"{label}: LQR law in charge",
+                )  # fmt: skip
     ax.set(xlabel="t [s]", ylabel="position error [m]", title="Position error")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)

@@ -548,6 +548,12 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
         "duration": cfg.scenario.duration,
         "seed": cfg.seed,
         "monte_carlo": o,
+        # F_S only where set (the campaigns without it keep their fingerprints)
+        **(
+            {"bounds": dataclasses.asdict(cfg.bounds)}
+            if cfg.bounds.state or cfg.bounds.input
+            else {}
+        ),
         # the measurement suite (its noise) and the filter change the estimated runs only
         **(
             {

@@ -372,7 +372,7 @@ def replay_figure(runs: dict, sample_time: float, title: str = ""):
     command n̄ = [n̄_c, n̄_d] (solid) and its decided, unsaturated n = [n_c, n_d] (dotted: for
     the NMPC the argument of the intrinsic saturation, whose slope vanishes far past a bound),
     with the samples whose current-aware window cannot be flown shaded (estimated runs) and
-    those where a supervisor's recovery law was in charge hatched (`Fallback.RECOVERY`); a
+    those where a supervisor's recovery law was in charge in red (`Fallback.RECOVERY`); a
     lost run's panels end where it was stopped (dashed line)."""
     from nmpc_jax import plotting
 
@@ -405,8 +405,8 @@ def replay_figure(runs: dict, sample_time: float, title: str = ""):
         if recovering.any():
             lo, hi = ax.get_ylim()
             ax.fill_between(
-                tc, lo, hi, where=recovering, facecolor="none", hatch="///",
-                edgecolor="tab:red", lw=0.0, alpha=0.5, label="LQR law in charge",
+                tc, lo, hi, where=recovering, color="tab:red", alpha=0.12,
+                label="LQR law in charge",
             )  # fmt: skip
             ax.set_ylim(lo, hi)
         ax.set_ylabel(f"{label}\n[rad/s]")

@@ -75,7 +75,8 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
 
 COLUMNS = ["case", "controller", "position_error_mean_m", "position_error_max_m",
            "position_error_mean_after_30s_m", "heading_error_mean_rad", "validity_violations",
-           "control_effort", "iterations_mean", "iterations_max", "budget_hits", "aborts",
+           "control_effort", "iterations_mean", "iterations_max", "budget_hits",
+           "recovery_steps", "aborts",
            "aborts_kept", "solve_time_median_ms", "solve_time_p99_ms",
            "solve_time_max_ms", "current_estimate_error_rms_after_30s_mps"]  # fmt: skip
 # the summary table's solve times in milliseconds (metrics.json keeps seconds, as its keys say)
@@ -101,7 +102,7 @@ def run(cfg: config.TrackConfig) -> dict:
         for name, (traj, m) in results.items():
             rows.append(summary_row(m, case=case.name, controller=name))
             for field in ("time", "state", "eta_ref", "command", "applied", "solve_time",
-                          "estimate", "estimate_var", "skipped"):  # fmt: skip
+                          "fallback", "estimate", "estimate_var", "skipped"):  # fmt: skip
                 if getattr(traj, field) is not None:
                     arrays[f"{case.name}/{name}/{field}"] = np.asarray(getattr(traj, field))
         common.write_json(outdir / "metrics.json", metrics)  # after each case: nothing lost

@@ -202,6 +202,29 @@ def test_each_current_mode_builds_what_it_claims(config, mode, predictor_current
     assert (abs(crab) > 0.1) == current_aware
 
 
+def test_bounds_reach_the_predictor_as_the_papers_penalty(config):
+    """`+bounds.state.<name>` / `+bounds.input.<name>` = [lower, upper, weight] set F_S of the
+    NMPC's problem component by component (the rest unbounded); with no entry the problem has
+    no bounds at all. The penalty adds ½ w (excess)² at a state outside the box."""
+    import jax.numpy as jnp
+
+    cfg = typed_track(config, ["+bounds.state.y=[-0.5,0.5,10.0]", "+bounds.input.n_d=[-3,3,2]"])
+    vehicle = config.build_vehicle(cfg.vehicle)
+    (case, *_) = config.cases(cfg)
+    prob = config.build_controllers(cfg, vehicle, case)["nmpc"].problem
+    b = prob.bounds
+    assert np.asarray(b.state_weight).tolist() == [0, 0, 0, 0, 10.0, 0, 0, 0, 0, 0]
+    assert (float(b.state_lower[4]), float(b.state_upper[4])) == (-0.5, 0.5)
+    assert np.isinf(np.asarray(b.state_upper)[[0, 1, 2, 3, 5, 6, 7, 8, 9]]).all()
+    assert np.asarray(b.input_upper).tolist() == [np.inf, 3.0]
+    x = jnp.zeros(prob.state_dim).at[4].set(1.5)
+    value, _, _ = nj.stage_cost(prob.weights, b, x, jnp.asarray([0.0, 4.0]))
+    plain, _, _ = nj.stage_cost(prob.weights, None, x, jnp.asarray([0.0, 4.0]))
+    np.testing.assert_allclose(float(value - plain), 0.5 * 10 * 1.0**2 + 0.5 * 2 * 1.0**2)
+    plain_cfg = typed_track(config, [])
+    assert config.build_controllers(plain_cfg, vehicle, case)["nmpc"].problem.bounds is None
+
+
 # ---------------------------------------------------------------------- weights from a file
 
 
