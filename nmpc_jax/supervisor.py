@@ -55,7 +55,8 @@ def delivered_input(craft, n):
 
 
 class Mode:
-    """Integer codes of `SupervisorState.mode` / `Trajectory.mode`."""
+    """Integer codes of `SupervisorState.mode` (a run's record marks the RECOVER steps with
+    `Trajectory.fallback == Fallback.RECOVERY`)."""
 
     TRACK = 0  #: the primary controller (the NMPC) is in charge
     RECOVER = 1  #: the recovery law (the LQR) is in charge
