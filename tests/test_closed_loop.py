@@ -39,6 +39,7 @@ METRIC_KEYS = {
     "control_variation",
     "finite",
     "fallbacks",
+    "recovery_steps",
     "stopped_at_s",
     "iterations_mean",
     "iterations_max",
