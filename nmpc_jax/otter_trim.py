@@ -19,14 +19,18 @@ converge.
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.otter import Otter, otter_acceleration, otter_forces
-from nmpc_jax.trim import InfeasibleTrimError, Trim, TrimDiagnostics
+from nmpc_jax.trim import (
+    InfeasibleTrimError,
+    Trim,
+    TrimDiagnostics,
+    check_converged,
+    trim_arguments,
+)
 
 _NEWTON_ITERATIONS = 30
 
@@ -66,12 +70,7 @@ def otter_trim_unchecked(p: Otter, speed, yaw_rate) -> tuple[Trim, TrimDiagnosti
 def otter_trim(p: Otter, speed: float, yaw_rate: float) -> Trim:
     """The Otter's trim for V = speed [m/s] > 0 and r = yaw_rate [rad/s]; raises
     InfeasibleTrimError (a ValueError) naming the propeller and the limit it breaks."""
-    speed_f, yaw_f = float(speed), float(yaw_rate)
-    where = f"trim(speed={speed_f:g} m/s, yaw_rate={math.degrees(yaw_f):g} deg/s)"
-    if not (math.isfinite(speed_f) and speed_f > 0.0):
-        raise InfeasibleTrimError(f"{where}: speed must be a finite number > 0 m/s")
-    if not math.isfinite(yaw_f):
-        raise InfeasibleTrimError(f"{where}: yaw_rate must be finite")
+    speed_f, yaw_f, where = trim_arguments(speed, yaw_rate)
     t, diag = otter_trim_unchecked(p, speed_f, yaw_f)
     eps = float(p.eps)
     lo, hi = float(p.n_min) + eps, float(p.n_max) - eps
@@ -82,11 +81,7 @@ def otter_trim(p: Otter, speed: float, yaw_rate: float) -> Trim:
                 f"{where}: needs the {side} propeller at {n:.2f} rad/s, beyond {limit} rad/s "
                 f"(the linear range [n_min + eps, n_max − eps] of the intrinsic saturation)"
             )
-    tol = float(np.sqrt(np.finfo(np.asarray(diag.residual).dtype).eps))
-    if not float(diag.residual) < tol * max(1.0, speed_f):
-        raise InfeasibleTrimError(
-            f"{where}: the trim equations did not converge (residual {float(diag.residual):.2e})"
-        )
+    check_converged(where, diag, speed_f)
     return t
 
 

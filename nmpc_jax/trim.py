@@ -81,18 +81,36 @@ def trim_unchecked(vehicle, speed, yaw_rate) -> tuple[Trim, TrimDiagnostics]:
     return Trim(speed, yaw_rate, nu, n), TrimDiagnostics(thrusts, residual)
 
 
-def trim(vehicle, speed: float, yaw_rate: float) -> Trim:
-    """The trim for V_c = speed [m/s] > 0 and r_c = yaw_rate [rad/s] of any craft (its
-    `trim` method); the catamaran's with both propellers forward. Raises InfeasibleTrimError
-    (a ValueError) naming the limit broken."""
-    if not isinstance(vehicle, Vehicle):
-        return vehicle.trim(speed, yaw_rate)
+def trim_arguments(speed, yaw_rate) -> tuple[float, float, str]:
+    """(V, r, where) as floats and the "trim(speed=…, yaw_rate=…)" prefix of every message;
+    raises InfeasibleTrimError unless V is finite and > 0 and r finite. Shared by the crafts'
+    checked trims."""
     speed_f, yaw_f = float(speed), float(yaw_rate)
     where = f"trim(speed={speed_f:g} m/s, yaw_rate={math.degrees(yaw_f):g} deg/s)"
     if not (math.isfinite(speed_f) and speed_f > 0.0):
         raise InfeasibleTrimError(f"{where}: speed must be a finite number > 0 m/s")
     if not math.isfinite(yaw_f):
         raise InfeasibleTrimError(f"{where}: yaw_rate must be finite")
+    return speed_f, yaw_f, where
+
+
+def check_converged(where: str, diagnostics: TrimDiagnostics, speed: float) -> None:
+    """InfeasibleTrimError unless the trim equations' residual is below √eps · max(1, V)."""
+    residual = np.asarray(diagnostics.residual)
+    tol = float(np.sqrt(np.finfo(residual.dtype).eps))
+    if not float(residual) < tol * max(1.0, speed):
+        raise InfeasibleTrimError(
+            f"{where}: the trim equations did not converge (residual {float(residual):.2e})"
+        )
+
+
+def trim(vehicle, speed: float, yaw_rate: float) -> Trim:
+    """The trim for V_c = speed [m/s] > 0 and r_c = yaw_rate [rad/s] of any craft (its
+    `trim` method); the catamaran's with both propellers forward. Raises InfeasibleTrimError
+    (a ValueError) naming the limit broken."""
+    if not isinstance(vehicle, Vehicle):
+        return vehicle.trim(speed, yaw_rate)
+    speed_f, yaw_f, where = trim_arguments(speed, yaw_rate)
     t, diag = trim_unchecked(vehicle, speed_f, yaw_f)
     thrusts = np.asarray(diag.thrusts)
     for side, thrust in zip(("port", "starboard"), thrusts):
@@ -122,9 +140,5 @@ def trim(vehicle, speed: float, yaw_rate: float) -> Trim:
             f"intrinsic saturation |n_d| ≤ min(n_c, n_max − n_c) − eps = {d - min(eps, d):.2f} "
             "rad/s"
         )
-    tol = float(np.sqrt(np.finfo(np.asarray(diag.residual).dtype).eps))
-    if not float(diag.residual) < tol * max(1.0, speed_f):
-        raise InfeasibleTrimError(
-            f"{where}: the trim equations did not converge (residual {float(diag.residual):.2e})"
-        )
+    check_converged(where, diag, speed_f)
     return t
