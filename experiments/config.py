@@ -688,7 +688,7 @@ def build_problem(cfg: TrackConfig, vehicle, case: Case, trims):
 
 def bounds_names(integral: bool, vehicle) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """(state names, input names) of the `bounds` section, in the error state's order."""
-    inputs = tuple(getattr(vehicle, "input_names", ("n_c", "n_d")))
+    inputs = tuple(vehicle.input_names)
     state = ("u", "v", "r", "x", "y", "psi")
     state += ("integral_x", "integral_y") if integral else ()
     state += tuple(f"delay_{name}" for name in inputs)

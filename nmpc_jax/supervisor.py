@@ -72,13 +72,13 @@ class SupervisorState(NamedTuple):
 
 
 class SupervisorPrepared(NamedTuple):
-    """The primary's prepared solve, with the recovery law's step already taken and the
-    position error that chooses the mode."""
+    """The primary's prepared solve, with the recovery law's step already taken and the mode
+    of this step (() int32 `Mode` code, chosen from the measured position error)."""
 
     primary: Any
     recovery_state: Any
     recovery_out: ControlOutput
-    error: jax.Array
+    mode: jax.Array
 
     @property
     def solver(self):
@@ -131,8 +131,8 @@ class RecoverySupervisor:
         now = jnp.where(flip, stay, recovering)
         return jnp.where(now, Mode.RECOVER, Mode.TRACK).astype(jnp.int32)
 
-    def _combine(self, state: SupervisorState, primary_state, primary_out, prepared):
-        mode = self._mode(state, prepared.error)
+    def _combine(self, primary_state, primary_out, prepared):
+        mode = prepared.mode
         recover = mode == Mode.RECOVER
         rec_state, rec_out = prepared.recovery_state, prepared.recovery_out
         pick = lambda a, b: jnp.where(recover, a, b)  # noqa: E731
@@ -162,11 +162,6 @@ class RecoverySupervisor:
         rec_state = rec_state._replace(previous=out.decided, integral=integral)
         return SupervisorState(primary_state, rec_state, mode), out
 
-    def _recovery_step(self, state: SupervisorState, y, ref: Reference, k):
-        rec_state, rec_out = self.recovery.step(state.recovery, y, ref, k)
-        error = jnp.linalg.norm(y[:2] - ref.eta[k, :2])
-        return rec_state, rec_out, error
-
     def step(self, state: SupervisorState, y, ref: Reference, k, active=True):
         """The mode's choice, the recovery law's step and (in TRACK) the primary's solve:
         (new state, ControlOutput)."""
@@ -176,15 +171,16 @@ class RecoverySupervisor:
     def prepare(self, state: SupervisorState, y, ref: Reference, k, active=True):
         """The recovery law's step, the mode, and the primary's solve set up (skipped in
         RECOVER)."""
-        rec_state, rec_out, error = self._recovery_step(state, y, ref, k)
-        tracking = self._mode(state, error) == Mode.TRACK
+        rec_state, rec_out = self.recovery.step(state.recovery, y, ref, k)
+        mode = self._mode(state, jnp.linalg.norm(y[:2] - ref.eta[k, :2]))
+        tracking = mode == Mode.TRACK
         live = tracking if active is True else tracking & jnp.asarray(active, bool)
         primary = self.primary.prepare(state.primary, y, ref, k, live)
-        return SupervisorPrepared(primary, rec_state, rec_out, error)
+        return SupervisorPrepared(primary, rec_state, rec_out, mode)
 
     def iterate(self, prepared: SupervisorPrepared, max_iterations=None):
         return prepared._replace(primary=self.primary.iterate(prepared.primary, max_iterations))
 
     def finish(self, state: SupervisorState, prepared: SupervisorPrepared, abort=Abort.NONE):
         primary_state, primary_out = self.primary.finish(state.primary, prepared.primary, abort)
-        return self._combine(state, primary_state, primary_out, prepared)
+        return self._combine(primary_state, primary_out, prepared)
