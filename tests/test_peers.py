@@ -66,6 +66,17 @@ def test_casadi_cost_equals_ours(ref, integral, penalties, current):
     assert checked_change  # a trim change inside the window was covered
 
 
+def assert_reaches_ipopt(prob, U0, x0, window, ours):
+    """IPOPT, from U0, solves the CasADi build of `prob` and reaches our solution `ours`: the
+    cost to 1e-8 relative, U to 1e-4 rad/s."""
+    U, cost, iterations, status = IpoptSolver(prob).solve(
+        np.asarray(U0), x0, window.nu, window.n, window.psi
+    )
+    assert status == "Solve_Succeeded" and iterations > 0
+    assert cost == pytest.approx(float(ours.cost), rel=1e-8)
+    np.testing.assert_allclose(U, ours.x, rtol=0, atol=1e-4)
+
+
 def test_ipopt_reaches_our_tight_optimum(ref):
     prob = nj.TrackingProblem(vehicle=nj.delfimx(), horizon=N, sample_time=TS)
     window = horizon_window(ref, 0, N, TS, False)
@@ -73,12 +84,7 @@ def test_ipopt_reaches_our_tight_optimum(ref):
     U0 = jnp.zeros((N, 2))
     tight = nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-9, max_iterations=500)
     ours = nj.bfgs_solve(prob, U0, x0, window, tight)
-    U, cost, iterations, status = IpoptSolver(prob).solve(
-        np.asarray(U0), x0, window.nu, window.n, window.psi
-    )
-    assert status == "Solve_Succeeded" and iterations > 0
-    assert cost == pytest.approx(float(ours.cost), rel=1e-8)
-    np.testing.assert_allclose(U, ours.x, rtol=0, atol=1e-4)
+    assert_reaches_ipopt(prob, U0, x0, window, ours)
 
 
 @pytest.mark.parametrize("penalties", [False, True])
@@ -93,12 +99,7 @@ def test_gauss_newton_reaches_ipopt_optimum(ref, penalties):
     tight = nj.GaussNewtonOptions(cost_tol=0.0, grad_tol=1e-9, max_iterations=200)
     ours = nj.gauss_newton_solve(prob, U0, x0, window, tight)
     assert int(ours.result) == nj.Result.CONVERGED, nj.result_name(ours.result)
-    U, cost, iterations, status = IpoptSolver(prob).solve(
-        np.asarray(U0), x0, window.nu, window.n, window.psi
-    )
-    assert status == "Solve_Succeeded" and iterations > 0
-    assert cost == pytest.approx(float(ours.cost), rel=1e-8)
-    np.testing.assert_allclose(U, ours.x, rtol=0, atol=1e-4)
+    assert_reaches_ipopt(prob, U0, x0, window, ours)
 
 
 def test_otter_casadi_cost_and_ipopt_optimum():
@@ -123,9 +124,4 @@ def test_otter_casadi_cost_and_ipopt_optimum():
     U0 = jnp.zeros((N, 2))
     tight = nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-9, max_iterations=500)
     bfgs = nj.bfgs_solve(prob, U0, x0, window, tight)
-    U, cost, iterations, status = IpoptSolver(prob).solve(
-        np.asarray(U0), x0, window.nu, window.n, window.psi
-    )
-    assert status == "Solve_Succeeded" and iterations > 0
-    assert cost == pytest.approx(float(bfgs.cost), rel=1e-8)
-    np.testing.assert_allclose(U, bfgs.x, rtol=0, atol=1e-4)
+    assert_reaches_ipopt(prob, U0, x0, window, bfgs)
