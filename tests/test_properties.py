@@ -207,7 +207,7 @@ CASES = [
     ("scenario.plant.substeps", BAD_INT, "scenario.plant.substeps"),
     (
         "scenario.plant.motor_time_constant",
-        bad_number(NEGATIVE),
+        bad_number(NEGATIVE).filter(lambda v: v is not None),  # None: the craft's own lag
         "scenario.plant.motor_time_constant",
     ),
     (
