@@ -742,6 +742,13 @@ def build_bounds(cfg: TrackConfig, vehicle):
     return nj.Bounds(*(as_array(a) for a in (lower, upper, weight, u_lo, u_hi, u_w)))
 
 
+def fixed_iterations(cfg: TrackConfig) -> bool:
+    """Whether the NMPC's solver runs a set number of iterations per sample
+    (`solver.iterations_per_sample`, e.g. `solver=rti`): each of its solves ends at
+    MAX_ITERATIONS by design, which the metrics then do not count as a budget hit."""
+    return cfg.solver.iterations_per_sample is not None
+
+
 def build_options(cfg: TrackConfig):
     """The options of `controller.solver` from the `solver` fields it has; with
     `solver.iterations_per_sample` = k the real-time iteration (k iterations, no

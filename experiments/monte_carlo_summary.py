@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import nmpc_jax as nj
+from experiments import config
 from nmpc_jax import plotting
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
@@ -233,7 +234,11 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
                       f"monte_carlo.replay={i}",
         })  # fmt: skip
     steps = int(runs["result_counts"][0].sum())
-    budget = [nj.Result.MAX_ITERATIONS, nj.Result.MAX_EVALUATIONS]
+    # a solver of a set number of iterations per sample (solver=rti) ends every solve at
+    # MAX_ITERATIONS by design: only its evaluation budget counts
+    budget = [nj.Result.MAX_EVALUATIONS]
+    if not config.fixed_iterations(cfg):
+        budget.append(nj.Result.MAX_ITERATIONS)
     hits_per_run = runs["result_counts"][:, budget].sum(axis=1)
     censored = lambda key: np.where(lost, np.inf, runs[key])  # noqa: E731
     return {
@@ -260,7 +265,7 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
         "nonfinite_runs": int(runs["nonfinite"].sum()),
         "nonfinite_fraction": float(runs["nonfinite"].mean()),
         "result_codes": {nj.result_name(c): int(codes[c]) for c in range(N_CODES)},
-        "budget_hits": int(codes[nj.Result.MAX_ITERATIONS] + codes[nj.Result.MAX_EVALUATIONS]),
+        "budget_hits": int(codes[budget].sum()),
         "runs_with_budget_hits": int(np.sum(hits_per_run > 0)),
         "fallbacks": {"shifted": int(falls[1]), "trim": int(falls[2])},
         "runs_with_fallbacks": int(np.sum(runs["fallback_counts"][:, 1:].sum(axis=1) > 0)),

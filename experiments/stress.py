@@ -154,7 +154,8 @@ def simulate_case(cfg: StressConfig, case: config.Case) -> list[dict]:
             t0 = time.perf_counter()
             traj = nj.run_realtime(controller, plant, ref, s0, key, steps=steps, **timed)
             wall = time.perf_counter() - t0
-            m = nj.tracking_metrics(traj, cfg.sample_time, vehicle=vehicle)
+            m = nj.tracking_metrics(traj, cfg.sample_time, vehicle=vehicle,
+                                    fixed_iterations=config.fixed_iterations(cfg))  # fmt: skip
             rows.append({
                 "case": case.name, "policy": policy, "budget_ms": 1e3 * budget,
                 "slowdown": c.slowdown, **m, "steps": steps, "run_wall_s": wall,

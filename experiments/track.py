@@ -67,8 +67,8 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
         jax.block_until_ready(traj)
         log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
         metrics = nj.tracking_metrics(
-            traj, cfg.sample_time, solver=name == "nmpc", current=case.current, vehicle=vehicle
-        )
+            traj, cfg.sample_time, solver=name == "nmpc", current=case.current, vehicle=vehicle,
+            fixed_iterations=config.fixed_iterations(cfg))  # fmt: skip
         out[name] = (traj, metrics)
     return out
 

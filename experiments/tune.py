@@ -372,7 +372,11 @@ def evaluate(parts: dict, weights, cfg: TuneConfig, loss: LossWeights) -> dict:
             objectives.append(float(tracking_loss(traj, loss)))
             metrics.append(
                 nj.tracking_metrics(
-                    traj, cfg.sample_time, solver=name == "nmpc", vehicle=parts["vehicle"]
+                    traj,
+                    cfg.sample_time,
+                    solver=name == "nmpc",
+                    vehicle=parts["vehicle"],
+                    fixed_iterations=config.fixed_iterations(cfg),
                 )
             )
         keys = [k for k, v in metrics[0].items() if isinstance(v, (int, float))]

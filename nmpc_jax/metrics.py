@@ -10,7 +10,9 @@ Definitions (per run of K samples, t_k = k T_s):
   distance from the trim input of the sample they act on (a steady trim costs nothing);
 - control variation: the mean of ‖n_cmd,k − n_cmd,k−1‖ [rad/s] (how much the actuators move);
 - solver statistics over the steps: iterations, budget hits (any result other than CONVERGED,
-  not counting SKIPPED: the steps a recovery supervisor's feedback law was in charge),
+  not counting SKIPPED: the steps a recovery supervisor's feedback law was in charge; with
+  `fixed_iterations`, a solver that runs a set number of iterations per sample, the real-time
+  iteration, not counting MAX_ITERATIONS either: that is how every one of its solves ends),
   and, where the steps were timed (the wall-clock runner), the wall time per step, the aborts
   (steps whose solve the runner aborted at its budget, `Trajectory.abort` ≠ 0) and
   `aborts_kept` (those of them that sent the previous command again, `Abort.KEEP`);
@@ -56,12 +58,15 @@ def tracking_metrics(
     solver: bool = True,
     current=None,
     vehicle=None,
+    fixed_iterations: bool = False,
 ):
     """A flat dict of floats and ints (JSON-ready) for one run. With an estimator's records
     (`traj.estimate` not None) and the true current ν_f: (3,) given, also
     `current_estimate_error_rms_after_30s_mps` (module docstring). `vehicle`: the craft whose
     `invalid_commands` define the validity violations (default: the catamaran's rule
-    |n_d| > n_c; the Otter's is a propeller outside [n_min, n_max])."""
+    |n_d| > n_c; the Otter's is a propeller outside [n_min, n_max]). `fixed_iterations`: the
+    solver runs a set number of iterations per sample (`nmpc_jax.RealTimeIteration`), so
+    MAX_ITERATIONS is no budget hit."""
     stopped = np.asarray(traj.stopped, bool)
     live = ~stopped  # the steps whose solves ran
     k_s = int(np.argmax(stopped)) if stopped.any() else None
@@ -97,10 +102,13 @@ def tracking_metrics(
     if solver and cmd.shape[0] > 0:
         it = np.asarray(traj.iterations)[live]
         res = np.asarray(traj.result)[live]
+        planned = [Result.CONVERGED, Result.SKIPPED]
+        if fixed_iterations:
+            planned.append(Result.MAX_ITERATIONS)
         out.update(
             iterations_mean=float(it.mean()),
             iterations_max=int(it.max()),
-            budget_hits=int(np.sum((res != Result.CONVERGED) & (res != Result.SKIPPED))),
+            budget_hits=int(np.sum(~np.isin(res, planned))),
         )
         times = np.asarray(traj.solve_time)[live]
         if np.all(np.isfinite(times)):

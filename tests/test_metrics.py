@@ -77,3 +77,12 @@ def test_untimed_runs_have_no_solve_times():
     m = nj.tracking_metrics(record(solve_time=np.full(3, np.nan)), 0.2)
     assert "solve_time_median_s" not in m and "aborts" not in m
     assert "iterations_mean" not in nj.tracking_metrics(record(), 0.2, solver=False)
+
+
+def test_a_fixed_iteration_solver_ends_at_max_iterations_without_a_budget_hit():
+    """The real-time iteration ends every solve at MAX_ITERATIONS: with fixed_iterations only
+    the other budget results (here MAX_EVALUATIONS) count."""
+    R = nj.Result
+    traj = record(result=np.array([R.MAX_ITERATIONS, R.MAX_EVALUATIONS, R.MAX_ITERATIONS]))
+    assert nj.tracking_metrics(traj, 0.2)["budget_hits"] == 3
+    assert nj.tracking_metrics(traj, 0.2, fixed_iterations=True)["budget_hits"] == 1
