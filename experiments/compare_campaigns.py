@@ -176,6 +176,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--controllers", nargs="*", help="default: every one in both")
     parser.add_argument("--out", type=pathlib.Path, help="where to write (default: folder B)")
     args = parser.parse_args(argv)
+    try:
+        import scipy  # noqa: F401
+    except ImportError:
+        raise SystemExit("compare_campaigns needs scipy: pip install -e '.[bench]'") from None
     runs_a, runs_b = load_runs(args.a), load_runs(args.b)
     names = args.controllers or [n for n in runs_a if n in runs_b]
     for name in names:
