@@ -34,6 +34,7 @@ import sys
 import numpy as np
 
 METRIC = "error_mean_after_30s"
+SPEED_BIN = 0.1  # m/s, the current-speed bins of the lost counts
 DRAWS = ("current", "factors", "motor_time_constant", "offset", "noise_key")
 _CHUNK = re.compile(r"^(?P<name>.+)_(?P<a>\d{6})-(?P<b>\d{6})\.npz$")
 
@@ -133,6 +134,15 @@ def compare(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict:
             "both": int(np.sum(fa & fb)),
             "mcnemar_p": mcnemar_exact(fa, fb),
         }
+    speed = np.hypot(a["current"][:, 0], a["current"][:, 1]) if "current" in a else None
+    if speed is not None:
+        bin_of = np.floor(speed / SPEED_BIN + 1e-9).astype(int)
+        out["lost_by_current_speed"] = [
+            {"speed": [j * SPEED_BIN, (j + 1) * SPEED_BIN], "runs": int(m.sum()),
+             "a": int(lost_a[m].sum()), "b": int(lost_b[m].sum())}
+            for j in range(int(bin_of.max()) + 1)
+            for m in [bin_of == j]
+        ]  # fmt: skip
     for field in ("iterations_mean", "seconds"):
         out[field] = [float(a[field].mean()), float(b[field].mean())]
     return out
@@ -156,6 +166,16 @@ def table(result: dict, label_a: str, label_b: str) -> str:
             f"{lo['a']} → {lo['b']} ({lo['mcnemar_p']:.2g}) | "
             f"{dv['a']} → {dv['b']} ({dv['mcnemar_p']:.2g}) | {nf['a']} → {nf['b']} |"
         )
+    bins = [r.get("lost_by_current_speed") for r in result.values()]
+    if bins and all(bins):
+        heads = [f"{b['speed'][0]:.1f}–{b['speed'][1]:.1f}" for b in bins[0]]
+        rows += ["", "Lost A → B by current speed [m/s] (runs per bin in the header):", "",
+                 "| controller | " + " | ".join(f"{h} ({b['runs']})" for h, b in
+                                               zip(heads, bins[0])) + " |",
+                 "|---|" + "---|" * len(heads)]  # fmt: skip
+        for name, r in result.items():
+            cells = [f"{b['a']} → {b['b']}" for b in r["lost_by_current_speed"]]
+            rows.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(rows) + "\n"
 
 

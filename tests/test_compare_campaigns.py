@@ -55,6 +55,8 @@ def test_equal_campaigns_are_equal_and_a_shift_is_found(tmp_path):
     assert worse[cc.METRIC]["paired_median_difference"] == pytest.approx(5.0)
     assert worse[cc.METRIC]["paired_runs"] == 30  # lost in neither
     assert worse["lost"]["b"] == 10
+    bins = worse["lost_by_current_speed"]
+    assert sum(b["runs"] for b in bins) == 40 and sum(b["b"] for b in bins) == 10
     # 8 discordant pairs, all one way: p = 2 · 0.5⁸
     assert worse["lost"]["mcnemar_p"] == pytest.approx(2 * 0.5**8)
     record = json.loads((tmp_path / "c" / "comparison.json").read_text())
