@@ -15,7 +15,8 @@ that compiled code, thread pools and x64 mode never leak between measurements):
   tolerance and to a tight one (cost_tol 0, grad_tol 1e-8), with the cost reached. Compile
   times: the closed-loop scan (first call − second call) and one solve (lower + compile).
 - threads: the same for N = 30, float64 under `taskset -c 0` and under single-threaded XLA
-  (`--xla_cpu_multi_thread_eigen=false`), against the environment as is.
+  (`--xla_cpu_multi_thread_eigen=false`), against the environment as is; and the real-time
+  iteration under `taskset -c 0`.
 - gradients: one J̄ + ∂J̄/∂U evaluation, AD against the adjoint sweep, N = 30 … 200
   (per call including dispatch, and per evaluation inside a jitted loop).
 - batched: `batched_closed_loop` throughput (step-solves/s) at B = 1, 64, 1024, from the
@@ -25,7 +26,8 @@ that compiled code, thread pools and x64 mode never leak between measurements):
 - peers: CasADi + IPOPT (exact Hessian, warm started from its shifted solution), scipy BFGS
   and optax L-BFGS on our cost and gradient, and our BFGS: a cold solve, and the closed loop's
   sequence of problems (x0_k, window_k of our closed loop, each solver warm started from its
-  own shifted solution), per step time and cost gap to IPOPT's.
+  own shifted solution), per step time and cost gap to IPOPT's; as is, then again with every
+  solver pinned to one core (`taskset -c 0`; IPOPT is single-threaded either way).
 
 Writes outputs/benchmarks/benchmark.json (benchmark_quick.json with --quick) and a .md with
 the tables; the JSON holds machine info, load averages, the config and every number.
@@ -654,6 +656,10 @@ def plan(quick: bool, only):
             jobs.append(("nmpc", kw, {}, ("taskset", "-c", "0"), "threads: taskset -c 0"))
         flags = (os.environ.get("XLA_FLAGS", "") + " " + XLA_SINGLE).strip()
         jobs.append(("nmpc", kw, {"XLA_FLAGS": flags}, (), "threads: single-thread XLA"))
+        # the real-time iteration pinned too: its in-scan step is the issue-17 figure
+        kw = {**kw, "solver": "rti", "iterations_per_sample": 1}
+        if shutil.which("taskset"):
+            jobs.append(("nmpc", kw, {}, ("taskset", "-c", "0"), "threads: taskset -c 0"))
     if "gradients" in only:
         hs = [30, 100] if quick else [30, 50, 100, 200]
         jobs.append(("gradients", {"horizons": hs, "repeats": 200}, {}, (), "gradients"))
@@ -669,6 +675,8 @@ def plan(quick: bool, only):
     if "peers" in only:
         kw = {"horizon": 30, "steps": 60 if quick else 300, "cold_repeats": 5 if quick else 10}
         jobs.append(("peers", kw, {}, (), "peers"))
+        if shutil.which("taskset"):  # every solver on one core, as a real-time process runs
+            jobs.append(("peers", kw, {}, ("taskset", "-c", "0"), "peers: taskset -c 0"))
     return jobs
 
 
@@ -714,12 +722,13 @@ def report(results: dict) -> str:
     th = [r for r in by("nmpc") if r["label"].startswith("threads")]
     if th:
         lines += ["", "### Thread setting (N = 30, float64), ms", "",
-                  "| setting | jit step median | scan mean | runner median | runner p99 | "
-                  "cold (paper) | load start→end |", "|" + "---|" * 7]  # fmt: skip
+                  "| setting | solver | jit step median | scan mean | runner median | runner p99 "
+                  "| cold (paper) | load start→end |", "|" + "---|" * 8]  # fmt: skip
         for r in th:
             w = r["worker"]
             lines.append(
-                f"| {r['label'].split(': ')[1]} | {r['jit_step']['ms']['median']:.3f} | "
+                f"| {r['label'].split(': ')[1]} | {r.get('solver_label', 'bfgs')} | "
+                f"{r['jit_step']['ms']['median']:.3f} | "
                 f"{r['scan']['mean_ms']:.3f} | {r['runner']['ms']['median']:.3f} | "
                 f"{r['runner']['ms']['p99']:.3f} | {r['cold']['paper']['ms']:.3f} | "
                 f"{w['loadavg_start']:.1f}→{w['loadavg_end']:.1f} |"
@@ -750,7 +759,9 @@ def report(results: dict) -> str:
     for r in by("peers"):
         ip = r["sequence"]["casadi+ipopt"]["ms"]["median"]
         ipc = r["cold"]["casadi+ipopt"]["ms"]
-        lines += ["", f"### Peers on the same problem (N = {r['horizon']}, float64)", "",
+        pinned = r["label"].partition(": ")[2]
+        lines += ["", f"### Peers on the same problem (N = {r['horizon']}, float64"
+                  f"{', ' + pinned if pinned else ''})", "",
                   f"Closed-loop sequence: the {r['steps']} problems (x0_k, window_k) of our closed "
                   "loop from the paper's initial state, each solver warm started from its own "
                   "shifted solution; gap = (J − J_IPOPT) / |J_IPOPT| per step.", "",
