@@ -729,17 +729,18 @@ def build_bounds(cfg: TrackConfig, vehicle):
         return None
     _check_bounds(cfg, vehicle)
     state_names, input_names = bounds_names(cfg.controller.integral, vehicle)
-    nx = len(state_names)
-    lower, upper, weight = np.full(nx, -np.inf), np.full(nx, np.inf), np.zeros(nx)
-    for name, (lo, hi, w) in cfg.bounds.state.items():
-        j = state_names.index(name)
-        lower[j], upper[j], weight[j] = lo, hi, w
-    u_lo, u_hi, u_w = np.full(2, -np.inf), np.full(2, np.inf), np.zeros(2)
-    for name, (lo, hi, w) in cfg.bounds.input.items():
-        j = input_names.index(name)
-        u_lo[j], u_hi[j], u_w[j] = lo, hi, w
-    as_array = lambda a: jnp.asarray(a, dtype=float)  # noqa: E731
-    return nj.Bounds(*(as_array(a) for a in (lower, upper, weight, u_lo, u_hi, u_w)))
+
+    def box(entries, names):
+        """(lower, upper, weight) over `names`: unbounded and unweighted where not named."""
+        n = len(names)
+        lower, upper, weight = np.full(n, -np.inf), np.full(n, np.inf), np.zeros(n)
+        for name, (lo, hi, w) in entries.items():
+            j = names.index(name)
+            lower[j], upper[j], weight[j] = lo, hi, w
+        return lower, upper, weight
+
+    arrays = (*box(cfg.bounds.state, state_names), *box(cfg.bounds.input, input_names))
+    return nj.Bounds(*(jnp.asarray(a, dtype=float) for a in arrays))
 
 
 def fixed_iterations(cfg: TrackConfig) -> bool:
