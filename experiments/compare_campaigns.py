@@ -25,13 +25,14 @@ and writes comparison.json and comparison.md into ``--out`` (default: folder B).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import pathlib
 import re
 import sys
 
 import numpy as np
+
+from experiments import common
 
 METRIC = "error_mean_after_30s"
 SPEED_BIN = 0.1  # m/s, the current-speed bins of the lost counts
@@ -179,16 +180,6 @@ def table(result: dict, label_a: str, label_b: str) -> str:
     return "\n".join(rows) + "\n"
 
 
-def _json_safe(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
-
-
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("a", type=pathlib.Path, help="campaign folder A")
@@ -214,9 +205,8 @@ def main(argv=None) -> dict:
     print(text)
     out = args.out or args.b
     out.mkdir(parents=True, exist_ok=True)
-    (out / "comparison.md").write_text(text)
-    record = {"a": str(args.a), "b": str(args.b), "controllers": result}
-    (out / "comparison.json").write_text(json.dumps(_json_safe(record), indent=1) + "\n")
+    common.write_text(out / "comparison.md", text)
+    common.write_json(out / "comparison.json", {"a": args.a, "b": args.b, "controllers": result})
     return result
 
 
