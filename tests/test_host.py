@@ -1,0 +1,79 @@
+"""`nj.HostSolver` (a solver compiled with its problem, called with NumPy arrays) against the
+jitted solves it wraps: the same U*, cost and counts for BFGS, Gauss–Newton and the real-time
+iteration, a non-finite state reported by its result code, and bad input named."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import random_case
+
+import nmpc_jax as nj
+from nmpc_jax.objective import objective
+
+N = 8
+
+
+@pytest.fixture(scope="module")
+def case():
+    prob, U0, x0, window = random_case(3, N, True)
+    return prob, np.asarray(U0), np.asarray(x0), nj.StageReference(*(np.asarray(a) for a in window))
+
+
+def device(window):
+    return nj.StageReference(*(jnp.asarray(a) for a in window))
+
+
+def reference_solve(solver, prob, U0, x0, window):
+    fun = objective("adjoint")
+    args = (prob, jnp.asarray(x0), device(window))
+    return solver.solution(solver.run(fun, solver.init(fun, jnp.asarray(U0), args), args))
+
+
+@pytest.mark.parametrize(
+    "solver",
+    [nj.BFGSOptions(), nj.GaussNewtonOptions(), nj.RealTimeIteration(nj.GaussNewtonOptions(), 2)],
+    ids=["bfgs", "gauss_newton", "rti2"],
+)
+def test_host_solve_equals_the_jitted_solve(case, solver):
+    prob, U0, x0, window = case
+    host = nj.HostSolver(prob, solver).compile()
+    got = host(U0, x0, window)
+    want = reference_solve(solver, prob, U0, x0, window)
+    assert isinstance(got.U, np.ndarray) and got.U.shape == (N, 2)
+    np.testing.assert_allclose(got.U, np.asarray(want.x), rtol=1e-10, atol=1e-10)
+    assert got.cost == pytest.approx(float(want.cost), rel=1e-12)
+    assert got.grad_norm == pytest.approx(float(jnp.max(jnp.abs(want.grad))), rel=1e-8, abs=1e-12)
+    assert (got.iterations, got.evaluations, got.result) == (
+        int(want.iterations), int(want.stats.evaluations), int(want.result))  # fmt: skip
+    start = nj.horizon_cost(prob, jnp.asarray(U0), jnp.asarray(x0), device(window))
+    assert got.iterations >= 1 and got.cost < float(start)
+    # a second call (warm, from the solution) is the cached executable: same answer again
+    again = host(got.U, x0, window)
+    assert again.cost <= got.cost + 1e-12
+
+
+def test_host_solver_reports_a_nonfinite_state(case):
+    prob, U0, x0, window = case
+    host = nj.HostSolver(prob, nj.GaussNewtonOptions())
+    bad = x0.copy()
+    bad[0] = np.nan
+    sol = host(U0, bad, window)
+    assert sol.result == int(nj.Result.NONFINITE) and sol.iterations == 0
+    assert np.all(np.isfinite(sol.U))
+
+
+def test_host_solver_names_bad_input(case):
+    prob, U0, x0, window = case
+    host = nj.HostSolver(prob, nj.GaussNewtonOptions())
+    with pytest.raises(ValueError, match=r"U0: expected shape \(8, 2\)"):
+        host(U0[:-1], x0, window)
+    with pytest.raises(ValueError, match=r"x0: expected shape \(10,\)"):
+        host(U0, x0[:-1], window)
+    with pytest.raises(ValueError, match=r"window.psi: expected shape \(9,\)"):
+        host(U0, x0, window._replace(psi=window.psi[:-1]))
+    with pytest.raises(ValueError, match="prob: expected nmpc_jax.TrackingProblem"):
+        nj.HostSolver("not a problem")
+    with pytest.raises(ValueError, match="solver: expected an nmpc_jax.Solver"):
+        nj.HostSolver(prob, object())
+    with pytest.raises(ValueError, match="gradient: unknown option 'fd'"):
+        nj.HostSolver(prob, gradient="fd")
