@@ -27,7 +27,14 @@ that compiled code, thread pools and x64 mode never leak between measurements):
   and optax L-BFGS on our cost and gradient, and our BFGS: a cold solve, and the closed loop's
   sequence of problems (x0_k, window_k of our closed loop, each solver warm started from its
   own shifted solution), per step time and cost gap to IPOPT's; as is, then again with every
-  solver pinned to one core (`taskset -c 0`; IPOPT is single-threaded either way).
+  solver pinned to one core (`taskset -c 0`; IPOPT is single-threaded either way). Rows
+  marked "host" call `nj.HostSolver` (problem and options compiled in, NumPy in, one array
+  back), the way a deployed controller calls a code-generated solver.
+- kernels (pinned to one core): the building blocks of a real-time-iteration step, each
+  timed inside a jitted scan (window, linearisation, Riccati, a cost rollout, the adjoint,
+  plant, measurement, one whole solve), and the cost per lane of a 10 × 10 product alone
+  and batched (B = 64, 1024; batch leading as `vmap` lays it out, and batch-minor): what
+  batching can buy on a CPU.
 
 Writes outputs/benchmarks/benchmark.json (benchmark_quick.json with --quick) and a .md with
 the tables; the JSON holds machine info, load averages, the config and every number.
@@ -52,7 +59,7 @@ from benchmarks.machine import machine_info
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 XLA_SINGLE = "--xla_cpu_multi_thread_eigen=false"
 TIGHT = dict(cost_tol=0.0, grad_tol=1e-8, max_iterations=1000, max_evaluations=10000)
-SECTIONS = ("nmpc", "threads", "gradients", "batched", "peers")
+SECTIONS = ("nmpc", "threads", "gradients", "batched", "peers", "kernels")
 
 
 def _stats_ms(seconds) -> dict:
@@ -541,6 +548,17 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
 
         return fn
 
+    def run_host(solver):
+        # nj.HostSolver: the problem and options compiled in, NumPy in, one array back
+        host = nj.HostSolver(nmpc.problem, solver).compile()
+        windows_np = {id(w): nj.StageReference(*a) for w, a in zip(windows, wnp)}
+
+        def fn(U, x, w):
+            sol = host(U, x, windows_np[id(w)])
+            return sol.U, sol.cost, sol.iterations
+
+        return fn
+
     solvers = {
         "ours (paper rule)": run_ours(paper),
         "ours (cost_tol 1e-4)": run_ours(paper._replace(cost_tol=1e-4)),
@@ -548,6 +566,9 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
         "gauss-newton (paper rule)": run_ours(nj.GaussNewtonOptions(), solve_gn),
         "gauss-newton (tight)": run_ours(nj.GaussNewtonOptions(**TIGHT), solve_gn),
         "gauss-newton RTI 1": run_ours(nj.GaussNewtonOptions.real_time(1), solve_gn),
+        "ours (paper rule), host": run_host(paper),
+        "gauss-newton (paper rule), host": run_host(nj.GaussNewtonOptions()),
+        "RealTimeIteration 1, host": run_host(nj.RealTimeIteration(nj.GaussNewtonOptions(), 1)),
         "casadi+ipopt": run_ipopt,
         "scipy bfgs": run_scipy,
         "optax lbfgs": run_optax(1e-5),
@@ -591,8 +612,131 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
     return out
 
 
+def _per_iteration_s(body, carry, length, repeats=7):
+    """Seconds per iteration of `carry = body(carry, k)` inside one jitted `lax.scan` of
+    `length` iterations (the carry chains the iterations, so nothing is hoisted); median of
+    `repeats` runs after a compile."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    def loop(c):
+        return jax.lax.scan(lambda c, k: (body(c, k), None), c, jnp.arange(length))[0]
+
+    f = jax.jit(loop)
+    jax.block_until_ready(f(carry))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(carry))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) / length
+
+
+def worker_kernels(horizon: int, length: int, batches) -> dict:
+    """Where a real-time-iteration step's time goes on a CPU, and what batching buys.
+
+    pieces: one call of each building block of a step at N = `horizon` (the paper's
+    no-current window), inside a jitted scan, µs. products: one (10, 10) @ (10, 10) product
+    per lane, ns: one problem (the fused broadcast-and-sum of `nmpc_jax.riccati`, and a
+    `dot`), and B lanes (batched `dot` with the batch leading, as `vmap` makes it, and a
+    batch-minor layout (10, 10, B) by `einsum`), each inside a scan over 30 stages."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import nmpc_jax as nj
+    from nmpc_jax.adjoint import adjoint_unchecked
+    from nmpc_jax.linearisation import tracking_model
+    from nmpc_jax.plant import measure, plant_step
+    from nmpc_jax.riccati import _mm, riccati_direction
+    from nmpc_jax.rollout import cost_unchecked
+
+    cfg, nmpc, plant, ref, s0 = _setup(horizon)
+    prob, n, ts = nmpc.problem, horizon, cfg.sample_time
+    window = nj.horizon_window(ref, 10, n, prob.sample_time, False)
+    U = jnp.zeros((n, 2)) + 0.5
+    x0 = jnp.zeros(prob.state_dim).at[3].set(0.5)
+    _, _, model = tracking_model(prob, U, x0, window)
+    rti = nj.RealTimeIteration(nj.GaussNewtonOptions(), 1)
+    args = (prob, x0, window)
+    eps = 1e-12
+    key = jax.random.PRNGKey(0)
+    command = ref.n[0]
+
+    def rti_solve(c, k):
+        st = rti.init(None, U + eps * c, args)
+        return c + rti.solution(rti.run(None, st, args)).cost * eps
+
+    def perturbed(c):
+        return jax.tree_util.tree_map(lambda a: a + eps * c, model)
+
+    def noise(k):
+        return jax.tree_util.tree_leaves(measure(plant, s0, jax.random.fold_in(key, k)))[0]
+
+    def window_at(k):
+        w = nj.horizon_window(ref, k, n, ts, False)
+        return jnp.sum(w.nu) + jnp.sum(w.n) + jnp.sum(w.psi)
+
+    bodies = {
+        "horizon window": lambda c, k: c + eps * window_at(k),
+        "linearisation (tracking_model)": lambda c, k: c
+        + eps * tracking_model(prob, U + eps * c, x0, window)[0],
+        "Riccati direction": lambda c, k: c + eps * riccati_direction(perturbed(c))[0, 0],
+        "cost rollout (line-search trial)": lambda c, k: c
+        + eps * cost_unchecked(prob, U + eps * c, x0, window),
+        "adjoint cost + gradient": lambda c, k: c
+        + eps * adjoint_unchecked(prob, U + eps * c, x0, window)[0],
+        "plant step": lambda s, k: plant_step(plant, s, command, ts).state,
+        "measurement": lambda c, k: c + eps * noise(k).sum(),
+        "RealTimeIteration(1) solve": rti_solve,
+    }  # fmt: skip
+    # the estimated controller's extra work: the EKF and the window re-trimmed online
+    ekf = nj.CurrentEKF(vehicle=prob.vehicle, sample_time=ts)
+    y0 = jnp.asarray([0.0, -1.0, -0.7, 0.6, 0.0, 0.0])
+
+    def ekf_step(state, k):
+        posterior, _ = ekf.update(state, y0 + 1e-3 * jnp.sin(k))
+        return ekf.predict(posterior, command)
+
+    current = jnp.asarray([0.3, -0.2, 0.0])
+
+    def aware_window(c, k):
+        aware, _ = nj.current_aware_reference(prob.vehicle, ref, k, n, current + eps * c)
+        w = nj.horizon_window(aware, k, n, ts, False)
+        return c + eps * (jnp.sum(w.nu) + jnp.sum(w.n) + jnp.sum(w.psi))
+
+    bodies["EKF update + predict"] = ekf_step
+    bodies["current-aware window (N + 1 trims)"] = aware_window
+    start = {"plant step": s0, "EKF update + predict": ekf.init(y0)}
+    pieces = {name: 1e6 * _per_iteration_s(b, start.get(name, 0.0), length)
+              for name, b in bodies.items()}  # fmt: skip
+
+    rng = np.random.default_rng(0)
+    stages = 30
+
+    def chain(op, A):
+        return lambda P, k: jax.lax.scan(lambda P, a: (op(a, P) * 0.5 + 0.1, None), P, A)[0]
+
+    products = {}
+    A1 = jnp.asarray(rng.random((stages, 10, 10)) * 0.1)
+    for name, op in (("one problem, fused (riccati._mm)", _mm), ("one problem, dot", jnp.matmul)):
+        t = _per_iteration_s(chain(op, A1), jnp.eye(10), max(1, length // 10))
+        products[name] = 1e9 * t / stages
+    for b in batches:
+        major = jnp.asarray(rng.random((stages, b, 10, 10)) * 0.1)
+        minor = jnp.asarray(rng.random((stages, 10, 10, b)) * 0.1)
+        einsum = lambda X, Y: jnp.einsum("ikb,kjb->ijb", X, Y)  # noqa: E731
+        reps = max(1, length // (10 * b) + 2)
+        t = _per_iteration_s(chain(jnp.matmul, major), jnp.ones((b, 10, 10)), reps)
+        products[f"B = {b}, batched dot (batch leading)"] = 1e9 * t / stages / b
+        t = _per_iteration_s(chain(einsum, minor), jnp.ones((10, 10, b)), reps)
+        products[f"B = {b}, batch-minor einsum"] = 1e9 * t / stages / b
+    return {"horizon": horizon, "pieces_us": pieces, "products_ns": products}
+
+
 WORKERS = {"nmpc": worker_nmpc, "gradients": worker_gradients, "batched": worker_batched,
-           "peers": worker_peers}  # fmt: skip
+           "peers": worker_peers, "kernels": worker_kernels}  # fmt: skip
 
 
 def run_worker(name: str, kwargs: dict, out_file: str) -> None:
@@ -677,6 +821,10 @@ def plan(quick: bool, only):
         jobs.append(("peers", kw, {}, (), "peers"))
         if shutil.which("taskset"):  # every solver on one core, as a real-time process runs
             jobs.append(("peers", kw, {}, ("taskset", "-c", "0"), "peers: taskset -c 0"))
+    if "kernels" in only:
+        kw = {"horizon": 30, "length": 200 if quick else 1000, "batches": [64, 1024]}
+        prefix = ("taskset", "-c", "0") if shutil.which("taskset") else ()
+        jobs.append(("kernels", kw, {}, prefix, "kernels: taskset -c 0" if prefix else "kernels"))
     return jobs
 
 
@@ -777,6 +925,15 @@ def report(results: dict) -> str:
                 f"{100 * s['within_0p1pct']:.0f} % | {c['ms']:.2f} | {c['cost']:.6g} | "
                 f"{ipc / c['ms']:.1f} |"
             )
+    for r in by("kernels"):
+        pinned = r["label"].partition(": ")[2]
+        lines += ["", f"### Where a real-time-iteration step goes (N = {r['horizon']}, float64"
+                  f"{', ' + pinned if pinned else ''}), µs per call inside a jitted scan", "",
+                  "| piece | µs |", "|---|---|"]  # fmt: skip
+        lines += [f"| {k} | {v:.1f} |" for k, v in r["pieces_us"].items()]
+        lines += ["", "One (10, 10) @ (10, 10) product inside a scan over 30 stages, ns per "
+                  "product and lane:", "", "| layout | ns |", "|---|---|"]  # fmt: skip
+        lines += [f"| {k} | {v:.0f} |" for k, v in r["products_ns"].items()]
     m = results["machine"]
     loads = [f"{r['label']}: {r['worker']['loadavg_start']:.1f}→{r['worker']['loadavg_end']:.1f}"
              for r in results["workers"] if "worker" in r]  # fmt: skip
