@@ -4,8 +4,8 @@
 the jitted function is handed and what it hands back: the problem's and the options' leaves
 are checked and passed one by one (a few tens), every argument is a transfer, and every
 output fetched on its own is a synchronisation and a transfer. For a warm step of a few
-hundred microseconds that is a large share: about half the time of a warm Gauss–Newton step
-at N = 30 on one CPU core (docs/benchmarks.md: the peers table's "host" rows against the
+hundred microseconds that is a large share: a third of a warm Gauss–Newton step at N = 30 on
+one CPU core, 0.93 → 0.59 ms (docs/benchmarks.md: the peers table's "host" rows against the
 rows of the same solvers called with the problem as an argument).
 
 `HostSolver(prob, solver)` does what a code-generated solver does (acados's
