@@ -23,7 +23,7 @@ from nmpc_jax.error_model import (
 )
 from nmpc_jax.estimator import CurrentEKF, EKFState
 from nmpc_jax.gauss_newton import GaussNewtonOptions, gauss_newton_solve
-from nmpc_jax.host import HostSolution, HostSolver
+from nmpc_jax.host import HostController, HostOutput, HostSolution, HostSolver
 from nmpc_jax.linearisation import tracking_model
 from nmpc_jax.lqr import linearize, lqr_gain, solve_dare, trim_gain
 from nmpc_jax.metrics import tracking_metrics
@@ -95,6 +95,8 @@ __all__ = [
     "EKFState",
     "Fallback",
     "GaussNewtonOptions",
+    "HostController",
+    "HostOutput",
     "HostSolution",
     "HostSolver",
     "InfeasibleTrimError",

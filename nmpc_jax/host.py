@@ -1,4 +1,5 @@
-"""A solver bound to one problem and compiled once, for calls from Python with NumPy arrays.
+"""A solver bound to one problem, or a controller to its reference, compiled once for calls
+from Python with NumPy arrays.
 
 `bfgs_solve(prob, U0, x0, window, options)` called from Python pays, at every call, for what
 the jitted function is handed and what it hands back: the problem's and the options' leaves
@@ -22,6 +23,11 @@ objective (`nmpc_jax.objective`), the same to rounding (the compiler may fold th
 in another order; tests/test_host.py). New numbers in the problem or the options mean a new
 `HostSolver` (a new compile, a few seconds); for sweeps, batches and gradients use the
 jitted functions, which take the problem as an argument.
+
+`HostController(controller, ref)` does the same for a whole controller step (error state,
+window, warm start, solve, fallbacks): the controller and the reference are compiled in, the
+controller's state stays on the device between calls, and a call hands over y (6,) and the
+sample index k and gets a `HostOutput` back.
 """
 
 from __future__ import annotations
@@ -33,12 +39,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.bfgs import BFGSOptions
+from nmpc_jax.controller import Controller
 from nmpc_jax.error_model import StageReference
 from nmpc_jax.objective import objective
 from nmpc_jax.problem import TrackingProblem
+from nmpc_jax.reference import Reference
 from nmpc_jax.solver import Solver
 
-__all__ = ["HostSolution", "HostSolver"]
+__all__ = ["HostController", "HostOutput", "HostSolution", "HostSolver"]
 
 
 class HostSolution(NamedTuple):
@@ -122,3 +130,86 @@ class HostSolver:
         cost, gnorm, iterations, evaluations, result = out[2 * n :].tolist()
         return HostSolution(out[: 2 * n].reshape(n, 2), cost, gnorm, int(iterations),
                             int(evaluations), int(result))  # fmt: skip
+
+
+class HostOutput(NamedTuple):
+    """One `HostController` step on the host: command, decided: (2,) NumPy arrays (the modes
+    sent, and the controller's own variable); iterations, evaluations, result, fallback,
+    abort: ints (`nmpc_jax.ControlOutput`'s codes); cost: float."""
+
+    command: np.ndarray
+    decided: np.ndarray
+    iterations: int
+    evaluations: int
+    result: int
+    fallback: int
+    abort: int
+    cost: float
+
+
+class HostController:
+    """A controller and its reference compiled once for a control loop in a Python process.
+
+    `controller.step(state, y, ref, k)` with the controller and `ref` compiled in as
+    constants and the controller's state kept on the device between calls: a call hands
+    over the measurement y: (6,) and the sample k (one packed array) and gets one array back
+    (`HostOutput`). `reset(previous=None)` starts again from `controller.init(ref,
+    previous)`; `state` is the controller's state (a device pytree). Any
+    `nmpc_jax.Controller` (an NMPC with any solver, the LQR, a supervisor).
+
+    k: 0 ≤ k ≤ S − 1 − N (S samples of `ref`; N the horizon of the controller's problem, 0
+    without one, the closed loop's rule): an NMPC at k reads samples k … k + N. A command
+    returned at k acts during [k + 1, k + 2) (the computation delay of paper §II-C), as in
+    the closed loop."""
+
+    def __init__(self, controller: Controller, ref: Reference, previous=None):
+        if not isinstance(controller, Controller):
+            kind = type(controller).__name__
+            raise ValueError(f"controller: expected an nmpc_jax.Controller (init/step), got {kind}")
+        if not isinstance(ref, Reference):
+            raise ValueError(f"ref: expected nmpc_jax.Reference, got {type(ref).__name__}")
+        self.controller, self.reference = controller, ref
+        problem = getattr(controller, "problem", None)
+        self._last_k = int(ref.time.shape[0]) - 1 - int(getattr(problem, "horizon", 0))
+        self._dtype = np.asarray(jnp.zeros(())).dtype
+
+        def step(state, packed):
+            y, k = packed[:6], packed[6].astype(jnp.int32)
+            state, o = controller.step(state, y, ref, k)
+            values = [o.iterations, o.evaluations, o.result, o.fallback, o.abort, o.cost]
+            tail = jnp.stack([jnp.asarray(v).astype(packed.dtype) for v in values])
+            command = jnp.asarray(o.command).astype(packed.dtype)
+            decided = jnp.asarray(o.decided).astype(packed.dtype)
+            return state, jnp.concatenate([command, decided, tail])
+
+        self._step = jax.jit(step)
+        self._init = jax.jit(lambda previous: controller.init(ref, previous))
+        self._init_default = jax.jit(lambda: controller.init(ref, None))
+        self.reset(previous)
+
+    def reset(self, previous=None) -> HostController:
+        """The controller's initial state again (`controller.init(ref, previous)`)."""
+        if previous is None:
+            self.state = self._init_default()
+        else:
+            previous = np.asarray(previous, dtype=self._dtype)
+            if previous.shape != (2,):
+                raise ValueError(f"previous: expected shape (2,), got {previous.shape}")
+            self.state = self._init(previous)
+        return self
+
+    def __call__(self, y, k) -> HostOutput:
+        """One control step at sample k with the measurement y: (6,) = [η, ν_r]."""
+        y = np.asarray(y, dtype=self._dtype)
+        if y.shape != (6,):
+            raise ValueError(f"y: expected shape (6,) = [x, y, psi, u, v, r], got {y.shape}")
+        if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)):
+            raise ValueError(f"k: expected an integer sample index, got {k!r}")
+        if not 0 <= k <= self._last_k:
+            raise ValueError(f"k: must be in [0, {self._last_k}] for this reference, got {k}")
+        packed = np.concatenate([y, np.asarray([k], dtype=self._dtype)])
+        self.state, out = self._step(self.state, packed)
+        out = np.asarray(out)
+        iterations, evaluations, result, fallback, abort, cost = out[4:].tolist()
+        return HostOutput(out[:2].copy(), out[2:4].copy(), int(iterations), int(evaluations),
+                          int(result), int(fallback), int(abort), cost)  # fmt: skip
