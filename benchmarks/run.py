@@ -16,7 +16,9 @@ that compiled code, thread pools and x64 mode never leak between measurements):
   times: the closed-loop scan (first call − second call) and one solve (lower + compile).
 - threads: the same for N = 30, float64 under `taskset -c 0` and under single-threaded XLA
   (`--xla_cpu_multi_thread_eigen=false`), against the environment as is; and the real-time
-  iteration under `taskset -c 0`.
+  iteration under `taskset -c 0`. Its table adds `host step`: the controller step alone
+  through `nj.HostController` (measurement in, command out; plant and sensors outside the
+  timer).
 - gradients: one J̄ + ∂J̄/∂U evaluation, AD against the adjoint sweep, N = 30 … 200
   (per call including dispatch, and per evaluation inside a jitted loop).
 - batched: `batched_closed_loop` throughput (step-solves/s) at B = 1, 64, 1024, from the
@@ -263,6 +265,23 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     out["jit_step"] = {"ms": _stats_ms(times),
                        "iterations_mean": float(np.mean(np.asarray(iters)))}  # fmt: skip
     out["jit_step"]["ms_warm"] = _stats_ms(times[10:])  # without the first 2 s (transient)
+
+    # the controller step alone through nj.HostController (controller and reference compiled
+    # in, its state kept on the device), the plant and the sensors simulated outside the timer
+    host = nj.HostController(nmpc, ref)
+    sense = jax.jit(lambda s, key_: measure(plant, s, key_))
+    advance = jax.jit(lambda s, acting: plant_step(plant, s, acting, ts).state)
+    s, acting, key_ = s0, ref.n[0], key
+    times, iters = [], []
+    for k in range(steps):
+        key_, sub = jax.random.split(key_)
+        y = np.asarray(sense(s, sub))
+        t0 = time.perf_counter()
+        o = host(y, k)
+        times.append(time.perf_counter() - t0)
+        iters.append(o.iterations)
+        s, acting = advance(s, acting), jnp.asarray(o.command)
+    out["host_step"] = {"ms": _stats_ms(times), "iterations_mean": float(np.mean(iters))}
 
     # the wall-clock runner
     budget, chunk = cfg.controller.budget, cfg.controller.chunk
@@ -870,13 +889,14 @@ def report(results: dict) -> str:
     th = [r for r in by("nmpc") if r["label"].startswith("threads")]
     if th:
         lines += ["", "### Thread setting (N = 30, float64), ms", "",
-                  "| setting | solver | jit step median | scan mean | runner median | runner p99 "
-                  "| cold (paper) | load start→end |", "|" + "---|" * 8]  # fmt: skip
+                  "| setting | solver | jit step median | host step median | host p99 | scan mean "
+                  "| runner median | runner p99 | cold (paper) | load start→end |",
+                  "|" + "---|" * 10]  # fmt: skip
         for r in th:
-            w = r["worker"]
+            w, h = r["worker"], r["host_step"]["ms"]
             lines.append(
                 f"| {r['label'].split(': ')[1]} | {r.get('solver_label', 'bfgs')} | "
-                f"{r['jit_step']['ms']['median']:.3f} | "
+                f"{r['jit_step']['ms']['median']:.3f} | {h['median']:.3f} | {h['p99']:.3f} | "
                 f"{r['scan']['mean_ms']:.3f} | {r['runner']['ms']['median']:.3f} | "
                 f"{r['runner']['ms']['p99']:.3f} | {r['cold']['paper']['ms']:.3f} | "
                 f"{w['loadavg_start']:.1f}→{w['loadavg_end']:.1f} |"
