@@ -50,7 +50,7 @@ def test_host_solve_equals_the_jitted_solve(case, solver):
         int(want.iterations), int(want.stats.evaluations), int(want.result))  # fmt: skip
     start = nj.horizon_cost(prob, jnp.asarray(U0), jnp.asarray(x0), device(window))
     assert got.iterations >= 1 and got.cost < float(start)
-    # a second call (warm, from the solution) is the cached executable: same answer again
+    # a second call, warm started from the solution, reuses the executable and keeps the cost
     again = host(got.U, x0, window)
     assert again.cost <= got.cost + 1e-12
 
