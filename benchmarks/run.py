@@ -567,10 +567,11 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
 
         return fn
 
+    windows_np = {id(w): nj.StageReference(*a) for w, a in zip(windows, wnp)}
+
     def run_host(solver):
         # nj.HostSolver: the problem and options compiled in, NumPy in, one array back
         host = nj.HostSolver(nmpc.problem, solver).compile()
-        windows_np = {id(w): nj.StageReference(*a) for w, a in zip(windows, wnp)}
 
         def fn(U, x, w):
             sol = host(U, x, windows_np[id(w)])
@@ -637,19 +638,13 @@ def _per_iteration_s(body, carry, length, repeats=7):
     `repeats` runs after a compile."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     def loop(c):
         return jax.lax.scan(lambda c, k: (body(c, k), None), c, jnp.arange(length))[0]
 
     f = jax.jit(loop)
     jax.block_until_ready(f(carry))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(carry))
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)) / length
+    return _median_s(lambda: jax.block_until_ready(f(carry)), repeats) / length
 
 
 def worker_kernels(horizon: int, length: int, batches) -> dict:
@@ -693,9 +688,11 @@ def worker_kernels(horizon: int, length: int, batches) -> dict:
     def noise(k):
         return jax.tree_util.tree_leaves(measure(plant, s0, jax.random.fold_in(key, k)))[0]
 
-    def window_at(k):
-        w = nj.horizon_window(ref, k, n, ts, False)
+    def window_sum(w):  # every entry of a window, so that none of it is left uncomputed
         return jnp.sum(w.nu) + jnp.sum(w.n) + jnp.sum(w.psi)
+
+    def window_at(k):
+        return window_sum(nj.horizon_window(ref, k, n, ts, False))
 
     bodies = {
         "horizon window": lambda c, k: c + eps * window_at(k),
@@ -722,8 +719,7 @@ def worker_kernels(horizon: int, length: int, batches) -> dict:
 
     def aware_window(c, k):
         aware, _ = nj.current_aware_reference(prob.vehicle, ref, k, n, current + eps * c)
-        w = nj.horizon_window(aware, k, n, ts, False)
-        return c + eps * (jnp.sum(w.nu) + jnp.sum(w.n) + jnp.sum(w.psi))
+        return c + eps * window_sum(nj.horizon_window(aware, k, n, ts, False))
 
     bodies["EKF update + predict"] = ekf_step
     bodies["current-aware window (N + 1 trims)"] = aware_window

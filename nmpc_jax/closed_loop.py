@@ -177,11 +177,17 @@ def closed_loop_unchecked(
     )
 
 
-def resolve_steps(controller, ref, steps: int | None) -> int:
-    """The number of samples to simulate: all the reference allows (its samples less the
-    controller's preview horizon) when None, else `steps`, checked to lie in that range."""
+def last_sample(controller, ref) -> int:
+    """The last sample k a controller may be stepped at on `ref`: its samples less one and
+    the controller's preview horizon (that of its `problem`; 0 without one)."""
     horizon = controller.problem.horizon if hasattr(controller, "problem") else 0
-    available = np.shape(ref.time)[0] - 1 - horizon
+    return np.shape(ref.time)[0] - 1 - horizon
+
+
+def resolve_steps(controller, ref, steps: int | None) -> int:
+    """The number of samples to simulate: all the reference allows (`last_sample`) when
+    None, else `steps`, checked to lie in that range."""
+    available = last_sample(controller, ref)
     steps = available if steps is None else int(steps)
     if not 1 <= steps <= available:
         raise ValueError(f"steps: must be in [1, {available}] for this reference, got {steps}")

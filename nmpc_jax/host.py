@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.bfgs import BFGSOptions
+from nmpc_jax.closed_loop import last_sample
 from nmpc_jax.controller import Controller
 from nmpc_jax.error_model import StageReference
 from nmpc_jax.objective import objective
@@ -47,6 +48,12 @@ from nmpc_jax.reference import Reference
 from nmpc_jax.solver import Solver
 
 __all__ = ["HostController", "HostOutput", "HostSolution", "HostSolver"]
+
+
+def _row(values, dtype):
+    """Arrays and scalars (any dtype) flattened end to end into one (n,) array of `dtype`:
+    the one array a host call gets back."""
+    return jnp.concatenate([jnp.ravel(jnp.asarray(v)).astype(dtype) for v in values])
 
 
 class HostSolution(NamedTuple):
@@ -97,8 +104,7 @@ class HostSolver:
             sol = solver.solution(solver.run(fun, solver.init(fun, U0, args), args))
             scalars = [sol.cost, jnp.max(jnp.abs(sol.grad)), sol.iterations,
                        sol.stats.evaluations, sol.result]  # fmt: skip
-            scalars = jnp.stack([jnp.asarray(v).astype(z.dtype) for v in scalars])
-            return jnp.concatenate([sol.x.reshape(-1), scalars])
+            return _row([sol.x, *scalars], z.dtype)
 
         self._solve = jax.jit(solve)
         self._size = sum(sizes)
@@ -169,18 +175,15 @@ class HostController:
         if not isinstance(ref, Reference):
             raise ValueError(f"ref: expected nmpc_jax.Reference, got {type(ref).__name__}")
         self.controller, self.reference = controller, ref
-        problem = getattr(controller, "problem", None)
-        self._last_k = int(ref.time.shape[0]) - 1 - int(getattr(problem, "horizon", 0))
+        self._last_k = int(last_sample(controller, ref))
         self._dtype = np.asarray(jnp.zeros(())).dtype
 
         def step(state, packed):
             y, k = packed[:6], packed[6].astype(jnp.int32)
             state, o = controller.step(state, y, ref, k)
-            values = [o.iterations, o.evaluations, o.result, o.fallback, o.abort, o.cost]
-            tail = jnp.stack([jnp.asarray(v).astype(packed.dtype) for v in values])
-            command = jnp.asarray(o.command).astype(packed.dtype)
-            decided = jnp.asarray(o.decided).astype(packed.dtype)
-            return state, jnp.concatenate([command, decided, tail])
+            values = [o.command, o.decided, o.iterations, o.evaluations, o.result, o.fallback,
+                      o.abort, o.cost]  # fmt: skip
+            return state, _row(values, packed.dtype)
 
         self._step = jax.jit(step)
         self._init = jax.jit(lambda previous: controller.init(ref, previous))
