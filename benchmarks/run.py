@@ -142,8 +142,8 @@ def _paper_solve_problem(nmpc, ref, s0):
     """(x0, window) that the controller sees at k = 0 from the paper's initial state."""
     import jax.numpy as jnp
 
-    from nmpc_jax.controller import measured_error_state
-    from nmpc_jax.reference import horizon_window
+    from nmpc_jax.control.controller import measured_error_state
+    from nmpc_jax.ocp.reference import horizon_window
 
     state = nmpc.init(ref, None)
     x0, _ = measured_error_state(nmpc.problem.integral, state, s0[:6], ref, jnp.asarray(0))
@@ -197,8 +197,8 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     import numpy as np
 
     import nmpc_jax as nj
-    from nmpc_jax.plant import measure, plant_step
-    from nmpc_jax.realtime import device_leaves
+    from nmpc_jax.sim.plant import measure, plant_step
+    from nmpc_jax.sim.realtime import device_leaves
 
     # float32: built in float64 (the Riccati terminal weight needs it), then every floating
     # leaf cast to float32; x64 stays on, and the dtype of the results is recorded as a check
@@ -219,7 +219,7 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     key = jax.random.PRNGKey(cfg.seed)
 
     # the closed-loop scan: compile (1st − 2nd call) and mean per step
-    from nmpc_jax.closed_loop import closed_loop_unchecked
+    from nmpc_jax.sim.closed_loop import closed_loop_unchecked
 
     loop = jax.jit(closed_loop_unchecked, static_argnames="steps")
     ts = jnp.asarray(cfg.sample_time, dtype)
@@ -322,8 +322,8 @@ def worker_gradients(horizons, repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from nmpc_jax.adjoint import adjoint_unchecked
-    from nmpc_jax.rollout import cost_unchecked
+    from nmpc_jax.ocp.adjoint import adjoint_unchecked
+    from nmpc_jax.ocp.rollout import cost_unchecked
 
     rows = []
     for n in horizons:
@@ -503,8 +503,8 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
     import nmpc_jax as nj
     from benchmarks.peers.casadi_problem import IpoptSolver
     from benchmarks.peers.jax_peers import optax_lbfgs, scipy_bfgs
-    from nmpc_jax.plant import measure, plant_step
-    from nmpc_jax.reference import horizon_window
+    from nmpc_jax.ocp.reference import horizon_window
+    from nmpc_jax.sim.plant import measure, plant_step
 
     cfg, nmpc, plant, ref, s0 = _setup(horizon)
     prob = nmpc.problem
@@ -652,7 +652,7 @@ def worker_kernels(horizon: int, length: int, batches) -> dict:
 
     pieces: one call of each building block of a step at N = `horizon` (the paper's
     no-current window), inside a jitted scan, µs. products: one (10, 10) @ (10, 10) product
-    per lane, ns: one problem (the fused broadcast-and-sum of `nmpc_jax.riccati`, and a
+    per lane, ns: one problem (the fused broadcast-and-sum of `nmpc_jax.solvers.riccati`, and a
     `dot`), and B lanes (batched `dot` with the batch leading, as `vmap` makes it, and a
     batch-minor layout (10, 10, B) by `einsum`), each inside a scan over 30 stages."""
     import jax
@@ -660,11 +660,12 @@ def worker_kernels(horizon: int, length: int, batches) -> dict:
     import numpy as np
 
     import nmpc_jax as nj
-    from nmpc_jax.adjoint import adjoint_unchecked
-    from nmpc_jax.linearisation import tracking_model
-    from nmpc_jax.plant import measure, plant_step
-    from nmpc_jax.riccati import _mm, riccati_direction
-    from nmpc_jax.rollout import cost_unchecked
+    from nmpc_jax.ocp.adjoint import adjoint_unchecked
+    from nmpc_jax.ocp.linearisation import tracking_model
+    from nmpc_jax.ocp.rollout import cost_unchecked
+    from nmpc_jax.ocp.stage_model import fused_matmul
+    from nmpc_jax.sim.plant import measure, plant_step
+    from nmpc_jax.solvers.riccati import riccati_direction
 
     cfg, nmpc, plant, ref, s0 = _setup(horizon)
     prob, n, ts = nmpc.problem, horizon, cfg.sample_time
@@ -735,7 +736,10 @@ def worker_kernels(horizon: int, length: int, batches) -> dict:
 
     products = {}
     A1 = jnp.asarray(rng.random((stages, 10, 10)) * 0.1)
-    for name, op in (("one problem, fused (riccati._mm)", _mm), ("one problem, dot", jnp.matmul)):
+    for name, op in (
+        ("one problem, fused (fused_matmul)", fused_matmul),
+        ("one problem, dot", jnp.matmul),
+    ):
         t = _per_iteration_s(chain(op, A1), jnp.eye(10), max(1, length // 10))
         products[name] = 1e9 * t / stages
     for b in batches:

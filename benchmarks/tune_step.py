@@ -27,8 +27,8 @@ import time
 import jax
 from hydra import compose, initialize_config_dir
 
-from nmpc_jax.differentiable import DifferentiableNMPC, UnrolledOptions
-from nmpc_jax.tuning import (
+from nmpc_jax.learning.differentiable import DifferentiableNMPC, UnrolledOptions
+from nmpc_jax.learning.tuning import (
     LossWeights,
     closed_loop_objective,
     weight_params,

@@ -34,7 +34,7 @@ unrolled:
   iterations: 150
   trials: 8
 cholesky: false             # true: also tune the off-diagonal LDLᵀ factors
-scaled: false               # true: factorise diag(s)⁻¹ A diag(s)⁻¹, s = √diag(A₀) (nmpc_jax.tuning)
+scaled: false               # true: factorise diag(s)⁻¹ A diag(s)⁻¹, s = √diag(A₀) (nmpc_jax.learning.tuning)
 optimizer:
   _target_: optax.adam
   learning_rate: 0.05

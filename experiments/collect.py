@@ -56,7 +56,7 @@ import matplotlib.pyplot as plt
 import yaml
 from hydra.core.override_parser.overrides_parser import OverridesParser
 
-from nmpc_jax.checks import is_number
+from nmpc_jax.extend import is_number
 
 DEFAULT_METRICS = (
     "position_error_mean_m",

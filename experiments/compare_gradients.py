@@ -68,8 +68,8 @@ from omegaconf import DictConfig, OmegaConf
 
 import nmpc_jax as nj
 from experiments import common, config
-from nmpc_jax.checks import is_int, is_number
-from nmpc_jax.checks import require as need
+from nmpc_jax.extend import is_int, is_number
+from nmpc_jax.extend import require as need
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after selecting the Agg backend

@@ -29,8 +29,8 @@ import numpy as np
 
 import nmpc_jax as nj
 from experiments import common
-from nmpc_jax.differentiable import DifferentiableNMPC, UnrolledOptions
-from nmpc_jax.tuning import (
+from nmpc_jax.learning.differentiable import DifferentiableNMPC, UnrolledOptions
+from nmpc_jax.learning.tuning import (
     Scenarios,
     closed_loop_objective,
     weight_params,

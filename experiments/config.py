@@ -19,15 +19,15 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
 import nmpc_jax as nj
-from nmpc_jax.checks import is_int, is_number
-from nmpc_jax.checks import require as need
-from nmpc_jax.cost import check_spd
-from nmpc_jax.nmpc import TAILS
-from nmpc_jax.objective import OBJECTIVES
-from nmpc_jax.problem import DEFAULT_SCALES, TERMINALS
-from nmpc_jax.realtime import DEFAULT_ABORT_POLICY
-from nmpc_jax.sensors import SUITES
-from nmpc_jax.vehicle import VEHICLES
+from nmpc_jax.control.nmpc import TAILS
+from nmpc_jax.estimation.sensors import SUITES
+from nmpc_jax.extend import is_int, is_number
+from nmpc_jax.extend import require as need
+from nmpc_jax.model.catamaran import VEHICLES
+from nmpc_jax.ocp.cost import check_spd
+from nmpc_jax.ocp.objective import OBJECTIVES
+from nmpc_jax.ocp.problem import DEFAULT_SCALES, TERMINALS
+from nmpc_jax.sim.realtime import DEFAULT_ABORT_POLICY
 
 # the allowed names: the library's own tables (TAILS, SUITES, TERMINALS, the objectives), and
 # the two that exist only here, at the edge
@@ -40,8 +40,8 @@ MODES = ("blind", "aware", "told", "estimated")
 class VehicleConfig:
     """A craft's parameters (SI units), its `craft` kind and a name; the values come from the
     `vehicle` config group, so no number is defaulted here. The group's options are the
-    library's built-in crafts (`nmpc_jax.vehicle.VEHICLES` for the catamarans and
-    `nmpc_jax.otter()`, registered below, the one copy of their numbers) and any
+    library's built-in crafts (`nmpc_jax.model.catamaran.VEHICLES` for the catamarans and
+    `nmpc_jax.model.otter()`, registered below, the one copy of their numbers) and any
     conf/vehicle/<name>.yaml. `craft: catamaran` takes the fields of `nmpc_jax.Vehicle`,
     `craft: otter` those of `nmpc_jax.Otter`; the fields of the other kind stay null."""
 
@@ -145,7 +145,7 @@ class ControllerConfig:
     abort_policy: str = DEFAULT_ABORT_POLICY  # command on a budget abort: iterate|keep_once|keep
     slowdown: float = 1.0  # the runner's measured times × slowdown (simulates a slower computer)
     baseline: bool = True  # with kind=nmpc: also run the LQR baseline (same Q, R)
-    # the NMPC hands over to the LQR law while far off (nmpc_jax.supervisor)
+    # the NMPC hands over to the LQR law while far off (nmpc_jax.control.supervisor)
     recovery: RecoveryConfig = dataclasses.field(default_factory=RecoveryConfig)
 
 
@@ -254,7 +254,7 @@ class EstimatorConfig:
 @dataclasses.dataclass
 class BoundsConfig:
     """The paper's penalty F_S (its eq. (6)): mission-specific box bounds on the error state and
-    the input errors, zero inside, ½ w h²(·) outside (`nmpc_jax.cost.Bounds`). Each entry is a
+    the input errors, zero inside, ½ w h²(·) outside (`nmpc_jax.ocp.cost.Bounds`). Each entry is a
     component's name → [lower, upper, weight] (±.inf for a one-sided bound); components not
     named are unbounded. State names: u, v, r (ν_e), x, y, psi (η_e), integral_x, integral_y
     (with integral action), delay_<input> (the craft's inputs: delay_n_c, delay_n_d for the
@@ -723,7 +723,7 @@ def _check_bounds(cfg: TrackConfig, vehicle) -> None:
 
 
 def build_bounds(cfg: TrackConfig, vehicle):
-    """`nmpc_jax.cost.Bounds` of the `bounds` section, or None when it names nothing (no F_S:
+    """`nmpc_jax.ocp.cost.Bounds` of the `bounds` section, or None when it names nothing (no F_S:
     the same problem as without the section)."""
     if not cfg.bounds.state and not cfg.bounds.input:
         return None
@@ -850,7 +850,7 @@ def sensor_noise(cfg: TrackConfig) -> list[float]:
 
 def build_sensors(cfg: TrackConfig):
     """The `nmpc_jax.Sensors` of `sensors`, or None for the paper suite: its noise is the
-    plant's (`build_plant`), measured by `nmpc_jax.plant.measure`, the same draws as before
+    plant's (`build_plant`), measured by `nmpc_jax.sim.plant.measure`, the same draws as before
     sensors existed, and every runner (the wall-clock one too) takes it."""
     se = cfg.sensors
     if se.suite == "paper":

@@ -9,9 +9,9 @@ input of a straight line plus sinusoids on both inputs (the catamaran's modes n_
 Otter's propellers n_port, n_stbd: `vehicle=otter`, coefficients among its
 `model_coefficients`), and its states are recorded (optionally
 with Gaussian noise of std `noise` × the scales). Starting from the nominal model (θ = 0),
-`nmpc_jax.identification.fit` minimises the one-step prediction error E(θ) with the configured
-optax optimiser (clipped). Writes identify.json (truth, estimate and error per coefficient, the
-loss history), loss_curve.csv and loss_curve.png in the run folder.
+`nmpc_jax.learning.identification.fit` minimises the one-step prediction error E(θ) with the
+configured optax optimiser (clipped). Writes identify.json (truth, estimate and error per
+coefficient, the loss history), loss_curve.csv and loss_curve.png in the run folder.
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ from omegaconf import DictConfig
 
 import nmpc_jax as nj
 from experiments import common, config, track
-from nmpc_jax import identification as ident
-from nmpc_jax import plotting
+from nmpc_jax.analysis import plotting
+from nmpc_jax.learning import identification as ident
 
 log = logging.getLogger(__name__)
 

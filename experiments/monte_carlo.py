@@ -10,7 +10,7 @@ lag, sensor noise and initial errors, for the NMPC without and with integral act
 
 Run i (0 ≤ i < runs) draws everything from its own key, k_i = fold_in(PRNGKey(seed), i),
 split into a draw key and a noise key: u = uniform(k_draw, (6 + K,)) gives, with K the number
-of the craft's `model_coefficients` (`nmpc_jax.craft`; the catamaran's and the Otter's K = 10,
+of the craft's `model_coefficients` (`nmpc_jax.model.craft`; the catamaran's and the Otter's K = 10,
 so u: (16,)):
 - the current ν_f = V [cos χ, sin χ, 0], V = V_lo + (V_hi − V_lo) u_0 [m/s] (default 0–0.6),
   χ = χ_lo + (χ_hi − χ_lo) u_1 (default 0–360°, any direction);
@@ -42,7 +42,7 @@ folder without a shard computes whatever is missing and sums up.
 
 Lost runs: a run whose true position error exceeds `lost_m` (default 50 m, five times the
 divergence threshold; null: never) is *lost* and stopped there by the closed loop's stop rule
-(`nmpc_jax.closed_loop`, `stop_error`): its later solves are skipped (SKIPPED steps) and its
+(`nmpc_jax.sim.closed_loop`, `stop_error`): its later solves are skipped (SKIPPED steps) and its
 plant is held. A craft that far off its path does not come back within the paper's run, and
 its solves are mostly 100-iteration budget hits: in a 64-run pilot the lost runs (13) took
 46 % of all BFGS iterations after they crossed 50 m, and half of the iterations of the
@@ -60,8 +60,8 @@ and unbatched kernels round differently, and the closed loop amplifies rounding)
 replay/run_<i>.json (its metrics and draws; compared with the chunk file where the folder has
 one) and a trajectory figure.
 
-Metrics per run (definitions in `nmpc_jax.metrics` and `monte_carlo_summary`): the mean, max
-and final position error, the mean and max after 30 s, the mean heading error, `nonfinite`
+Metrics per run (definitions in `nmpc_jax.analysis.metrics` and `monte_carlo_summary`): the mean,
+max and final position error, the mean and max after 30 s, the mean heading error, `nonfinite`
 (any NaN/inf in the states, measurements, commands, applied modes or costs: must never happen
 for the NMPC), `diverged` (max position error above `divergence_m`, default 10 m, or
 non-finite), `lost` (above), the count of each solver result code over the steps, budget hits
@@ -106,9 +106,9 @@ from experiments.monte_carlo_summary import (
     summarise,
     table_rows,
 )
-from nmpc_jax import plotting
-from nmpc_jax.batch import Batched
-from nmpc_jax.checks import require
+from nmpc_jax.analysis import plotting
+from nmpc_jax.extend import require
+from nmpc_jax.sim.batch import Batched
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +117,7 @@ log = logging.getLogger(__name__)
 # (mode `estimated`, docs/results/current_estimation.md)
 # `<nmpc name>_recovery`: that NMPC inside the recovery supervisor, handing over to the LQR law
 # of the same error model while far off (`controller.recovery.enter` / `leave`,
-# nmpc_jax.supervisor)
+# nmpc_jax.control.supervisor)
 CONTROLLERS = (
     "nmpc",
     "nmpc_integral",

@@ -7,7 +7,7 @@ measurements, commands, applied modes or costs; `diverged`: max e_k above `diver
 non-finite; `lost`: the closed loop's stop rule ended the run (e_k above `lost_m`; its
 `stop_step` k_s, −1 if never); the steps per solver result code (`nmpc_jax.Result`, 0 … 5) and
 per fallback code (`nmpc_jax.Fallback`, 0 … 2); validity violations and control effort as in
-`nmpc_jax.metrics`. A lost run is measured over its record (errors over samples 0 … k_s,
+`nmpc_jax.analysis.metrics`. A lost run is measured over its record (errors over samples 0 … k_s,
 per-step figures over the steps whose solves ran): its stored errors are censored at the stop.
 Per controller: quantiles of the mean and max error, in which a lost run counts as an infinite
 error (it is worse than every run that was not lost, by how much is not simulated), as does a
@@ -26,7 +26,7 @@ import numpy as np
 
 import nmpc_jax as nj
 from experiments import config
-from nmpc_jax import plotting
+from nmpc_jax.analysis import plotting
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
 N_CODES = 6  # nmpc_jax.Result codes 0 … 5 (5: SKIPPED, the steps after a run was lost)
@@ -47,10 +47,10 @@ def run_metrics(
     """Per-run metrics of a batched Trajectory (numpy leaves with a leading axis B): arrays.
     With an estimator's records (`traj.estimate`) and the runs' true currents (B, 3), also
     `current_estimate_error_rms_after_30s`: the RMS of ‖V̂_f − V_f‖ over the run's record
-    after 30 s [m/s] (`nmpc_jax.metrics`' definition, run by run; over the whole record for a
-    run with no sample after 30 s), and `estimate_updates_skipped`. recovery: a supervised
-    controller's runs (`nmpc_jax.supervisor`), which also get `recovery_steps`, the steps its
-    recovery law was in charge (only those: the other controllers' chunk files keep their
+    after 30 s [m/s] (`nmpc_jax.analysis.metrics`' definition, run by run; over the whole record
+    for a run with no sample after 30 s), and `estimate_updates_skipped`. recovery: a supervised
+    controller's runs (`nmpc_jax.control.supervisor`), which also get `recovery_steps`, the steps
+    its recovery law was in charge (only those: the other controllers' chunk files keep their
     fields). vehicle: the craft whose `invalid_commands` count the validity violations
     (default: the catamaran's rule |n_d| > n_c, as its own)."""
     e = nj.metrics.position_error(traj)  # (B, K + 1)
@@ -379,7 +379,7 @@ def replay_figure(runs: dict, sample_time: float, title: str = ""):
     with the samples whose current-aware window cannot be flown shaded (estimated runs) and
     those where a supervisor's recovery law was in charge in red (`Fallback.RECOVERY`); a
     lost run's panels end where it was stopped (dashed line)."""
-    from nmpc_jax import plotting
+    from nmpc_jax.analysis import plotting
 
     n = len(runs)
     fig, axes = plotting.plt.subplots(n + 1, 1, figsize=(8.0, 2.4 * (n + 1)), sharex=True)

@@ -114,7 +114,7 @@ def with_integral(cfg: config.TrackConfig, integral: bool) -> config.TrackConfig
 def figures(cfg: config.TrackConfig, scenario, trajs: dict, errors: dict) -> dict:
     """name → Figure of the paper's Fig. 3 panels (d only where solve times were measured)."""
     from experiments import sea_trial_plots
-    from nmpc_jax import plotting
+    from nmpc_jax.analysis import plotting
 
     runs = {LABELS[name]: traj for name, traj in trajs.items()}
     title = f"{scenario.name.replace('_', ' ')}, N = {cfg.controller.horizon}"
@@ -167,7 +167,7 @@ def run(cfg: config.TrackConfig) -> dict:
         common.write_json(outdir / "metrics.json", metrics)  # after each run: nothing lost
     np.savez_compressed(outdir / "trajectories.npz", **arrays)
     if cfg.plots:
-        from nmpc_jax import plotting
+        from nmpc_jax.analysis import plotting
 
         for fname, fig in figures(cfg, scenario, trajs, errors).items():
             common.write_figure(outdir / f"{scenario.name}_{fname}.png", fig, dpi=120)

@@ -1,4 +1,4 @@
-"""The two panels of the paper's Fig. 3 that `nmpc_jax.plotting` has no function for: the
+"""The two panels of the paper's Fig. 3 that `nmpc_jax.analysis.plotting` has no function for: the
 generalized position error η_e over time and the solve time per step of several runs.
 The trajectory and actuation panels are `plotting.trajectories_figure` and
 `plotting.actuation_figure`; the colours here follow that module's rule for the same labels.
@@ -10,7 +10,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from nmpc_jax import plotting
+from nmpc_jax.analysis import plotting
 
 plt = plotting.plt  # the Agg backend is selected there
 

@@ -40,8 +40,8 @@ from omegaconf import DictConfig
 
 import nmpc_jax as nj
 from experiments import common, config, track
-from nmpc_jax import plotting
-from nmpc_jax.checks import is_number
+from nmpc_jax.analysis import plotting
+from nmpc_jax.extend import is_number
 
 log = logging.getLogger(__name__)
 

@@ -35,7 +35,7 @@ from omegaconf import DictConfig
 
 import nmpc_jax as nj
 from experiments import common, config, track
-from nmpc_jax import plotting
+from nmpc_jax.analysis import plotting
 
 log = logging.getLogger(__name__)
 

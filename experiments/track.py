@@ -13,8 +13,8 @@ trims recomputed for the current; `current_told`, the error model told it;
 simulates the NMPC (with the wall-clock runner, so the per-step solve times are real, unless
 `controller.realtime=false`) and the LQR from the scenario's initial state, prints a summary
 table and writes, in the run folder: metrics.json (per case and controller, definitions in
-`nmpc_jax.metrics` and docs/design.md), summary.md/.csv, trajectories.npz, and per case the figures
-<case>_trajectory.png, <case>_position_error.png, <case>_actuation.png and
+`nmpc_jax.analysis.metrics` and docs/design.md), summary.md/.csv, trajectories.npz, and per case
+the figures <case>_trajectory.png, <case>_position_error.png, <case>_actuation.png and
 <case>_solve_time.png (like the paper's Fig. 2).
 """
 
@@ -31,7 +31,7 @@ from omegaconf import DictConfig
 
 import nmpc_jax as nj
 from experiments import common, config
-from nmpc_jax import plotting
+from nmpc_jax.analysis import plotting
 
 log = logging.getLogger(__name__)
 

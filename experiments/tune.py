@@ -8,12 +8,12 @@
 
 θ: the log-diagonals of the LDLᵀ factors of Q, R and P (and with `cholesky=true` the strictly
 lower entries of the unit factors, with `scaled=true` of the scaled matrices;
-`nmpc_jax.tuning`), started from the configured weights (default: the project's default
+`nmpc_jax.learning.tuning`), started from the configured weights (default: the project's default
 weights). Each step evaluates the closed-loop objective ℓ(θ) — mean position term and squared
 heading error from `loss.settle` seconds on, plus `loss.effort` × the actuation effort —
 over the training scenarios (batched with vmap; each scenario may fly its own sections, and
 with mode `aware` the current-aware reference of its current) and its gradient, implicit (IFT
-at each solve, the default) or unrolled (`nmpc_jax.differentiable`), and applies optax's
+at each solve, the default) or unrolled (`nmpc_jax.learning.differentiable`), and applies optax's
 chain(clip_by_global_norm(clip), optimizer). The weights are checked symmetric positive
 definite (`cost.check_spd`) at every step and written to weights_last_good.json after every
 step whose loss and gradient are finite; a non-finite loss or gradient stops the run with an
@@ -70,10 +70,10 @@ from omegaconf import MISSING, DictConfig
 import nmpc_jax as nj
 from experiments import checkpoints, common, config, track, tune_plots
 from experiments.checkpoints import TrainState
-from nmpc_jax import plotting
-from nmpc_jax.checks import require as need
-from nmpc_jax.differentiable import MODES, DifferentiableNMPC, UnrolledOptions
-from nmpc_jax.tuning import (
+from nmpc_jax.analysis import plotting
+from nmpc_jax.extend import require as need
+from nmpc_jax.learning.differentiable import MODES, DifferentiableNMPC, UnrolledOptions
+from nmpc_jax.learning.tuning import (
     POSITION_TERMS,
     LossWeights,
     Scenarios,
@@ -148,7 +148,9 @@ class TuneConfig:
     gradient: str = "implicit"  # implicit | unrolled
     unrolled: UnrolledConfig = dataclasses.field(default_factory=UnrolledConfig)
     cholesky: bool = False  # also tune the off-diagonal (unit lower-triangular) factors
-    scaled: bool = False  # factorise diag(s)⁻¹ A diag(s)⁻¹, s = √diag(A₀) (nmpc_jax.tuning)
+    scaled: bool = (
+        False  # factorise diag(s)⁻¹ A diag(s)⁻¹, s = √diag(A₀) (nmpc_jax.learning.tuning)
+    )
     optimizer: Any = dataclasses.field(
         default_factory=lambda: {"_target_": "optax.adam", "learning_rate": 0.05}
     )

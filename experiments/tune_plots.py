@@ -8,7 +8,7 @@ import pathlib
 import numpy as np
 from omegaconf import OmegaConf
 
-from nmpc_jax import plotting
+from nmpc_jax.analysis import plotting
 
 
 def joins_figure(outdir: pathlib.Path, names: list[str]):

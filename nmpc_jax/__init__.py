@@ -5,67 +5,19 @@ Model Predictive Control for Autonomous Surface Craft". The default vehicle `del
 documented surrogate, not identified DELFIMx data.
 """
 
-from nmpc_jax.adjoint import adjoint_gradient, adjoint_value_and_gradient
-from nmpc_jax.baseline import LQRState, LQRSwitching
-from nmpc_jax.batch import Batched, batched_closed_loop, broadcast, stack_pytrees
-from nmpc_jax.bfgs import BFGSOptions, Result, Solution, result_name
-from nmpc_jax.closed_loop import Trajectory, closed_loop
-from nmpc_jax.controller import Abort, Controller, ControlOutput, Fallback
-from nmpc_jax.cost import Bounds, Weights, box_penalty, stage_cost, terminal_cost, unbounded
-from nmpc_jax.craft import Craft, actuator_command, is_craft
-from nmpc_jax.error_model import (
-    StageReference,
-    error_step,
-    error_step_jacobian,
-    state_dim,
-    tracking_error,
-    wrap_angle,
-)
-from nmpc_jax.estimator import CurrentEKF, EKFState
-from nmpc_jax.gauss_newton import GaussNewtonOptions, gauss_newton_solve
-from nmpc_jax.host import HostController, HostOutput, HostSolution, HostSolver
-from nmpc_jax.linearisation import tracking_model
-from nmpc_jax.lqr import linearize, lqr_gain, solve_dare, trim_gain
-from nmpc_jax.metrics import tracking_metrics
-from nmpc_jax.nmpc import NMPC, NMPCState, bfgs_solve
-from nmpc_jax.online_reference import (
+from nmpc_jax.analysis.metrics import tracking_metrics
+from nmpc_jax.control.baseline import LQRState, LQRSwitching
+from nmpc_jax.control.controller import Abort, Controller, ControlOutput, Fallback
+from nmpc_jax.control.nmpc import NMPC, NMPCState, bfgs_solve
+from nmpc_jax.control.supervisor import Mode, RecoverySupervisor, SupervisorState
+from nmpc_jax.estimation.estimator import CurrentEKF, EKFState
+from nmpc_jax.estimation.online_reference import (
     AwareStages,
     current_aware_reference,
     current_aware_stages,
 )
-from nmpc_jax.otter import (
-    Otter,
-    otter,
-    otter_acceleration,
-    otter_forces,
-    otter_mass_matrix,
-    otter_propeller_rate,
-    otter_saturate,
-    otter_trim_surge,
-)
-from nmpc_jax.otter_trim import otter_project_trim, otter_trim, otter_trim_unchecked
-from nmpc_jax.plant import Plant, plant_step
-from nmpc_jax.plant import initial_state as plant_initial_state
-from nmpc_jax.problem import TrackingProblem, bryson_weights, default_weights
-from nmpc_jax.realtime import ABORT_POLICIES, run_realtime, slowed_clock
-from nmpc_jax.reference import (
-    Reference,
-    Section,
-    constant_reference,
-    horizon_window,
-    paper_sections,
-    piecewise_reference,
-    section_trims,
-)
-from nmpc_jax.riccati import StageModel, riccati_direction
-from nmpc_jax.rollout import ad_gradient, ad_value_and_gradient, horizon_cost, rollout
-from nmpc_jax.rti import RealTimeIteration
-from nmpc_jax.saturation import saturate, saturate_with_jacobian, smooth_saturation
-from nmpc_jax.sensors import SUITES, Sensors, measurement_model
-from nmpc_jax.solver import Solver
-from nmpc_jax.supervisor import Mode, RecoverySupervisor, SupervisorState
-from nmpc_jax.trim import InfeasibleTrimError, Trim, trim, trim_unchecked
-from nmpc_jax.vehicle import (
+from nmpc_jax.estimation.sensors import SUITES, Sensors, measurement_model
+from nmpc_jax.model.catamaran import (
     Vehicle,
     body_acceleration,
     delfimx,
@@ -78,6 +30,55 @@ from nmpc_jax.vehicle import (
     rotation,
     vehicle_from_mapping,
 )
+from nmpc_jax.model.craft import Craft, actuator_command, is_craft
+from nmpc_jax.model.otter import (
+    Otter,
+    otter,
+    otter_acceleration,
+    otter_forces,
+    otter_mass_matrix,
+    otter_propeller_rate,
+    otter_saturate,
+    otter_trim_surge,
+)
+from nmpc_jax.model.otter_trim import otter_project_trim, otter_trim, otter_trim_unchecked
+from nmpc_jax.model.saturation import saturate, saturate_with_jacobian, smooth_saturation
+from nmpc_jax.model.trim import InfeasibleTrimError, Trim, trim, trim_unchecked
+from nmpc_jax.ocp.adjoint import adjoint_gradient, adjoint_value_and_gradient
+from nmpc_jax.ocp.cost import Bounds, Weights, box_penalty, stage_cost, terminal_cost, unbounded
+from nmpc_jax.ocp.error_model import (
+    StageReference,
+    error_step,
+    error_step_jacobian,
+    state_dim,
+    tracking_error,
+    wrap_angle,
+)
+from nmpc_jax.ocp.linearisation import tracking_model
+from nmpc_jax.ocp.lqr import linearize, lqr_gain, solve_dare, trim_gain
+from nmpc_jax.ocp.problem import TrackingProblem, bryson_weights, default_weights
+from nmpc_jax.ocp.reference import (
+    Reference,
+    Section,
+    constant_reference,
+    horizon_window,
+    paper_sections,
+    piecewise_reference,
+    section_trims,
+)
+from nmpc_jax.ocp.rollout import ad_gradient, ad_value_and_gradient, horizon_cost, rollout
+from nmpc_jax.ocp.stage_model import StageModel
+from nmpc_jax.sim.batch import Batched, batched_closed_loop, broadcast, stack_pytrees
+from nmpc_jax.sim.closed_loop import Trajectory, closed_loop
+from nmpc_jax.sim.host import HostController, HostOutput, HostSolution, HostSolver
+from nmpc_jax.sim.plant import Plant, plant_step
+from nmpc_jax.sim.plant import initial_state as plant_initial_state
+from nmpc_jax.sim.realtime import ABORT_POLICIES, run_realtime, slowed_clock
+from nmpc_jax.solvers.bfgs import BFGSOptions, Result, Solution, result_name
+from nmpc_jax.solvers.gauss_newton import GaussNewtonOptions, gauss_newton_solve
+from nmpc_jax.solvers.protocol import Solver
+from nmpc_jax.solvers.riccati import riccati_direction
+from nmpc_jax.solvers.rti import RealTimeIteration
 
 __all__ = [
     "ABORT_POLICIES",
@@ -195,15 +196,15 @@ __all__ = [
 ]
 
 # Differentiable solves, weight tuning and identification (issue 5).
-from nmpc_jax.differentiable import (
+from nmpc_jax.learning.differentiable import (
     DifferentiableNMPC,
     ImplicitOptions,
     UnrolledOptions,
     implicit_solution,
     unrolled_run,
 )
-from nmpc_jax.identification import fit, model_controller, model_plant, prediction_error
-from nmpc_jax.tuning import (
+from nmpc_jax.learning.identification import fit, model_controller, model_plant, prediction_error
+from nmpc_jax.learning.tuning import (
     LossWeights,
     Scenarios,
     WeightBasis,

@@ -1,4 +1,4 @@
-"""Batched closed loops (`nmpc_jax.batch`) against one `nj.closed_loop` per run.
+"""Batched closed loops (`nmpc_jax.sim.batch`) against one `nj.closed_loop` per run.
 
 Solver options: the comparisons use solves converged to the gradient (cost_tol = 0,
 grad_tol = 1e-10). With the paper's stop rule |ΔJ̄| < 1e-2 a solve ends far from the
@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax.batch import Batched, batched_closed_loop, broadcast, stack_pytrees
+from nmpc_jax.sim.batch import Batched, batched_closed_loop, broadcast, stack_pytrees
 
 V = nj.delfimx()
 N = 5
@@ -116,7 +116,7 @@ def test_nmpc_batch_equals_a_loop_of_closed_loops(nmpc_runs, nmpc_batched):
 
 
 def test_chunks_equal_one_chunk_and_compile_once(ref, nmpc_runs, nmpc_batched):
-    from nmpc_jax.batch import _run_chunk
+    from nmpc_jax.sim.batch import _run_chunk
 
     nmpcs, plants, s0, keys, _ = nmpc_runs
     calls = []
@@ -203,7 +203,7 @@ CHILD = textwrap.dedent(
     import jax.numpy as jnp
     import numpy as np
     import nmpc_jax as nj
-    from nmpc_jax.batch import batched_closed_loop, stack_pytrees
+    from nmpc_jax.sim.batch import batched_closed_loop, stack_pytrees
 
     V = nj.delfimx()
     ref = nj.piecewise_reference(V, nj.paper_sections(), 0.2, horizon=5)

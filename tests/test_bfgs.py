@@ -9,7 +9,7 @@ import pytest
 import scipy.optimize
 from helpers import compile_count
 
-from nmpc_jax.bfgs import (
+from nmpc_jax.solvers.bfgs import (
     BFGSOptions,
     BFGSState,
     Result,

@@ -20,7 +20,7 @@ from helpers import compile_count
 
 import nmpc_jax as nj
 
-# `nmpc_jax.closed_loop` the attribute is the function; the module holds the jitted scan.
+# `nmpc_jax.sim.closed_loop` the attribute is the function; the module holds the jitted scan.
 
 N = 8
 TS = 0.2

@@ -1,6 +1,6 @@
-"""The vehicle interface (`nmpc_jax.craft`) with its second implementation, the Otter: dispatch,
-the AD Jacobians it falls back on, the Otter's trims, AD against the adjoint sweep, the plant's
-lag and clip, the Gauss–Newton solver against BFGS, the config's validation, and the
+"""The vehicle interface (`nmpc_jax.model.craft`) with its second implementation, the Otter:
+dispatch, the AD Jacobians it falls back on, the Otter's trims, AD against the adjoint sweep, the
+plant's lag and clip, the Gauss–Newton solver against BFGS, the config's validation, and the
 craft-generic model mismatch."""
 
 import dataclasses
@@ -15,7 +15,7 @@ from helpers import STATE_SCALE, active_bounds
 from test_otter import REF
 
 import nmpc_jax as nj
-from nmpc_jax.craft import acceleration_jacobians
+from nmpc_jax.model.craft import acceleration_jacobians
 
 OTTER = nj.otter()
 

@@ -10,22 +10,22 @@ import pytest
 from helpers import random_case
 
 import nmpc_jax as nj
-from nmpc_jax.bfgs import bfgs_init
-from nmpc_jax.differentiable import (
+from nmpc_jax.learning.differentiable import (
     DifferentiableNMPC,
     UnrolledOptions,
     implicit_solution,
     unrolled_run,
 )
-from nmpc_jax.objective import OBJECTIVES
-from nmpc_jax.rollout import cost_unchecked
-from nmpc_jax.tuning import (
+from nmpc_jax.learning.tuning import (
     Scenarios,
     closed_loop_objective,
     weight_params,
     weights_from_params,
     with_weights,
 )
+from nmpc_jax.ocp.objective import OBJECTIVES
+from nmpc_jax.ocp.rollout import cost_unchecked
+from nmpc_jax.solvers.bfgs import bfgs_init
 
 TIGHT = nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-12, max_iterations=500, max_evaluations=5000)
 

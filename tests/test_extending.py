@@ -12,3 +12,12 @@ def test_the_worked_examples_run(repo_root):
     for i, block in enumerate(blocks):
         exec(compile(block, f"docs/extending.md[block {i}]", "exec"), namespace)
     assert namespace["metrics"]["validity_violations"] == 0
+
+
+def test_the_examples_import_only_public_names(repo_root):
+    """An extension needs no module path: `nmpc_jax` and `nmpc_jax.extend` hold what it uses."""
+    text = (repo_root / "docs" / "extending.md").read_text(encoding="utf-8")
+    code = "\n".join(re.findall(r"```python\n(.*?)```", text, flags=re.S))
+    modules = re.findall(r"^\s*(?:from|import) (nmpc_jax[\w.]*)", code, flags=re.M)
+    assert modules, "the examples import nothing from nmpc_jax"
+    assert set(modules) <= {"nmpc_jax", "nmpc_jax.extend"}, sorted(set(modules))

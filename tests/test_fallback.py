@@ -1,5 +1,5 @@
-"""Controller fallbacks on a failed solve (nmpc_jax.nmpc `Fallback`), with injected failures:
-a predictor cost that is NaN in part of the domain, a zero budget, NaN measurements and a
+"""Controller fallbacks on a failed solve (nmpc_jax.control.nmpc `Fallback`), with injected
+failures: a predictor cost that is NaN in part of the domain, a zero budget, NaN measurements and a
 non-finite previous solution. The closed loop must never carry a NaN forward."""
 
 import jax
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax.controller import Fallback
-from nmpc_jax.objective import OBJECTIVES
+from nmpc_jax.control.controller import Fallback
+from nmpc_jax.ocp.objective import OBJECTIVES
 
 N = 5
 TS = 0.2

@@ -16,12 +16,13 @@ import pytest
 from helpers import active_bounds, compile_count, random_case
 
 import nmpc_jax as nj
-from nmpc_jax.differentiable import DifferentiableNMPC, implicit_solution
-from nmpc_jax.gauss_newton import gauss_newton_init, gauss_newton_run, gauss_newton_solution
-from nmpc_jax.linearisation import input_curvature, psd_part_2x2, tracking_model
-from nmpc_jax.objective import value_objective
-from nmpc_jax.riccati import StageModel, riccati_direction
-from nmpc_jax.rollout import stage_pairs, step_fn
+from nmpc_jax.learning.differentiable import DifferentiableNMPC, implicit_solution
+from nmpc_jax.ocp.linearisation import input_curvature, psd_part_2x2, tracking_model
+from nmpc_jax.ocp.objective import value_objective
+from nmpc_jax.ocp.rollout import stage_pairs, step_fn
+from nmpc_jax.ocp.stage_model import StageModel
+from nmpc_jax.solvers.gauss_newton import gauss_newton_init, gauss_newton_run, gauss_newton_solution
+from nmpc_jax.solvers.riccati import riccati_direction
 
 N = 8
 GN_TIGHT = nj.GaussNewtonOptions(cost_tol=0.0, grad_tol=1e-10, max_iterations=200)

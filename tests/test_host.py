@@ -11,7 +11,7 @@ import pytest
 from helpers import random_case
 
 import nmpc_jax as nj
-from nmpc_jax.objective import objective
+from nmpc_jax.ocp.objective import objective
 
 N = 8
 

@@ -7,7 +7,7 @@ import optax
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax import identification as ident
+from nmpc_jax.learning import identification as ident
 
 NAMES = ("N_r", "Y_v", "current_x")
 

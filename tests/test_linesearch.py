@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nmpc_jax.linesearch import LineSearchStatus, wolfe_line_search
+from nmpc_jax.solvers.linesearch import LineSearchStatus, wolfe_line_search
 
 search = jax.jit(wolfe_line_search, static_argnums=0)
 

@@ -5,7 +5,7 @@ import pytest
 import scipy.linalg
 
 import nmpc_jax as nj
-from nmpc_jax import lqr
+from nmpc_jax.ocp import lqr
 
 TRIMS = [(1.0, 0.0), (1.5, -3.0), (1.0, 1.6)]  # spec: (V [m/s], r [deg/s])
 

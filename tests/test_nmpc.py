@@ -15,8 +15,8 @@ import scipy.optimize
 from helpers import random_case
 
 import nmpc_jax as nj
-from nmpc_jax.bfgs import bfgs_minimize
-from nmpc_jax.controller import integrate_position_error
+from nmpc_jax.control.controller import integrate_position_error
+from nmpc_jax.solvers.bfgs import bfgs_minimize
 
 N = 8
 TS = 0.2

@@ -12,7 +12,7 @@ import pytest
 from helpers import active_bounds
 
 import nmpc_jax as nj
-from nmpc_jax.reference import horizon_window
+from nmpc_jax.ocp.reference import horizon_window
 
 casadi = pytest.importorskip("casadi")
 from benchmarks.peers.casadi_problem import CasadiProblem, IpoptSolver  # noqa: E402

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax.plant import actuator_command, measure
+from nmpc_jax.sim.plant import actuator_command, measure
 
 TS = 0.2
 step = jax.jit(nj.plant_step)

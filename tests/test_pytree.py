@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from nmpc_jax.pytree import frozen_pytree, pytree_fields, static
+from nmpc_jax.extend import frozen_pytree, pytree_fields, static
 
 
 @frozen_pytree

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax import realtime
-from nmpc_jax.bfgs import bfgs_solution
+from nmpc_jax.sim import realtime
+from nmpc_jax.solvers.bfgs import bfgs_solution
 
 N = 5
 TS = 0.2

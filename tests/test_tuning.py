@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax.cost import check_spd
-from nmpc_jax.tuning import (
+from nmpc_jax.learning.tuning import (
     LossWeights,
     Scenarios,
     check_weights,
@@ -19,6 +18,7 @@ from nmpc_jax.tuning import (
     weight_params,
     weights_from_params,
 )
+from nmpc_jax.ocp.cost import check_spd
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax.integrators import rk4
-from nmpc_jax.vehicle import body_acceleration_jacobians
+from nmpc_jax.model.catamaran import body_acceleration_jacobians
+from nmpc_jax.model.integrators import rk4
 
 
 def test_delfimx_derived_masses():

@@ -1,10 +1,10 @@
 """The tracking problem of `nmpc_jax` written in CasADi symbols, and IPOPT on it.
 
 The same horizon cost J̄(U) as `nmpc_jax.horizon_cost` (spec §7): the error model of
-`nmpc_jax.error_model.error_step` (forward Euler, the smooth intrinsic saturation n̄(n) with
-the moving differential bound of `nmpc_jax.saturation`, the one-step delay state x_n, the
+`nmpc_jax.ocp.error_model.error_step` (forward Euler, the smooth intrinsic saturation n̄(n) with
+the moving differential bound of `nmpc_jax.model.saturation`, the one-step delay state x_n, the
 optional integral state x_i, the predictor's current ν̂_f), the quadratic stage and terminal
-costs and the bound penalty F_S of `nmpc_jax.cost`:
+costs and the bound penalty F_S of `nmpc_jax.ocp.cost`:
 
     x_{i+1} = f(x_i, u_i; ref_i, ref_{i+1}),   J̄(U) = F̄(x_N) + Σ_{i<N} L̄(x_i, u_i).
 
@@ -38,7 +38,7 @@ def _f(value) -> float:
 
 
 def _smooth_saturation(a, lower, upper, eps):
-    """`nmpc_jax.saturation.smooth_saturation` in CasADi symbols."""
+    """`nmpc_jax.model.saturation.smooth_saturation` in CasADi symbols."""
     hi = upper - eps
     lo = lower + eps
     p = ca.fmax(a - hi, 0.0)
@@ -47,7 +47,7 @@ def _smooth_saturation(a, lower, upper, eps):
 
 
 def _saturate(v: dict, n_c, n_d):
-    """n̄(n) of `nmpc_jax.saturation.saturate`: (n̄_c, n̄_d)."""
+    """n̄(n) of `nmpc_jax.model.saturation.saturate`: (n̄_c, n̄_d)."""
     nc_bar = _smooth_saturation(n_c, v["n_c_min"], v["n_c_max"], v["eps"])
     d = ca.fmin(nc_bar, v["n_max"] - nc_bar)
     tiny = 1e-9 * v["n_max"]
@@ -56,7 +56,7 @@ def _saturate(v: dict, n_c, n_d):
 
 
 def _body_acceleration(v: dict, u, vv, r, n_c, n_d):
-    """`nmpc_jax.vehicle.body_acceleration` for ν_r = (u, v, r) and modes (n_c, n_d)."""
+    """`nmpc_jax.model.catamaran.body_acceleration` for ν_r = (u, v, r) and modes (n_c, n_d)."""
     n_p, n_s = n_c + n_d, n_c - n_d
     t_p = v["k_T"] * ca.fabs(n_p) * n_p
     t_s = v["k_T"] * ca.fabs(n_s) * n_s
@@ -165,7 +165,7 @@ class CasadiProblem:
     # ------------------------------------------------------------------- the model
 
     def _step(self, v, ts, current, x, u, nu_c, n_c, psi_c, i):
-        """`nmpc_jax.error_model.error_step` for stage i → i + 1."""
+        """`nmpc_jax.ocp.error_model.error_step` for stage i → i + 1."""
         ref_nu = [nu_c[3 * i + j] for j in range(3)]
         ref_nu_next = [nu_c[3 * (i + 1) + j] for j in range(3)]
         ref_n = [n_c[2 * i], n_c[2 * i + 1]]

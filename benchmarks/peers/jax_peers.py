@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from nmpc_jax.adjoint import adjoint_unchecked
+from nmpc_jax.ocp.adjoint import adjoint_unchecked
 
 
 @jax.jit

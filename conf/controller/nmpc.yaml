@@ -17,7 +17,7 @@ abort_policy: iterate     # command sent when the budget aborts a solve: iterate
                           # (the previous command, the paper's rule); docs/realtime_stress.md
 slowdown: 1.0             # the runner's measured times × slowdown: simulates a slower computer
 baseline: true            # also run the LQR gain-switching baseline
-recovery:                 # hand over to the LQR law while far off (nmpc_jax.supervisor)
+recovery:                 # hand over to the LQR law while far off (nmpc_jax.control.supervisor)
   enabled: false
   enter: 3.0              # [m] position error above which the LQR law takes over
   leave: 1.0              # [m] position error below which the NMPC takes back

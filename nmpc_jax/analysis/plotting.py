@@ -1,0 +1,149 @@
+"""Paper-style figures (matplotlib only here). Each function returns a Figure; the caller saves.
+
+`runs` is a mapping label → Trajectory (e.g. {"NMPC": traj, "LQR": traj}).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from nmpc_jax.analysis.metrics import position_error
+
+_COLOURS = {"NMPC": "tab:blue", "LQR": "tab:red"}
+_OTHERS = ("tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+
+
+def colour(label: str, i: int) -> str:
+    """NMPC blue, LQR red, any other label the i-th colour of a list holding neither."""
+    return _COLOURS.get(label, _OTHERS[i % len(_OTHERS)])
+
+
+def trajectories_figure(runs: Mapping[str, object], title: str = ""):
+    """The 2-D paths (east y horizontal, north x vertical, as a chart) against the reference."""
+    fig, ax = plt.subplots(figsize=(6.5, 6.0))
+    first = next(iter(runs.values()))
+    ref = np.asarray(first.eta_ref)
+    ax.plot(ref[:, 1], ref[:, 0], "k--", lw=1.2, label="reference")
+    for i, (label, tr) in enumerate(runs.items()):
+        s = np.asarray(tr.state)
+        ax.plot(s[:, 1], s[:, 0], color=colour(label, i), lw=1.3, label=label)
+        ax.plot(s[0, 1], s[0, 0], "o", color=colour(label, i), ms=4)
+    ax.set_xlabel("y (east) [m]")
+    ax.set_ylabel("x (north) [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title(title or "2-D trajectory")
+    fig.tight_layout()
+    return fig
+
+
+def position_error_figure(runs: Mapping[str, object], title: str = ""):
+    """‖p − p_c‖ over time, with the section joins marked."""
+    fig, ax = plt.subplots(figsize=(8.0, 3.2))
+    for i, (label, tr) in enumerate(runs.items()):
+        ax.plot(
+            np.asarray(tr.time), position_error(tr), color=colour(label, i), lw=1.1, label=label
+        )
+    _mark_joins(ax, next(iter(runs.values())))
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("position error [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title(title or "Position error")
+    fig.tight_layout()
+    return fig
+
+
+def actuation_figure(runs: Mapping[str, object], title: str = "", vehicle=None):
+    """Commanded n_c and n_d over time, with the validity boundary |n_d| = n_c marked; for a
+    craft with other inputs (`vehicle` given and not the catamaran: the Otter's n_port,
+    n_stbd) its two inputs, its actuator limits and the commands beyond them."""
+    fig, axes = plt.subplots(
+        len(runs), 1, figsize=(8.0, 2.6 * len(runs)), sharex=True, squeeze=False
+    )
+    names = getattr(vehicle, "input_names", ("n_c", "n_d"))
+    modes = names == ("n_c", "n_d")
+    for i, (ax, (label, tr)) in enumerate(zip(axes[:, 0], runs.items())):
+        t = np.asarray(tr.time)[1:]
+        cmd = np.asarray(tr.command)
+        first, second = (f"${n[0]}_{{{n[2:]}}}$" for n in names)
+        ax.plot(t, cmd[:, 0], color=colour(label, i), lw=1.1, label=first)
+        ax.plot(t, cmd[:, 1], color="tab:green", lw=1.1, label=second)
+        if modes:
+            ax.fill_between(
+                t, cmd[:, 0], -cmd[:, 0], color="0.85", label="valid: $|n_d| \\leq n_c$"
+            )
+            bad = np.abs(cmd[:, 1]) > cmd[:, 0]
+            marks = cmd[bad, 1]
+            what = f"$|n_d| > n_c$ ({bad.sum()})"
+        else:
+            lo, hi = (float(b) for b in vehicle.actuator_limits())
+            ax.axhspan(lo, hi, color="0.92", label=f"limits [{lo:.0f}, {hi:.0f}]")
+            bad = np.asarray(vehicle.invalid_commands(cmd))
+            marks = cmd[bad, 0]
+            what = f"beyond the limits ({bad.sum()})"
+        if np.any(bad):
+            ax.plot(t[bad], marks, "x", color="k", ms=4, label=what)
+        ax.set_ylabel(f"{label}\n[rad/s]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8, ncol=4)
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[0, 0].set_title(title or "Actuation (commanded)")
+    fig.tight_layout()
+    return fig
+
+
+def solve_time_figure(traj, sample_time: float, title: str = ""):
+    """Wall time per NMPC step [ms] with the real-time budget 1.25 T_s."""
+    fig, ax = plt.subplots(figsize=(8.0, 2.8))
+    t = np.asarray(traj.time)[1:]
+    ms = 1e3 * np.asarray(traj.solve_time)
+    ax.semilogy(t, ms, ".", ms=2, color="tab:blue", label="solve time")
+    ax.axhline(1.25e3 * sample_time, color="k", ls="--", lw=1, label="budget 1.25 $T_s$")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("wall time [ms]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="best")
+    ax.set_title(title or "NMPC solve time per step")
+    fig.tight_layout()
+    return fig
+
+
+def _mark_joins(ax, traj) -> None:
+    ref = np.asarray(traj.trim_n)
+    t = np.asarray(traj.time)
+    joins = np.nonzero(np.any(np.diff(ref, axis=0) != 0, axis=1))[0]
+    if joins.size <= 5:  # piecewise trims (a current-aware reference changes every sample)
+        for j in joins:
+            ax.axvline(t[j + 1], color="0.6", lw=0.8, ls=":")
+
+
+def heatmaps_figure(grids, speeds, directions_deg, title: str = ""):
+    """Side-by-side heatmaps of a metric against current speed (rows) and direction (columns),
+    one panel per label in `grids` (label → (len(speeds), len(directions)) array), on a
+    shared colour scale."""
+    values = np.concatenate([np.ravel(z) for z in grids.values()])
+    vmin, vmax = np.nanmin(values), np.nanmax(values)
+    fig, axes = plt.subplots(
+        1, len(grids), figsize=(4.8 * len(grids), 3.9), squeeze=False, layout="constrained"
+    )
+    for ax, (label, z) in zip(axes[0], grids.items()):
+        im = ax.imshow(z, origin="lower", aspect="auto", vmin=vmin, vmax=vmax, cmap="viridis")
+        ax.set_xticks(range(len(directions_deg)), [f"{d:g}" for d in directions_deg])
+        ax.set_yticks(range(len(speeds)), [f"{v:g}" for v in speeds])
+        ax.set_xlabel("current direction [deg from north]")
+        ax.set_ylabel("current speed [m/s]")
+        ax.set_title(label)
+        for (i, j), v in np.ndenumerate(z):
+            if np.isfinite(v):
+                ax.text(j, i, f"{v:.2g}", ha="center", va="center", fontsize=7, color="w")
+    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.85, label=title)
+    fig.suptitle(title)
+    return fig

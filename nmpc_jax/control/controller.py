@@ -1,0 +1,99 @@
+"""What a controller is: the interface the closed loop, the batched loops, the wall-clock runner
+and the metrics rely on, and the pieces every tracking controller of this package shares.
+
+A controller is a pytree (its numbers are leaves, so `vmap` batches them and a new value never
+recompiles) with two methods:
+
+    state = controller.init(ref, previous=None)
+    state, out = controller.step(state, y, ref, k, active=True)
+
+- `ref`: the sampled `Reference`; `previous`: the command acting during the first sample
+  (default: the trim input of sample 0).
+- `y`: (6,) the measurement [η, ν_r] at sample k (k: () int); `active`: () bool, False once the
+  closed loop's stop rule has stopped the run (a controller with a solve skips it).
+- `out`: a `ControlOutput`. The command `out.command` acts during [k+1, k+2) (the computation
+  delay of paper §II-C): the closed loop applies the command decided one step earlier.
+
+`NMPC` (nmpc_jax.control.nmpc), `LQRSwitching` (nmpc_jax.control.baseline) and `DifferentiableNMPC`
+(nmpc_jax.learning.differentiable) implement it; docs/extending.md adds one.
+
+The error state of the paper's tracking controllers (NMPC and LQR alike) is built by
+`measured_error_state` from the measurement and the controller's own integral and delay
+states, and the integral state is advanced by `integrate_position_error` (anti-windup rules).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+import jax
+import jax.numpy as jnp
+
+from nmpc_jax.ocp.error_model import tracking_error
+from nmpc_jax.ocp.reference import Reference
+
+
+class Fallback:
+    """Integer codes of `ControlOutput.fallback` / `Trajectory.fallback`: whether the controller
+    used its own solution (see nmpc_jax.control.nmpc for when an NMPC falls back)."""
+
+    NONE = 0  #: the controller's own solution is used
+    SHIFTED = 1  #: the solve failed: the previous solution shifted one stage (the warm start)
+    TRIM = 2  #: no finite solution: the window's trim inputs
+    RECOVERY = (
+        3  #: a recovery supervisor's feedback law was in charge (nmpc_jax.control.supervisor)
+    )
+
+
+class Abort:
+    """Integer codes of how a wall-clock solve ended: the `abort` argument of `NMPC.finish`
+    (what the runner asks for) and `ControlOutput.abort` / `Trajectory.abort` (what was
+    applied). See nmpc_jax.sim.realtime for the abort policies."""
+
+    NONE = 0  #: not aborted: the solve converged or spent its iteration budget (also False)
+    KEEP = 1  #: aborted at the time budget; the previous command n_{k−1} is sent again (True)
+    ITERATE = 2  #: aborted at the time budget; the aborted iterate's command is sent
+
+
+class ControlOutput(NamedTuple):
+    """What a controller returns at one step. command: (2,) the modes sent to the actuators;
+    decided: (2,) the controller's own variable (before the intrinsic saturation); iterations,
+    result, evaluations: solver statistics (zero for the LQR); cost: () the horizon cost the
+    solver reports (NaN/inf where it failed); fallback: () int32 `Fallback` code; abort: ()
+    int32 `Abort` code (NONE unless the wall-clock runner aborted the solve)."""
+
+    command: jax.Array
+    decided: jax.Array
+    iterations: jax.Array
+    result: jax.Array
+    evaluations: jax.Array
+    cost: jax.Array
+    fallback: jax.Array
+    abort: jax.Array
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The controller interface (module docstring). `isinstance(c, Controller)` checks that
+    both methods exist, not their signatures."""
+
+    def init(self, ref: Reference, previous=None) -> Any: ...
+
+    def step(self, state, y, ref: Reference, k, active=True) -> tuple[Any, ControlOutput]: ...
+
+
+def measured_error_state(integral: bool, state, y, ref: Reference, k):
+    """x_k = [ν_r − ν_c,k, J(ψ)ᵀ(η − η_c,k), x_i,k (if `integral`), n_{k−1} − n_c,k]: (n_x,) and
+    η_e: (3,), from the measurement y = [η, ν_r]: (6,) at sample k. state: any controller state
+    with the integral state `integral`: (2,) and the last decided command `previous`: (2,)."""
+    nu_e, eta_e = tracking_error(y[:3], y[3:6], ref.eta[k], ref.nu[k])
+    parts = [nu_e, eta_e] + ([state.integral] if integral else [])
+    return jnp.concatenate([*parts, state.previous - ref.n[k]]), eta_e
+
+
+def integrate_position_error(x_i, eta_e, sample_time, limit, gate):
+    """x_i + T_s Π η_e while ‖Π η_e‖ < gate (else x_i), clipped to ±limit: (2,)."""
+    pos = eta_e[:2]
+    active = jnp.linalg.norm(pos) < jnp.asarray(gate, pos.dtype)
+    limit = jnp.asarray(limit, pos.dtype)
+    return jnp.clip(x_i + jnp.where(active, sample_time * pos, jnp.zeros_like(pos)), -limit, limit)

@@ -1,0 +1,344 @@
+"""The catamaran: its parameters and its equations of motion (paper eqs. (1)-(2)).
+
+Frames are NED: {I} has x north, y east; {B} has x forward, y starboard, and a positive yaw
+rate turns to starboard. With η = [x, y, ψ], ν_r = [u, v, r] the velocity relative to the
+water in {B}, and ν_f = [V_fx, V_fy, 0] a constant current in {I}:
+
+    η̇ = J(ψ) ν_r + ν_f,        J(ψ) = [[cψ, −sψ, 0], [sψ, cψ, 0], [0, 0, 1]]
+    m11 u̇ =  m22 v r + X_u u + X_uu |u| u + T_p + T_s
+    m22 v̇ = −m11 u r + Y_v v + Y_vv |v| v
+    m33 ṙ = (m11 − m22) u v + N_r r + N_rr |r| r + l (T_p − T_s)
+
+with m11 = m − X_u̇, m22 = m − Y_v̇, m33 = I_z − N_ṙ and thrusts T_i = k_T |n_i| n_i of the port
+and starboard propellers n_p = n_c + n_d, n_s = n_c − n_d.
+
+The vector field here takes the propeller modes that actually turn. The predictor feeds it the
+smoothly saturated n̄(n) (`nmpc_jax.model.saturation`); the plant simulator feeds it the speeds the
+actuators deliver. Both share this one function.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from nmpc_jax._util.checks import require
+from nmpc_jax.model import craft as _craft
+
+
+class Vehicle(NamedTuple):
+    """Physical parameters of the 3-DOF catamaran. Every field is a pytree leaf (SI units).
+
+    Changing a value never recompiles, and the model is differentiable in each of them.
+    """
+
+    m: float  # mass [kg]
+    I_z: float  # yaw moment of inertia [kg m²]
+    X_udot: float  # surge added mass [kg] (negative)
+    Y_vdot: float  # sway added mass [kg] (negative)
+    N_rdot: float  # yaw added inertia [kg m²] (negative)
+    X_u: float  # linear surge damping [N s/m]
+    X_uu: float  # quadratic surge damping [N s²/m²]
+    Y_v: float  # linear sway damping [N s/m]
+    Y_vv: float  # quadratic sway damping [N s²/m²]
+    N_r: float  # linear yaw damping [N m s]
+    N_rr: float  # quadratic yaw damping [N m s²]
+    l: float  # half distance between the propellers [m]
+    k_T: float  # thrust coefficient [N/(rad/s)²]
+    n_max: float  # maximum propeller speed [rad/s]; each propeller in [0, n_max]
+    n_c_min: float  # lower bound of the common mode [rad/s]
+    n_c_max: float  # upper bound of the common mode [rad/s]
+    eps: float  # smooth-saturation transition length [rad/s]
+
+    @property
+    def m11(self):
+        return self.m - self.X_udot
+
+    @property
+    def m22(self):
+        return self.m - self.Y_vdot
+
+    @property
+    def m33(self):
+        return self.I_z - self.N_rdot
+
+    # ---- the vehicle interface (`nmpc_jax.model.craft.Craft`): inputs are the modes [n_c, n_d]
+
+    input_dim = 2
+    input_names = ("n_c", "n_d")
+    actuator_time_constant = 0.0  # the plant's `motor_time_constant` sets the lag
+    # what a perturbed plant scales (`perturb_vehicle`, the Monte Carlo campaign's draws, in
+    # this order): the hydrodynamic coefficients and k_T; pessimistic signs: k_T weaker
+    model_coefficients = (
+        "X_udot", "Y_vdot", "N_rdot", "X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr", "k_T",
+    )  # fmt: skip
+    mismatch_signs = MappingProxyType({"k_T": -1.0})
+
+    def acceleration(self, nu_r, n):
+        """ν̇_r(ν_r, n̄): (3,) for the modes n̄ = [n_c, n_d] that turn (`body_acceleration`)."""
+        return _catamaran_acceleration(self, nu_r, n)
+
+    def acceleration_jacobians(self, nu_r, n):
+        return body_acceleration_jacobians(self, nu_r, n)
+
+    def saturate(self, n):
+        from nmpc_jax.model.saturation import saturate
+
+        return saturate(self, n)
+
+    def saturate_with_jacobian(self, n):
+        from nmpc_jax.model.saturation import saturate_with_jacobian
+
+        return saturate_with_jacobian(self, n)
+
+    def actuator_speeds(self, n):
+        """[n_c, n_d] → [n_p, n_s]."""
+        return propeller_speeds(n)
+
+    def actuator_inputs(self, speeds):
+        """[n_p, n_s] → [n_c, n_d]."""
+        return propeller_modes(speeds)
+
+    def actuator_limits(self):
+        """Each propeller in [0, n_max] (they do not reverse)."""
+        return 0.0, self.n_max
+
+    def trim_unchecked(self, speed, yaw_rate):
+        from nmpc_jax.model.trim import trim_unchecked
+
+        return trim_unchecked(self, speed, yaw_rate)
+
+    def trim(self, speed, yaw_rate):
+        from nmpc_jax.model.trim import trim
+
+        return trim(self, speed, yaw_rate)
+
+    def project_trim(self, trim, diagnostics, xp=jnp):
+        """(n: (M, 2), feasible: (M,)) for batched trims: thrusts clipped at zero (no reversed
+        propeller) and |n_d| kept inside the saturation's linear range
+        max(min(n_c, n_max − n_c) − ε, 0). xp: the array namespace (jnp, or numpy offline)."""
+        del trim
+        thrusts = xp.asarray(diagnostics.thrusts)
+        props = xp.sqrt(xp.maximum(thrusts, 0.0) / self.k_T)
+        n_c = 0.5 * (props[:, 0] + props[:, 1])
+        n_d_raw = 0.5 * (props[:, 0] - props[:, 1])
+        limit = xp.maximum(xp.minimum(n_c, self.n_max - n_c) - self.eps, 0.0)
+        n_d = xp.clip(n_d_raw, -limit, limit)
+        feasible = xp.all(thrusts >= 0.0, axis=1) & (xp.abs(n_d_raw) <= limit)
+        return xp.stack([n_c, n_d], axis=1), feasible
+
+    def invalid_commands(self, commands):
+        """(K,) bool: commands asking for a reversed propeller, |n_d| > n_c."""
+        return jnp.abs(commands[:, 1]) > commands[:, 0]
+
+    def validate(self) -> None:
+        validate_vehicle(self)
+
+
+# The spec's surrogate DELFIMx, version 2 (not identified data: see docs/vehicle.md). Version 2
+# changed l (0.75 → 1.0 m) and N_r (−420 → −350 N m s): with version 1 the paper's §IV reference
+# under the paper's current needs a reversed propeller on part of the full circle. The one copy
+# of these numbers: experiments/config.py registers every entry of VEHICLES as an option of the
+# Hydra `vehicle` group (`vehicle=delfimx`, `vehicle=delfimx_v1`).
+_DELFIMX = dict(
+    m=400.0,
+    I_z=326.0,
+    X_udot=-47.0,
+    Y_vdot=-160.0,
+    N_rdot=-163.0,
+    X_u=-0.5,
+    X_uu=-23.1,
+    Y_v=-926.0,
+    Y_vv=-900.0,
+    N_r=-350.0,
+    N_rr=-1200.0,
+    l=1.0,
+    k_T=4.6e-3,
+    n_max=120.0,
+    n_c_min=10.0,
+    n_c_max=120.0,
+    eps=1.2,
+)
+# Version 1 of the spec: the project's case of a reference the craft cannot fly.
+_DELFIMX_V1 = {**_DELFIMX, "N_r": -420.0, "l": 0.75}
+
+VEHICLES = {"delfimx": _DELFIMX, "delfimx_v1": _DELFIMX_V1}
+
+
+def delfimx() -> Vehicle:
+    """The documented surrogate of the DELFIMx catamaran, spec version 2 (§3): m11 = 447,
+    m22 = 560, m33 = 489, l = 1.0 m, N_r = −350 N m s, top speed ≈ 2.38 m/s at n_c = n_max.
+    Its trims (spec §5): (1 m/s, 0) → n = (50.648, 0); (1.5 m/s, −3 deg/s) → (75.641, −11.075);
+    (1 m/s, +1.6 deg/s) → (49.867, 10.033)."""
+    return Vehicle(**_DELFIMX)
+
+
+def delfimx_v1() -> Vehicle:
+    """Version 1 of the surrogate (l = 0.75 m, N_r = −420 N m s), kept as the case of a
+    reference the craft cannot fly: under the paper's current, 289 of the 1666 samples of the
+    paper's current-aware reference need a reversed propeller. Its turning trims:
+    (1.5 m/s, −3 deg/s) → n = (74.138, −18.648); (1 m/s, +1.6 deg/s) → (47.994, 16.851)."""
+    return Vehicle(**_DELFIMX_V1)
+
+
+def vehicle_from_mapping(values: Mapping[str, float]) -> Vehicle:
+    """Build and validate a Vehicle from a mapping of field names to numbers.
+
+    Raises ValueError naming any unknown or missing field and any value out of range.
+    """
+    fields = Vehicle._fields
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ValueError(f"vehicle: unknown field(s) {unknown}; allowed fields are {list(fields)}")
+    missing = [f for f in fields if f not in values]
+    if missing:
+        raise ValueError(f"vehicle: missing field(s) {missing}")
+    parsed = {}
+    for name in fields:
+        try:
+            parsed[name] = float(values[name])
+        except (TypeError, ValueError):
+            raise ValueError(f"vehicle.{name}: expected a number, got {values[name]!r}") from None
+        if not math.isfinite(parsed[name]):
+            raise ValueError(f"vehicle.{name}: must be finite, got {parsed[name]}")
+    vehicle = Vehicle(**parsed)
+    validate_vehicle(vehicle)
+    return vehicle
+
+
+def validate_vehicle(v: Vehicle) -> None:
+    """Check the physical ranges of a vehicle with concrete values; raise ValueError naming the
+    first field out of range."""
+
+    def need(cond: bool, field: str, rule: str, value: float) -> None:
+        require(cond, f"vehicle.{field}", f"must be {rule}", value)
+
+    need(v.m > 0, "m", "> 0", v.m)
+    need(v.I_z > 0, "I_z", "> 0", v.I_z)
+    need(v.m11 > 0, "X_udot", "< m (so that m11 = m − X_udot > 0)", v.X_udot)
+    need(v.m22 > 0, "Y_vdot", "< m (so that m22 = m − Y_vdot > 0)", v.Y_vdot)
+    need(v.m33 > 0, "N_rdot", "< I_z (so that m33 = I_z − N_rdot > 0)", v.N_rdot)
+    for name in ("X_u", "X_uu", "Y_v", "Y_vv", "N_r", "N_rr"):
+        need(getattr(v, name) <= 0, name, "≤ 0 (a damping coefficient)", getattr(v, name))
+    need(v.l > 0, "l", "> 0", v.l)
+    need(v.k_T > 0, "k_T", "> 0", v.k_T)
+    need(v.n_max > 0, "n_max", "> 0", v.n_max)
+    need(0 <= v.n_c_min < v.n_c_max, "n_c_min", f"in [0, n_c_max = {v.n_c_max})", v.n_c_min)
+    need(v.n_c_max <= v.n_max, "n_c_max", f"≤ n_max = {v.n_max}", v.n_c_max)
+    span = v.n_c_max - v.n_c_min
+    need(0 < v.eps <= span / 2, "eps", f"in (0, (n_c_max − n_c_min)/2 = {span / 2}]", v.eps)
+
+
+def load_vehicle(name: str) -> Vehicle:
+    """A named vehicle from the built-in table (`delfimx`, `delfimx_v1`). Raises ValueError for
+    other names."""
+    if name not in VEHICLES:
+        raise ValueError(
+            f"vehicle.name: unknown vehicle {name!r}; known vehicles are {list(VEHICLES)}"
+        )
+    return Vehicle(**VEHICLES[name])
+
+
+# the model's identifiable coefficients: the hydrodynamic ones and the thrust coefficient
+MODEL_COEFFICIENTS = Vehicle.model_coefficients
+
+
+# the generic one: every craft's `model_coefficients` × (1 ± mismatch) (nmpc_jax.model.craft)
+perturb_vehicle = _craft.perturb_vehicle
+
+
+def rotation(psi):
+    """J(ψ): (3, 3), the rotation from {B} to {I} for the planar pose."""
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    zero, one = jnp.zeros_like(psi), jnp.ones_like(psi)
+    return jnp.stack(
+        [jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])]
+    )
+
+
+def propeller_speeds(n):
+    """[n_c, n_d] → [n_p, n_s] = [n_c + n_d, n_c − n_d]; n: (..., 2)."""
+    return jnp.stack([n[..., 0] + n[..., 1], n[..., 0] - n[..., 1]], axis=-1)
+
+
+def propeller_modes(n_ps):
+    """[n_p, n_s] → [n_c, n_d] = [(n_p + n_s)/2, (n_p − n_s)/2]; n_ps: (..., 2)."""
+    return jnp.stack(
+        [0.5 * (n_ps[..., 0] + n_ps[..., 1]), 0.5 * (n_ps[..., 0] - n_ps[..., 1])], axis=-1
+    )
+
+
+def body_acceleration(vehicle, nu_r, n):
+    """ν̇_r(ν_r, n): (3,) of any craft (`nmpc_jax.model.craft.Craft`), for ν_r: (3,) and the craft's
+    own inputs n, the ones that act (saturate a command first):
+
+    * the catamaran (`Vehicle`): the propeller modes n = [n_c, n_d]: (2,), ν̇_r = M3⁻¹ τ2(ν_r, n);
+    * the Otter (`Otter`): the propeller speeds n = [n_port, n_stbd]: (2,) [rad/s],
+      ν̇_r = M⁻¹ F(ν_r, n) (`otter_acceleration`).
+    """
+    if not isinstance(vehicle, Vehicle):
+        return vehicle.acceleration(nu_r, n)
+    return _catamaran_acceleration(vehicle, nu_r, n)
+
+
+def _catamaran_acceleration(vehicle: Vehicle, nu_r, n):
+    """ν̇_r = M3⁻¹ τ2(ν_r, n): (3,), for ν_r: (3,) and propeller modes n = [n_c, n_d]: (2,)."""
+    u, v, r = nu_r[0], nu_r[1], nu_r[2]
+    n_p, n_s = n[0] + n[1], n[0] - n[1]
+    t_p = vehicle.k_T * jnp.abs(n_p) * n_p
+    t_s = vehicle.k_T * jnp.abs(n_s) * n_s
+    m11, m22, m33 = vehicle.m11, vehicle.m22, vehicle.m33
+    du = (m22 * v * r + vehicle.X_u * u + vehicle.X_uu * jnp.abs(u) * u + t_p + t_s) / m11
+    dv = (-m11 * u * r + vehicle.Y_v * v + vehicle.Y_vv * jnp.abs(v) * v) / m22
+    dr = (
+        (m11 - m22) * u * v
+        + vehicle.N_r * r
+        + vehicle.N_rr * jnp.abs(r) * r
+        + vehicle.l * (t_p - t_s)
+    ) / m33
+    return jnp.stack([du, dv, dr])
+
+
+def body_acceleration_jacobians(vehicle, nu_r, n):
+    """Jacobians of `body_acceleration`: (∂ν̇_r/∂ν_r: (3, 3), ∂ν̇_r/∂n: (3, m)); for a craft
+    other than the catamaran, `nmpc_jax.model.craft.acceleration_jacobians` (its own or by AD).
+
+    The catamaran's are hand-derived: d|a|a/da = 2|a|, so every entry is explicit; used by the
+    adjoint sweep and the LQR.
+    """
+    if not isinstance(vehicle, Vehicle):
+        return _craft.acceleration_jacobians(vehicle, nu_r, n)
+    u, v, r = nu_r[0], nu_r[1], nu_r[2]
+    m11, m22, m33 = vehicle.m11, vehicle.m22, vehicle.m33
+    dm = m11 - m22
+    a_nu = jnp.stack(
+        [
+            jnp.stack([vehicle.X_u + 2 * vehicle.X_uu * jnp.abs(u), m22 * r, m22 * v]) / m11,
+            jnp.stack([-m11 * r, vehicle.Y_v + 2 * vehicle.Y_vv * jnp.abs(v), -m11 * u]) / m22,
+            jnp.stack([dm * v, dm * u, vehicle.N_r + 2 * vehicle.N_rr * jnp.abs(r)]) / m33,
+        ]
+    )
+    n_p, n_s = n[0] + n[1], n[0] - n[1]
+    dt_p = 2 * vehicle.k_T * jnp.abs(n_p)  # dT_p/dn_p
+    dt_s = 2 * vehicle.k_T * jnp.abs(n_s)
+    zero = jnp.zeros_like(dt_p)
+    # n_p = n_c + n_d, n_s = n_c − n_d
+    a_n = jnp.stack(
+        [
+            jnp.stack([(dt_p + dt_s) / m11, (dt_p - dt_s) / m11]),
+            jnp.stack([zero, zero]),
+            jnp.stack([vehicle.l * (dt_p - dt_s) / m33, vehicle.l * (dt_p + dt_s) / m33]),
+        ]
+    )
+    return a_nu, a_n
+
+
+def plant_vector_field(vehicle, state, n, current):
+    """d/dt [η, ν_r] for state = [x, y, ψ, u, v, r]: (6,), the craft's inputs that act n: (2,)
+    (the catamaran's modes, the Otter's propeller speeds), current ν_f: (3,)."""
+    eta_dot = rotation(state[2]) @ state[3:] + current
+    return jnp.concatenate([eta_dot, body_acceleration(vehicle, state[3:], n)])

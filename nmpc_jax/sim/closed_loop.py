@@ -1,0 +1,263 @@
+"""The closed loop for any controller: one jit-compiled `lax.scan` over time, batchable.
+
+Each sample k:  measure y_k → controller.step → the plant advances over [k, k+1) with the
+command decided at k − 1 (the one-step computation delay of §II-C) → the command decided now
+is held for the next sample. A controller is any pytree with `init(ref, previous)` and
+`step(state, y, ref, k, active=True) -> (state, ControlOutput)` (`NMPC`, `LQRSwitching`,
+`DifferentiableNMPC`).
+
+Stop rule (`stop_error`, for campaigns where a lost craft would only burn solver time): the
+run stops at the first sample k_s whose true position error e_k = ‖p_k − p_c,k‖ exceeds
+`stop_error` [m] (or is not finite). From k_s on the controller is called with active=False
+(the NMPC skips its solve: result SKIPPED, zero iterations; under vmap the run leaves the
+batched solver loops, which then wait only for the runs still flying) and the plant is held:
+s_{k+1} = s_k, applied modes 0. `Trajectory.stopped` marks those samples; samples 0 … k_s are
+the run's record (e_{k_s} > stop_error is its last, censored, error). Without `stop_error`
+(None, the default) the program is the ungated one.
+
+Sensors and estimator (optional, both None by default: the measurement is
+`nmpc_jax.sim.plant.measure`, y = [η, ν_r], and the controller reads it). `sensors`
+(`nmpc_jax.estimation.sensors.Sensors`) replaces the measurement by its suite's (`paper` or `gnss`).
+With an `estimator` (`nmpc_jax.estimation.estimator.CurrentEKF`) each sample k runs, before the
+controller: the filter's update with y_k (skipped, and flagged, where y_k is not finite); the
+reference window k … k + N re-trimmed for the current estimate V̂_f,k
+(`nmpc_jax.estimation.online_reference.current_aware_reference`, N the controller problem's
+horizon); the controller fed y = [η̂, ν̂_r] and that reference; then, after it, the filter's
+prediction to k + 1 with the command acting during [k, k+1). `Trajectory.eta_ref` and `trim_n` then
+hold the online, current-aware pose (crab heading) and trim input of each sample.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nmpc_jax.estimation.online_reference import current_aware_reference
+from nmpc_jax.sim.plant import Plant, measure, plant_step
+
+
+class Trajectory(NamedTuple):
+    """A closed-loop run of K samples.
+
+    time: (K + 1,) [s]; state: (K + 1, 8) plant states s_0 … s_K; eta_ref: (K + 1, 3);
+    trim_n: (K + 1, 2) the reference trim inputs; measured: (K, 6); command: (K, 2) the modes
+    sent at step k (they act during [k+1, k+2)); decided: (K, 2) before saturation; applied:
+    (K, 2) the modes the propellers turned at during [k, k+1); iterations, result, evaluations:
+    (K,) int; cost: (K,) the horizon cost at the solution; solve_time: (K,) wall time [s]
+    (NaN where the run was a jitted scan, which cannot time its steps); fallback: (K,) int
+    the controller's `nmpc_jax.control.controller.Fallback` code (0: its own solution, 1: the
+    shifted previous solution, 2: the trim input), nonzero where a solve failed; abort: (K,) int the
+    `nmpc_jax.control.controller.Abort` code of each step (0: not aborted; 1: the wall-clock runner
+    aborted the solve and sent the previous command again; 2: it aborted and sent the aborted
+    iterate's command; always 0 in the jitted closed loop, which has no clock); stopped: (K,) bool,
+    True from the sample at which the stop rule ended the run (module docstring; all False
+    without one): state k + 1 repeats state k there and step k's solve was skipped.
+
+    With an estimator (module docstring; None without one): estimate: (K, 8) the filter's
+    posterior ẑ_k = [η̂, ν̂_r, V̂_fx, V̂_fy] at sample k, after its update with y_k;
+    estimate_var: (K, 8) the diagonal of its covariance; skipped: (K,) bool, True where the
+    update was skipped (a non-finite measurement); reference_feasible: (K,) bool, False where
+    the online trim of sample k was projected (the craft cannot fly it under V̂_f).
+    """
+
+    time: jax.Array
+    state: jax.Array
+    eta_ref: jax.Array
+    trim_n: jax.Array
+    measured: jax.Array
+    command: jax.Array
+    decided: jax.Array
+    applied: jax.Array
+    iterations: jax.Array
+    result: jax.Array
+    evaluations: jax.Array
+    cost: jax.Array
+    solve_time: jax.Array
+    fallback: jax.Array
+    abort: jax.Array
+    stopped: jax.Array
+    estimate: jax.Array | None = None
+    estimate_var: jax.Array | None = None
+    skipped: jax.Array | None = None
+    reference_feasible: jax.Array | None = None
+
+
+def closed_loop_unchecked(
+    controller,
+    plant: Plant,
+    ref,
+    s0,
+    key,
+    steps: int,
+    sample_time,
+    stop_error=None,
+    sensors=None,
+    estimator=None,
+):
+    """The closed loop's `lax.scan` (`closed_loop` without its checks and its `jit`): a building
+    block for batched loops and differentiable objectives; returns the `Trajectory`."""
+    ctrl0 = controller.init(ref, None)
+    first = ref.n[0]
+    gated = stop_error is not None  # static: None traces the ungated program
+    estimated = estimator is not None  # static too
+    if estimated:
+        horizon = controller.problem.horizon
+        est0 = estimator.init(jnp.zeros(6, s0.dtype))
+    else:
+        est0 = None
+
+    def body(carry, k):
+        s, ctrl, acting, key, live, prior = carry
+        key, sub = jax.random.split(key)
+        if sensors is None:
+            y = measure(plant, s, sub)
+        else:
+            y = sensors.measure(s, plant.current, sub)
+        ref_k, extra = ref, ()
+        y_ctrl = y
+        if estimated:
+            prior = jax.tree_util.tree_map(
+                lambda a, b: jnp.where(k == 0, a, b), estimator.init(y), prior
+            )
+            post, skipped = estimator.update(prior, y)
+            ref_k, stages = current_aware_reference(
+                estimator.vehicle, ref, k, horizon, post.mean[6:8]
+            )
+            y_ctrl = post.mean[:6]
+            extra = (post.mean, jnp.diag(post.cov), skipped, stages.feasible[0],
+                     stages.eta[:2], stages.n[:2])  # fmt: skip
+        if gated:
+            e = jnp.hypot(s[0] - ref.eta[k, 0], s[1] - ref.eta[k, 1])
+            live = live & (e <= stop_error)  # a NaN error stops the run too
+            ctrl, out = controller.step(ctrl, y_ctrl, ref_k, k, active=live)
+        else:
+            ctrl, out = controller.step(ctrl, y_ctrl, ref_k, k)
+        nxt = plant_step(plant, s, acting, sample_time)
+        state, applied = nxt.state, nxt.applied
+        if gated:
+            state = jnp.where(live, state, s)
+            applied = jnp.where(live, applied, jnp.zeros_like(applied))
+        if estimated:
+            prior = estimator.predict(post, acting)
+        carry = (state, ctrl, out.command, key, live, prior)
+        return carry, (state, y, out, applied, ~live, extra)
+
+    init = (s0, ctrl0, first, key, jnp.ones((), bool), est0)
+    _, (states, ys, outs, applied, stopped, extra) = jax.lax.scan(body, init, jnp.arange(steps))
+    records = {}
+    eta_ref, trim_n = ref.eta[: steps + 1], ref.n[: steps + 1]
+    if estimated:
+        mean, var, skipped, feasible, eta_w, n_w = extra
+        eta_ref = jnp.concatenate([eta_w[:, 0], eta_w[-1:, 1]])
+        trim_n = jnp.concatenate([n_w[:, 0], n_w[-1:, 1]])
+        records = dict(
+            estimate=mean, estimate_var=var, skipped=skipped, reference_feasible=feasible
+        )
+    return Trajectory(
+        time=ref.time[: steps + 1],
+        state=jnp.concatenate([s0[None], states]),
+        eta_ref=eta_ref,
+        trim_n=trim_n,
+        measured=ys,
+        command=outs.command,
+        decided=outs.decided,
+        applied=applied,
+        iterations=outs.iterations,
+        result=outs.result,
+        evaluations=outs.evaluations,
+        cost=outs.cost,
+        solve_time=jnp.full(steps, jnp.nan, dtype=s0.dtype),
+        fallback=outs.fallback,
+        abort=outs.abort,
+        stopped=stopped,
+        **records,
+    )
+
+
+def last_sample(controller, ref) -> int:
+    """The last sample k a controller may be stepped at on `ref`: its samples less one and
+    the controller's preview horizon (that of its `problem`; 0 without one)."""
+    horizon = controller.problem.horizon if hasattr(controller, "problem") else 0
+    return np.shape(ref.time)[0] - 1 - horizon
+
+
+def resolve_steps(controller, ref, steps: int | None) -> int:
+    """The number of samples to simulate: all the reference allows (`last_sample`) when
+    None, else `steps`, checked to lie in that range."""
+    available = last_sample(controller, ref)
+    steps = available if steps is None else int(steps)
+    if not 1 <= steps <= available:
+        raise ValueError(f"steps: must be in [1, {available}] for this reference, got {steps}")
+    return steps
+
+
+_closed_loop_jit = jax.jit(closed_loop_unchecked, static_argnames="steps")
+
+
+def check_stop_error(stop_error):
+    """None, or a float > 0 [m] (ValueError naming `stop_error` otherwise)."""
+    if stop_error is None:
+        return None
+    ok = isinstance(stop_error, (int, float, np.integer, np.floating)) and not isinstance(
+        stop_error, bool
+    )
+    if not ok or not float(stop_error) > 0:
+        raise ValueError(f"stop_error: must be None or a position error > 0 m, got {stop_error!r}")
+    return float(stop_error)
+
+
+def check_sensors(controller, sensors, estimator) -> None:
+    """ValueError unless the sensors, the estimator and the controller fit together: a `gnss`
+    suite needs an estimator (the controllers read [η, ν_r]); the estimator's suite must be
+    the sensors' (`paper` without sensors); an estimator needs a controller with a `problem`."""
+    suite = "paper" if sensors is None else sensors.suite
+    if estimator is None:
+        if suite != "paper":
+            raise ValueError(
+                f"sensors.suite: the {suite!r} suite does not measure ν_r, which the controller "
+                "reads: it needs an estimator"
+            )
+        return
+    if estimator.suite != suite:
+        raise ValueError(
+            f"estimator.suite: {estimator.suite!r} does not match the sensors' suite {suite!r}"
+        )
+    if not hasattr(controller, "problem"):
+        raise ValueError("estimator: the controller needs a `problem` (its horizon N)")
+
+
+def closed_loop(
+    controller,
+    plant: Plant,
+    ref,
+    s0,
+    key=None,
+    steps: int | None = None,
+    sample_time=None,
+    stop_error: float | None = None,
+    sensors=None,
+    estimator=None,
+):
+    """Simulate `steps` samples (default: all the reference has, K) from plant state s0: (8,).
+
+    The command acting during the first sample is the trim input of sample 0. `sample_time`
+    defaults to the controller problem's. stop_error: None (default) or a position error [m]
+    beyond which the run stops (module docstring). sensors: None (`plant.measure`) or a
+    `Sensors` suite; estimator: None or a `CurrentEKF`, run before the controller with the
+    reference re-trimmed online for its current estimate (module docstring). Jitted
+    (compiled once per controller structure, `steps`, whether there is a stop rule, the
+    sensors' suite and the estimator's static fields); `jax.vmap` it over plants, controllers'
+    leaves, initial states or keys.
+    """
+    steps = resolve_steps(controller, ref, steps)
+    stop_error = check_stop_error(stop_error)
+    if sample_time is None:
+        sample_time = controller.problem.sample_time
+    key = jax.random.PRNGKey(0) if key is None else key
+    check_sensors(controller, sensors, estimator)
+    return _closed_loop_jit(
+        controller, plant, ref, s0, key, steps, sample_time, stop_error, sensors, estimator
+    )

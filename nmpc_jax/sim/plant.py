@@ -1,0 +1,119 @@
+"""The plant simulator: a craft under a constant current, its actuators and sensors.
+
+Plant state s = [x, y, ψ, u, v, r, a_1, a_2]: (8,): the pose, the velocity relative to the
+water, and the speeds the two actuators actually turn at (`craft.actuator_speeds`: the
+catamaran's n_p = n_c + n_d, n_s = n_c − n_d; the Otter's n_port, n_stbd). Over one sample time
+T_s the commanded inputs n are held; the actuators clip each speed to the craft's
+`actuator_limits` (catamaran [0, n_max], Otter [n_min, n_max]) and, with a motor time constant
+τ > 0, follow the clipped command through a first-order lag ȧ_i = (a_i,cmd − a_i)/τ (with τ = 0
+they follow at once). τ defaults to the craft's own `actuator_time_constant` (catamaran 0, the
+Otter's T_n = 0.1 s).
+The motion is integrated by RK4 with `substeps` sub-steps, through the same vector field as
+the predictor (`vehicle.plant_vector_field`); the plant's vehicle may differ from the
+predictor's (model mismatch). Measurements add Gaussian noise with an explicit key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from nmpc_jax._util.pytree import frozen_pytree, static
+from nmpc_jax.model import craft as _craft
+from nmpc_jax.model.catamaran import plant_vector_field
+from nmpc_jax.model.integrators import rk4
+
+PLANT_STATE_DIM = 8
+
+
+@frozen_pytree
+@dataclasses.dataclass(frozen=True)
+class Plant:
+    """vehicle: the true craft (`nmpc_jax.model.craft.Craft`); current ν_f: (3,);
+    motor_time_constant τ ≥ 0 [s] (None: the craft's `actuator_time_constant`);
+    pose_noise: (3,) std of x, y [m], ψ [rad]; velocity_noise: (3,) std of u, v [m/s], r [rad/s];
+    substeps (static): RK4 sub-steps per sample."""
+
+    vehicle: _craft.Craft
+    current: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros(3))
+    motor_time_constant: float | None = None
+    pose_noise: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros(3))
+    velocity_noise: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros(3))
+    substeps: int = static(4)
+
+    def __post_init__(self):
+        if (
+            isinstance(self.substeps, bool)
+            or not isinstance(self.substeps, int)
+            or self.substeps < 1
+        ):
+            raise ValueError(f"plant.substeps: must be an integer ≥ 1, got {self.substeps!r}")
+        if not _craft.is_craft(self.vehicle):
+            raise ValueError(
+                "plant.vehicle: expected a craft (nmpc_jax.model.craft.Craft), got "
+                f"{type(self.vehicle)}"
+            )
+        if self.motor_time_constant is None:
+            object.__setattr__(self, "motor_time_constant", self.vehicle.actuator_time_constant)
+        leaves = jax.tree_util.tree_leaves(
+            (self.current, self.motor_time_constant, self.pose_noise, self.velocity_noise)
+        )
+        if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
+            return
+        for name in ("current", "pose_noise", "velocity_noise"):
+            value = jnp.asarray(getattr(self, name))
+            if value.shape != (3,) or not bool(jnp.all(jnp.isfinite(value))):
+                raise ValueError(f"plant.{name}: expected a finite (3,) vector, got {value}")
+            if name != "current" and bool(jnp.any(value < 0)):
+                raise ValueError(f"plant.{name}: standard deviations must be ≥ 0, got {value}")
+            object.__setattr__(self, name, value)
+        tau = float(self.motor_time_constant)
+        if not tau >= 0.0:
+            raise ValueError(f"plant.motor_time_constant: must be ≥ 0 s, got {tau}")
+
+
+class PlantStep(NamedTuple):
+    state: jax.Array  # (8,) plant state at the end of the sample
+    applied: jax.Array  # (2,) the inputs (catamaran: modes) the actuators gave on average
+
+
+def initial_state(plant: Plant, eta0, nu0, n0):
+    """s_0: (8,) from the pose η0: (3,), velocity ν0: (3,) and the craft's inputs n0: (2,)."""
+    props = _craft.actuator_command(plant.vehicle, jnp.asarray(n0))
+    return jnp.concatenate([jnp.asarray(eta0), jnp.asarray(nu0), props])
+
+
+def actuator_command(plant: Plant, n):
+    """The actuator speeds asked for (`nmpc_jax.model.craft.actuator_command`): the catamaran's
+    clip(n_c ± n_d, 0, n_max), the Otter's clip(n_i, n_min, n_max)."""
+    return _craft.actuator_command(plant.vehicle, n)
+
+
+def plant_step(plant: Plant, state, n, sample_time) -> PlantStep:
+    """Advance the plant by one sample time with the commanded inputs n: (2,) held."""
+    target = actuator_command(plant, n)
+    tau = plant.motor_time_constant
+    lagged = tau > 0.0
+    safe_tau = jnp.where(lagged, tau, 1.0)
+
+    def field(s, props_cmd):
+        props = jnp.where(lagged, s[6:], props_cmd)
+        inputs = plant.vehicle.actuator_inputs(props)
+        motion = plant_vector_field(plant.vehicle, s[:6], inputs, plant.current)
+        props_dot = jnp.where(lagged, (props_cmd - s[6:]) / safe_tau, 0.0)
+        return jnp.concatenate([motion, props_dot])
+
+    start = jnp.concatenate([state[:6], jnp.where(lagged, state[6:], target)])
+    end = rk4(field, sample_time, plant.substeps)(start, target)
+    end = end.at[6:].set(jnp.where(lagged, end[6:], target))
+    applied = plant.vehicle.actuator_inputs(0.5 * (start[6:] + end[6:]))
+    return PlantStep(end, applied)
+
+
+def measure(plant: Plant, state, key):
+    """y = [η, ν_r] + noise: (6,), with independent Gaussian noise of the configured stds."""
+    std = jnp.concatenate([plant.pose_noise, plant.velocity_noise]).astype(state.dtype)
+    return state[:6] + std * jax.random.normal(key, (6,), dtype=state.dtype)

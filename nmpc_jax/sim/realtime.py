@@ -1,0 +1,289 @@
+"""The wall-clock runner: the NMPC under a real-time budget, as on the vehicle (paper §IV).
+
+Each sample the solver is advanced in jitted chunks of `chunk` BFGS iterations. When the
+solve converges (or spends its iteration budget) its command is used. When the wall-clock
+budget (default 1.25 T_s, the vehicle's rule) runs out first, the solve is aborted: the
+aborted iterate is saved so that the next sample's warm start resumes from where it stopped,
+and the abort policy says which command is sent (`NMPC.finish`'s `Abort` code):
+
+    keep       the previous command n_{k−1} again, at every abort (the paper's rule, kept for
+               the reproduction)
+    iterate    the aborted iterate's command n_c,k+1 + û_0, the same as `finish` without abort
+               on that solver state (finite by construction, and by the line search's
+               sufficient decrease never costlier than the warm start, whose first command is
+               the previous plan's û_1 for the same interval [k+1, k+2): with no progress at
+               all it follows the previous plan)
+    keep_once  keep on the first abort of a run of consecutive aborts, the iterate from the
+               second on (one slow solve changes nothing; a run of them cannot freeze the
+               command)
+
+With a non-finite previous command every policy sends the iterate. Why `iterate` is the
+default: under `keep`, once a few solves overrun the command stays frozen, the error grows,
+every following solve is harder and overruns too, and the craft is lost (then nearly every
+step aborts); the iterate's command follows the plan however few iterations fitted.
+Measured on the paper's scenario without current (docs/realtime_stress.md,
+`experiments/stress.py`, 2-core machine, typical solve 0.6 ms):
+the mean error after 30 s is 0.044 m at 250 ms; `iterate` keeps 0.044–0.050 m down to
+0.5 ms, `keep` is lost (27–110 m) at 2 ms and below, and `keep_once` tracks like `iterate`
+(within the noise) but keeps up to hundreds of stale commands and has a larger initial error.
+
+`Trajectory.abort` records, per step, whether the solve was aborted and which command was
+sent (the `Abort` code applied); `Trajectory.result` marks aborted solves as MAX_ITERATIONS
+(a budget hit). The wall time of every step (error state, warm start, iterations and decision)
+is recorded. `slowed_clock` scales the clock, to simulate a computer `slowdown` times slower:
+every interval the runner measures, and so every comparison with the budget and the recorded
+solve times, is multiplied by `slowdown`.
+
+This is a Python loop over samples around jitted pieces, so its timings include dispatch;
+`closed_loop` is the deterministic, fully jitted alternative (a fixed iteration budget, no
+clock). A sample costs one jitted call when its solve is done within the first chunk:
+
+    start:  measure y_k (new noise key), with an estimator its update, the online re-trim
+            of the window and its prediction (as `closed_loop`), `NMPC.prepare`, the first
+            `chunk` iterations, and,
+            speculatively, `NMPC.finish` (no abort) and the plant step over [k, k+1) with
+            the command acting now; used as they are when the solve is done
+    (otherwise more chunks of `NMPC.iterate`, each ending with a host check of `done` and
+    the clock, then)
+    end:    `NMPC.finish` (with the policy's `Abort` code if the budget ran out) and the
+            plant step
+
+The measurement and the plant step are computed inside these calls, so the recorded wall
+time also holds their (small) computation. The controller, plant and reference are
+flattened once into device arrays, so a call passes a flat tuple of arrays (jax's fast C++
+dispatch path) instead of flattening the dataclass pytrees in Python at every call.
+
+Threads: for one controller in real time, run the process pinned to one core
+(`taskset -c 0 python ...`). XLA's CPU thread pool costs more than it gains on operations
+this small; `python benchmarks/run.py --only threads` measures it against the default and
+against `XLA_FLAGS=--xla_cpu_multi_thread_eigen=false` (pinning was the faster on the 2-core
+benchmark machine; see docs/benchmarks.md).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nmpc_jax.control.controller import Abort
+from nmpc_jax.control.nmpc import NMPC
+from nmpc_jax.estimation.online_reference import current_aware_reference
+from nmpc_jax.sim.closed_loop import Trajectory, check_sensors, resolve_steps
+from nmpc_jax.sim.plant import Plant, measure, plant_step
+
+
+@functools.partial(jax.jit, static_argnames="treedef")
+def _start(treedef, leaves, state, s, key, k, n, acting, ts, prior):
+    """Measure, filter (with an estimator: its update, the online current-aware window and
+    the prediction to the next sample, as `closed_loop` does), prepare and the first chunk."""
+    controller, plant, ref, sensors, estimator = jax.tree_util.tree_unflatten(treedef, leaves)
+    key, sub = jax.random.split(key)
+    y = measure(plant, s, sub) if sensors is None else sensors.measure(s, plant.current, sub)
+    y_ctrl, ref_k, extra = y, ref, None
+    if estimator is not None:
+        prior = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(k == 0, a, b), estimator.init(y), prior
+        )
+        post, skipped = estimator.update(prior, y)
+        ref_k, stages = current_aware_reference(
+            estimator.vehicle, ref, k, controller.problem.horizon, post.mean[6:8]
+        )
+        y_ctrl = post.mean[:6]
+        prior = estimator.predict(post, acting)
+        extra = (post.mean, jnp.diag(post.cov), skipped, stages.feasible[0],
+                 stages.eta[:2], stages.n[:2])  # fmt: skip
+    prepared = controller.iterate(controller.prepare(state, y_ctrl, ref_k, k), n)
+    # what `_end` gives when this first chunk finished the solve (not aborted)
+    new_state, out = controller.finish(state, prepared, jnp.asarray(Abort.NONE, jnp.int32))
+    return prepared, y, key, (new_state, out, plant_step(plant, s, acting, ts)), prior, extra
+
+
+@functools.partial(jax.jit, static_argnames="treedef")
+def _iterate(treedef, leaves, prepared, n):
+    controller = jax.tree_util.tree_unflatten(treedef, leaves)[0]
+    return controller.iterate(prepared, n)
+
+
+@functools.partial(jax.jit, static_argnames="treedef")
+def _end(treedef, leaves, state, prepared, abort, s, acting, ts):
+    controller, plant = jax.tree_util.tree_unflatten(treedef, leaves)[:2]
+    state, out = controller.finish(state, prepared, abort)
+    return state, out, plant_step(plant, s, acting, ts)
+
+
+ABORT_POLICIES = ("iterate", "keep_once", "keep")
+DEFAULT_ABORT_POLICY = "iterate"
+# the most consecutive aborts that keep the previous command; later ones send the iterate
+_KEPT_IN_A_ROW = {"iterate": 0, "keep_once": 1, "keep": math.inf}
+
+
+def check_abort_policy(abort_policy) -> str:
+    """`abort_policy` if it is one of ABORT_POLICIES (ValueError naming it otherwise)."""
+    if not isinstance(abort_policy, str) or abort_policy not in ABORT_POLICIES:
+        raise ValueError(
+            f"abort_policy: unknown option {abort_policy!r}; allowed: {list(ABORT_POLICIES)}"
+        )
+    return abort_policy
+
+
+def abort_code(abort_policy: str, overruns: int) -> int:
+    """The `Abort` code the runner asks `NMPC.finish` for when a solve is aborted as the
+    `overruns`-th (≥ 1) of consecutive aborted solves: KEEP while overruns ≤ the policy's
+    limit (iterate: 0, keep_once: 1, keep: ∞), else ITERATE."""
+    if overruns < 1:
+        raise ValueError(f"overruns: must be ≥ 1 for an aborted solve, got {overruns}")
+    limit = _KEPT_IN_A_ROW[check_abort_policy(abort_policy)]
+    return Abort.KEEP if overruns <= limit else Abort.ITERATE
+
+
+def slowed_clock(
+    slowdown: float, clock: Callable[[], float] = time.perf_counter
+) -> Callable[[], float]:
+    """A clock for `run_realtime` that simulates a computer `slowdown` times slower: it reads
+    slowdown · clock(), so every interval t₁ − t₀ the runner measures (and compares with its
+    budget, and records as `solve_time`) is multiplied by `slowdown`. slowdown: finite, > 0
+    (1: the clock itself)."""
+    ok = isinstance(slowdown, (int, float, np.integer, np.floating)) and not isinstance(
+        slowdown, bool
+    )
+    if not ok or not (math.isfinite(slowdown) and slowdown > 0):
+        raise ValueError(f"slowdown: must be a finite number > 0, got {slowdown!r}")
+    if slowdown == 1:
+        return clock
+    factor = float(slowdown)
+    return lambda: factor * clock()
+
+
+def device_leaves(tree):
+    """(treedef, leaves as device arrays): Python numbers become weakly typed arrays, as jit
+    would make them at every call."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple(jax.device_put(leaf) for leaf in leaves)
+
+
+def run_realtime(
+    controller: NMPC,
+    plant: Plant,
+    ref,
+    s0,
+    key=None,
+    steps: int | None = None,
+    budget: float | None = None,
+    chunk: int = 2,
+    clock: Callable[[], float] = time.perf_counter,
+    abort_policy: str = DEFAULT_ABORT_POLICY,
+    sensors=None,
+    estimator=None,
+) -> Trajectory:
+    """Simulate like `closed_loop`, but with a wall-clock budget [s] per solve.
+
+    budget: seconds per sample (default 1.25 T_s); chunk ≥ 1: iterations per jitted call;
+    clock: seconds, read at the start of a step, before each further chunk and at its end
+    (`slowed_clock` simulates a slower computer); abort_policy: one of ABORT_POLICIES, the
+    command sent when the budget aborts a solve (module docstring; default `iterate`).
+    sensors, estimator: as in `closed_loop` (the filter's update, the online re-trim of the
+    window and its prediction run inside each timed step, before the solve: their time
+    counts against the budget, as on a craft).
+    Returns a Trajectory whose `solve_time` holds the measured wall time of each step, whose
+    `result` marks aborted solves as MAX_ITERATIONS (a budget hit) and whose `abort` holds
+    the `Abort` code applied at each step; with an estimator, its records as `closed_loop`'s.
+    """
+    prob = controller.problem
+    ts = float(prob.sample_time)
+    budget = 1.25 * ts if budget is None else float(budget)
+    if not budget >= 0:
+        raise ValueError(f"budget: must be ≥ 0 s, got {budget}")
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"chunk: must be an integer ≥ 1, got {chunk!r}")
+    check_abort_policy(abort_policy)
+    check_sensors(controller, sensors, estimator)
+    steps = resolve_steps(controller, ref, steps)
+    key = jax.random.PRNGKey(0) if key is None else key
+    chunk_arr = jnp.asarray(chunk, jnp.int32)
+    treedef, leaves = device_leaves((controller, plant, ref, sensors, estimator))
+    ts_arr = jax.device_put(ts)
+    codes = {c: jax.device_put(np.int32(c)) for c in (Abort.NONE, Abort.KEEP, Abort.ITERATE)}
+    ks = [jax.device_put(np.int32(k)) for k in range(steps)]  # the sample indices, uploaded once
+
+    state = controller.init(ref, None)
+    acting = ref.n[0]
+    s = jnp.asarray(s0)
+    prior = None if estimator is None else estimator.init(jnp.zeros(6, s.dtype))
+    extras = []
+    rows = {name: [] for name in ("state", "y", "command", "decided", "applied", "iterations",
+                                  "result", "evaluations", "cost", "solve_time")}  # fmt: skip
+    rows["fallback"], rows["abort"] = [], []
+    # Compile every jitted piece before the clock runs: one untimed call of each on the first
+    # sample's arguments (results discarded), so no compile lands inside a timed step (the
+    # first sample whose solve needs a second chunk would otherwise compile `_iterate` and
+    # `_end` and abort on the budget).
+    warm = _start(treedef, leaves, state, s, key, ks[0], chunk_arr, acting, ts_arr, prior)[0]
+    warm = _iterate(treedef, leaves, warm, chunk_arr)
+    jax.block_until_ready(_end(treedef, leaves, state, warm, codes[Abort.NONE], s, acting, ts_arr))
+    overruns = 0  # consecutive aborted solves, up to this step
+    for k in range(steps):
+        start = clock()
+        prepared, y, key, ended, prior, extra = _start(
+            treedef, leaves, state, s, key, ks[k], chunk_arr, acting, ts_arr, prior
+        )
+        first = True
+        while True:
+            done = bool(prepared.solver.done)
+            elapsed = clock() - start
+            if done or elapsed > budget:
+                break
+            prepared = _iterate(treedef, leaves, prepared, chunk_arr)
+            first = False
+        overruns = 0 if done else overruns + 1
+        if not (done and first):
+            code = Abort.NONE if done else abort_code(abort_policy, overruns)
+            ended = _end(treedef, leaves, state, prepared, codes[code], s, acting, ts_arr)
+        state, out, nxt = ended
+        jax.block_until_ready(out)
+        rows["solve_time"].append(clock() - start)
+        acting = out.command
+        s = nxt.state
+        for name, value in (("state", s), ("y", y), ("command", out.command),
+                            ("decided", out.decided), ("applied", nxt.applied),
+                            ("iterations", out.iterations), ("result", out.result),
+                            ("evaluations", out.evaluations), ("cost", out.cost)):  # fmt: skip
+            rows[name].append(value)
+        rows["fallback"].append(out.fallback)
+        rows["abort"].append(out.abort)
+        extras.append(extra)
+    stack = {name: np.stack([np.asarray(v) for v in vals]) for name, vals in rows.items()}
+    eta_ref, trim_n, records = ref.eta[: steps + 1], ref.n[: steps + 1], {}
+    if estimator is not None:
+        mean, var, skipped, feasible, eta_w, n_w = (
+            jnp.asarray(np.stack([np.asarray(e[i]) for e in extras])) for i in range(6)
+        )
+        eta_ref = jnp.concatenate([eta_w[:, 0], eta_w[-1:, 1]])
+        trim_n = jnp.concatenate([n_w[:, 0], n_w[-1:, 1]])
+        records = dict(
+            estimate=mean, estimate_var=var, skipped=skipped, reference_feasible=feasible
+        )
+    return Trajectory(
+        time=ref.time[: steps + 1],
+        state=jnp.concatenate([jnp.asarray(s0)[None], jnp.asarray(stack["state"])]),
+        eta_ref=eta_ref,
+        trim_n=trim_n,
+        measured=jnp.asarray(stack["y"]),
+        command=jnp.asarray(stack["command"]),
+        decided=jnp.asarray(stack["decided"]),
+        applied=jnp.asarray(stack["applied"]),
+        iterations=jnp.asarray(stack["iterations"]),
+        result=jnp.asarray(stack["result"]),
+        evaluations=jnp.asarray(stack["evaluations"]),
+        cost=jnp.asarray(stack["cost"]),
+        solve_time=jnp.asarray(stack["solve_time"]),
+        fallback=jnp.asarray(stack["fallback"]),
+        abort=jnp.asarray(stack["abort"]),
+        stopped=jnp.zeros(steps, bool),  # the wall-clock runner has no stop rule
+        **records,
+    )
