@@ -23,7 +23,7 @@ from nmpc_jax.control.nmpc import TAILS
 from nmpc_jax.estimation.sensors import SUITES
 from nmpc_jax.extend import is_int, is_number
 from nmpc_jax.extend import require as need
-from nmpc_jax.model.catamaran import VEHICLES
+from nmpc_jax.model.catamaran.parameters import VEHICLES
 from nmpc_jax.ocp.cost import check_spd
 from nmpc_jax.ocp.objective import OBJECTIVES
 from nmpc_jax.ocp.problem import DEFAULT_SCALES, TERMINALS
@@ -40,8 +40,8 @@ MODES = ("blind", "aware", "told", "estimated")
 class VehicleConfig:
     """A craft's parameters (SI units), its `craft` kind and a name; the values come from the
     `vehicle` config group, so no number is defaulted here. The group's options are the
-    library's built-in crafts (`nmpc_jax.model.catamaran.VEHICLES` for the catamarans and
-    `nmpc_jax.model.otter()`, registered below, the one copy of their numbers) and any
+    library's built-in crafts (`VEHICLES` of `nmpc_jax.model.catamaran.parameters` for the
+    catamarans and `nmpc_jax.otter()`, registered below, the one copy of their numbers) and any
     conf/vehicle/<name>.yaml. `craft: catamaran` takes the fields of `nmpc_jax.Vehicle`,
     `craft: otter` those of `nmpc_jax.Otter`; the fields of the other kind stay null."""
 

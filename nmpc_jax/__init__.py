@@ -17,23 +17,26 @@ from nmpc_jax.estimation.online_reference import (
     current_aware_stages,
 )
 from nmpc_jax.estimation.sensors import SUITES, Sensors, measurement_model
-from nmpc_jax.model.catamaran import (
+from nmpc_jax.model.catamaran.dynamics import propeller_modes, propeller_speeds
+from nmpc_jax.model.catamaran.parameters import (
     Vehicle,
-    body_acceleration,
     delfimx,
     delfimx_v1,
     load_vehicle,
-    perturb_vehicle,
-    plant_vector_field,
-    propeller_modes,
-    propeller_speeds,
-    rotation,
     vehicle_from_mapping,
 )
-from nmpc_jax.model.craft import Craft, actuator_command, is_craft
-from nmpc_jax.model.otter import (
-    Otter,
-    otter,
+from nmpc_jax.model.craft import (
+    Craft,
+    actuator_command,
+    is_craft,
+    saturate,
+    saturate_with_jacobian,
+    trim,
+    trim_unchecked,
+)
+from nmpc_jax.model.craft import acceleration as body_acceleration
+from nmpc_jax.model.mismatch import perturb_vehicle
+from nmpc_jax.model.otter.forces import (
     otter_acceleration,
     otter_forces,
     otter_mass_matrix,
@@ -41,9 +44,11 @@ from nmpc_jax.model.otter import (
     otter_saturate,
     otter_trim_surge,
 )
-from nmpc_jax.model.otter_trim import otter_project_trim, otter_trim, otter_trim_unchecked
-from nmpc_jax.model.saturation import saturate, saturate_with_jacobian, smooth_saturation
-from nmpc_jax.model.trim import InfeasibleTrimError, Trim, trim, trim_unchecked
+from nmpc_jax.model.otter.parameters import Otter, otter
+from nmpc_jax.model.otter.trim import otter_project_trim, otter_trim, otter_trim_unchecked
+from nmpc_jax.model.saturation import smooth_saturation
+from nmpc_jax.model.trim import InfeasibleTrimError, Trim
+from nmpc_jax.model.vector_field import plant_vector_field, rotation
 from nmpc_jax.ocp.adjoint import adjoint_gradient, adjoint_value_and_gradient
 from nmpc_jax.ocp.cost import Bounds, Weights, box_penalty, stage_cost, terminal_cost, unbounded
 from nmpc_jax.ocp.error_model import (

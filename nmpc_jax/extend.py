@@ -7,7 +7,8 @@ helpers, public under one name so that no extension imports a module path
 - parameters: `frozen_pytree`, `static` (typed frozen pytrees), `require`, `is_number`,
   `is_int` (the named check "<key>: <rule>, got <value>");
 - a craft: `smooth_saturation` (the C¹ saturation of spec §4), `Trim`, `TrimDiagnostics`,
-  `InfeasibleTrimError`, `trim_arguments`, `check_converged` (the checked trim's shared steps);
+  `InfeasibleTrimError`, `solve_sideslip` (the trim's Newton solve of the sway equation),
+  `trim_arguments`, `check_converged` (the checked trim's shared steps);
 - a controller: `measured_error_state`, `integrate_position_error` (the tracking
   controllers' error state and integral rule);
 - a solver: `SolverStats` (the statistics of a `Solution`).
@@ -22,6 +23,7 @@ from nmpc_jax.model.trim import (
     Trim,
     TrimDiagnostics,
     check_converged,
+    solve_sideslip,
     trim_arguments,
 )
 from nmpc_jax.solvers.bfgs import BFGSStats as SolverStats
@@ -40,6 +42,7 @@ __all__ = [
     "pytree_fields",
     "require",
     "smooth_saturation",
+    "solve_sideslip",
     "static",
     "trim_arguments",
 ]

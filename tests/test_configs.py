@@ -12,7 +12,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 import nmpc_jax as nj
-from nmpc_jax.model.catamaran import VEHICLES
+from nmpc_jax.model.catamaran.parameters import VEHICLES
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"

@@ -16,6 +16,7 @@ from test_otter import REF
 
 import nmpc_jax as nj
 from nmpc_jax.model.craft import acceleration_jacobians
+from nmpc_jax.model.mismatch import model_coefficients, scale_coefficients
 
 OTTER = nj.otter()
 
@@ -174,7 +175,7 @@ def test_otter_config_names_the_bad_field():
 def test_perturb_vehicle_scales_exactly_the_model_coefficients(craft):
     """Each of the craft's model coefficients × (1 ± m), the pessimistic sign by default (its
     thrust coefficients −1, the rest +1); every other field bit-for-bit the nominal one."""
-    names = nj.craft.model_coefficients(craft)
+    names = model_coefficients(craft)
     thrust = {"k_T"} if isinstance(craft, nj.Vehicle) else {"k_pos", "k_neg"}
     assert thrust <= set(names) and len(names) == 10
     true = nj.perturb_vehicle(craft, 0.2)
@@ -201,7 +202,7 @@ def test_perturb_vehicle_names_bad_signs_and_a_craft_without_coefficients():
     with pytest.raises(ValueError, match="signs: each sign must be"):
         nj.perturb_vehicle(OTTER, 0.1, {"C_d": 0.5})
     with pytest.raises(ValueError, match=r"factors: unknown field\(s\) \['m'\]"):
-        nj.craft.scale_coefficients(OTTER, {"m": 2.0})
+        scale_coefficients(OTTER, {"m": 2.0})
 
     class Bare(NamedTuple):
         k: float

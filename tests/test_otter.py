@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax.model.otter import propeller_forces
+from nmpc_jax.model.otter.forces import propeller_forces
 
 G = 9.81
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax.model.catamaran import body_acceleration_jacobians
+from nmpc_jax.model.craft import acceleration_jacobians
 from nmpc_jax.model.integrators import rk4
 
 
@@ -58,7 +58,7 @@ def test_hand_jacobians_match_autodiff():
         k1, k2 = jax.random.split(key)
         nu = jax.random.normal(k1, (3,)) * jnp.array([1.0, 0.3, 0.2])
         n = jnp.array([60.0, 0.0]) + 20 * jax.random.normal(k2, (2,))
-        a_nu, a_n = body_acceleration_jacobians(v, nu, n)
+        a_nu, a_n = acceleration_jacobians(v, nu, n)
         np.testing.assert_allclose(a_nu, jax.jacfwd(nj.body_acceleration, 1)(v, nu, n), atol=1e-14)
         np.testing.assert_allclose(a_n, jax.jacfwd(nj.body_acceleration, 2)(v, nu, n), atol=1e-14)
 

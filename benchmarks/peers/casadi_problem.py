@@ -2,8 +2,8 @@
 
 The same horizon cost J̄(U) as `nmpc_jax.horizon_cost` (spec §7): the error model of
 `nmpc_jax.ocp.error_model.error_step` (forward Euler, the smooth intrinsic saturation n̄(n) with
-the moving differential bound of `nmpc_jax.model.saturation`, the one-step delay state x_n, the
-optional integral state x_i, the predictor's current ν̂_f), the quadratic stage and terminal
+the moving differential bound of `nmpc_jax.model.catamaran.saturation`, the one-step delay state
+x_n, the optional integral state x_i, the predictor's current ν̂_f), the quadratic stage and terminal
 costs and the bound penalty F_S of `nmpc_jax.ocp.cost`:
 
     x_{i+1} = f(x_i, u_i; ref_i, ref_{i+1}),   J̄(U) = F̄(x_N) + Σ_{i<N} L̄(x_i, u_i).
@@ -47,7 +47,7 @@ def _smooth_saturation(a, lower, upper, eps):
 
 
 def _saturate(v: dict, n_c, n_d):
-    """n̄(n) of `nmpc_jax.model.saturation.saturate`: (n̄_c, n̄_d)."""
+    """n̄(n) of `nmpc_jax.Vehicle.saturate`: (n̄_c, n̄_d)."""
     nc_bar = _smooth_saturation(n_c, v["n_c_min"], v["n_c_max"], v["eps"])
     d = ca.fmin(nc_bar, v["n_max"] - nc_bar)
     tiny = 1e-9 * v["n_max"]
@@ -56,7 +56,7 @@ def _saturate(v: dict, n_c, n_d):
 
 
 def _body_acceleration(v: dict, u, vv, r, n_c, n_d):
-    """`nmpc_jax.model.catamaran.body_acceleration` for ν_r = (u, v, r) and modes (n_c, n_d)."""
+    """`nmpc_jax.Vehicle.acceleration` for ν_r = (u, v, r) and modes (n_c, n_d)."""
     n_p, n_s = n_c + n_d, n_c - n_d
     t_p = v["k_T"] * ca.fabs(n_p) * n_p
     t_s = v["k_T"] * ca.fabs(n_s) * n_s
@@ -75,7 +75,7 @@ def _otter_saturate(v: dict, n_port, n_stbd):
 
 
 def _otter_acceleration(v: dict, u, vv, r, n_port, n_stbd):
-    """`nmpc_jax.otter_acceleration` for ν_r = (u, v, r) and propeller speeds (n_port, n_stbd):
+    """`nmpc_jax.Otter.acceleration` for ν_r = (u, v, r) and propeller speeds (n_port, n_stbd):
     M ν̇_r = τ(n) − C_RB ν_r − C_A ν_r + D ν_r + N_rr |r| r e₃ + τ_cf(ν_r), written again from
     the model's equations (nmpc_jax/otter.py's docstring)."""
     m = v["m"]

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.control.controller import Abort
+from nmpc_jax.model.craft import invalid_commands
 from nmpc_jax.solvers.bfgs import Result
 
 
@@ -78,7 +79,7 @@ def tracking_metrics(
     if vehicle is None:
         invalid = np.abs(cmd[:, 1]) > cmd[:, 0]
     else:
-        invalid = np.asarray(vehicle.invalid_commands(jnp.asarray(cmd)))
+        invalid = np.asarray(invalid_commands(vehicle, jnp.asarray(cmd)))
     out = {
         "position_error_mean_m": float(e.mean()),
         "position_error_max_m": float(e.max()),

@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from nmpc_jax.analysis.metrics import position_error
+from nmpc_jax.model.craft import actuator_limits, invalid_commands
 
 _COLOURS = {"NMPC": "tab:blue", "LQR": "tab:red"}
 _OTHERS = ("tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
@@ -84,9 +85,9 @@ def actuation_figure(runs: Mapping[str, object], title: str = "", vehicle=None):
             marks = cmd[bad, 1]
             what = f"$|n_d| > n_c$ ({bad.sum()})"
         else:
-            lo, hi = (float(b) for b in vehicle.actuator_limits())
+            lo, hi = (float(b) for b in actuator_limits(vehicle))
             ax.axhspan(lo, hi, color="0.92", label=f"limits [{lo:.0f}, {hi:.0f}]")
-            bad = np.asarray(vehicle.invalid_commands(cmd))
+            bad = np.asarray(invalid_commands(vehicle, cmd))
             marks = cmd[bad, 0]
             what = f"beyond the limits ({bad.sum()})"
         if np.any(bad):

@@ -65,7 +65,7 @@ from nmpc_jax.control.controller import (
     integrate_position_error,
     measured_error_state,
 )
-from nmpc_jax.model.saturation import saturate
+from nmpc_jax.model.craft import saturate
 from nmpc_jax.ocp.objective import objective
 from nmpc_jax.ocp.problem import TrackingProblem
 from nmpc_jax.ocp.reference import Reference, horizon_window

@@ -43,15 +43,8 @@ import jax.numpy as jnp
 
 from nmpc_jax._util.pytree import frozen_pytree
 from nmpc_jax.control.controller import Abort, ControlOutput, Fallback
-from nmpc_jax.model.craft import actuator_command
+from nmpc_jax.model.craft import delivered_input
 from nmpc_jax.ocp.reference import Reference
-
-
-def delivered_input(craft, n):
-    """The input the actuators deliver for a command n: each actuator's speed clipped into its
-    limits (`nmpc_jax.sim.plant`'s rule), back in the craft's inputs: (m,). The catamaran: each
-    propeller in [0, n_max], back in modes [n_c, n_d]."""
-    return craft.actuator_inputs(actuator_command(craft, n))
 
 
 class Mode:

@@ -46,8 +46,8 @@ import numpy as np
 from nmpc_jax._util.pytree import frozen_pytree, static
 from nmpc_jax.estimation.sensors import SUITES, measurement_model
 from nmpc_jax.model import craft as _craft
-from nmpc_jax.model.catamaran import plant_vector_field
 from nmpc_jax.model.integrators import rk4
+from nmpc_jax.model.vector_field import plant_vector_field
 from nmpc_jax.ocp.error_model import wrap_angle
 
 ESTIMATE_DIM = 8
@@ -117,7 +117,7 @@ class CurrentEKF:
     def transition(self, z, command):
         """F(z, n): (8,) the process model over one sample with the command n: (2,) held."""
         vehicle = self.vehicle
-        modes = vehicle.actuator_inputs(_craft.actuator_command(vehicle, command))
+        modes = _craft.delivered_input(vehicle, command)
 
         def field(q, n):
             current = jnp.concatenate([q[6:8], jnp.zeros_like(q[:1])])

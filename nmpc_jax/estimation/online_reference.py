@@ -37,7 +37,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from nmpc_jax.model.trim import trim_unchecked
+from nmpc_jax.model.craft import project_trim, trim_unchecked
 from nmpc_jax.ocp.reference import Reference
 
 
@@ -66,7 +66,7 @@ def current_aware_stages(vehicle, eta, nu, current) -> AwareStages:
     speed = jnp.hypot(w[:, 0], w[:, 1])
     rate = (w[:, 0] * w_dot[:, 1] - w[:, 1] * w_dot[:, 0]) / speed**2
     trims, diag = jax.vmap(lambda V, r: trim_unchecked(vehicle, V, r))(speed, rate)
-    n, feasible = vehicle.project_trim(trims, diag)
+    n, feasible = project_trim(vehicle, trims, diag)
     beta = jnp.arctan2(trims.nu[:, 1], trims.nu[:, 0])
     heading = jnp.arctan2(w[:, 1], w[:, 0]) - beta
     heading = heading + 2 * jnp.pi * jnp.round((psi - heading) / (2 * jnp.pi))

@@ -29,8 +29,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nmpc_jax.model import craft as _craft
-from nmpc_jax.model.catamaran import MODEL_COEFFICIENTS
+from nmpc_jax.model.catamaran.parameters import MODEL_COEFFICIENTS
+from nmpc_jax.model.mismatch import model_coefficients, replace_fields
 from nmpc_jax.sim.plant import Plant, plant_step
 
 CURRENT_NAMES = ("current_x", "current_y")
@@ -60,7 +60,7 @@ def replace_leaves(obj, **changes):
 def coefficient_names(vehicle=None) -> tuple[str, ...]:
     """The names a fit may address: the craft's `model_coefficients` (default: the
     catamaran's `COEFFICIENTS`) and CURRENT_NAMES."""
-    own = COEFFICIENTS if vehicle is None else _craft.model_coefficients(vehicle)
+    own = COEFFICIENTS if vehicle is None else model_coefficients(vehicle)
     return (*own, *CURRENT_NAMES)
 
 
@@ -86,7 +86,7 @@ def model_vehicle(vehicle, names: Sequence[str], theta):
         for i, name in enumerate(names)
         if name not in CURRENT_NAMES
     }
-    return _craft.replace_fields(vehicle, **changes)
+    return replace_fields(vehicle, **changes)
 
 
 def model_current(current, names: Sequence[str], theta):

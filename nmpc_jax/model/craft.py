@@ -1,14 +1,16 @@
 """The vehicle interface: what a craft provides to the error model, the solvers, the plant and
-the experiments.
+the experiments, and the one dispatcher per operation through which the library calls it.
 
 A craft is a parameter pytree (a NamedTuple or a `frozen_pytree` dataclass: its numbers are
 leaves, so changing one never recompiles and the model is differentiable in it) with these
-methods. The library calls them only through this module and the public dispatchers
-(`nmpc_jax.body_acceleration`, `saturate`, `trim`, …), never through a craft's fields.
+methods. The library calls them only through the functions of this module: `f(craft, …)` calls
+`craft.f(…)` (`acceleration`, public as `nmpc_jax.body_acceleration`; `saturate`, `trim`, …),
+and for the optional methods falls back on AD; it never reads a craft's fields.
 
     acceleration(ν_r, n̄) -> ν̇_r: (3,)   the relative-velocity form: η̇ = J(ψ) ν_r + ν_f,
                                         ν̇_r a function of ν_r: (3,) and the inputs n̄: (m,)
-                                        that actually act (the current enters only through η̇)
+                                        that actually act (the current enters only through η̇,
+                                        `nmpc_jax.model.vector_field`)
     saturate(n) -> n̄: (m,)              its intrinsic smooth saturation (C¹, identity inside
                                         the linear range); the NMPC sends n̄(n)
     actuator_speeds(n) -> (m,)          inputs → the speeds each actuator is asked for
@@ -29,7 +31,7 @@ Optional, hand-derived (AD supplies them where a craft has none, `jax.jacfwd`):
     acceleration_jacobians(ν_r, n̄) -> (∂ν̇_r/∂ν_r: (3, 3), ∂ν̇_r/∂n̄: (3, m))
     saturate_with_jacobian(n) -> (n̄: (m,), ∂n̄/∂n: (m, m))
 
-Optional, for model mismatch and identification (`perturb_vehicle`, `scale_coefficients`,
+Optional, for model mismatch and identification (`nmpc_jax.model.mismatch`,
 experiments/monte_carlo.py, nmpc_jax.learning.identification):
 
     model_coefficients: tuple[str, ...]  the fields a plant may perturb (a model's uncertain
@@ -40,19 +42,17 @@ experiments/monte_carlo.py, nmpc_jax.learning.identification):
 
 A craft without `model_coefficients` runs everything else; a perturbed plant of it is refused
 with a ValueError. The catamaran's: the nine hydrodynamic coefficients and k_T; the Otter's:
-added masses, damping, C_d, k_pos, k_neg (`nmpc_jax.model.otter`).
+added masses, damping, C_d, k_pos, k_neg.
 
 The adjoint sweep keeps its structure either way (it only needs the stage Jacobians). The
-error model's delay state has the craft's m entries; today every consumer assumes m = 2
-(`TrackingProblem` checks it). Implementations: `nmpc_jax.Vehicle` (the catamaran, inputs
-[n_c, n_d]) and `nmpc_jax.Otter` (inputs [n_port, n_stbd]). docs/extending.md, "Bring your
-own craft", has a minimal one.
+error model's delay state has the craft's m entries; the tracking error model is written for
+m = 2 (`TrackingProblem` checks it). Implementations: `nmpc_jax.Vehicle` (the catamaran,
+inputs [n_c, n_d], `nmpc_jax.model.catamaran`) and `nmpc_jax.Otter` (inputs [n_port, n_stbd],
+`nmpc_jax.model.otter`). docs/extending.md, "Bring your own craft", has a minimal one.
 """
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Mapping
 from typing import Protocol, runtime_checkable
 
 import jax
@@ -60,14 +60,20 @@ import jax.numpy as jnp
 
 __all__ = [
     "Craft",
+    "acceleration",
     "acceleration_jacobians",
     "actuator_command",
+    "actuator_inputs",
+    "actuator_limits",
+    "delivered_input",
+    "invalid_commands",
     "is_craft",
-    "model_coefficients",
-    "perturb_vehicle",
-    "replace_fields",
+    "project_trim",
+    "saturate",
     "saturate_with_jacobian",
-    "scale_coefficients",
+    "trim",
+    "trim_unchecked",
+    "validate",
 ]
 
 
@@ -110,22 +116,66 @@ def is_craft(obj) -> bool:
     return isinstance(obj, Craft)
 
 
+# ------------------------------------------------------------------------- the equations
+
+
+def acceleration(craft, nu_r, n):
+    """ν̇_r(ν_r, n): (3,) of the craft for ν_r: (3,) and its own inputs n: (m,), the ones that
+    act (saturate a command first): the catamaran's modes [n_c, n_d], ν̇_r = M3⁻¹ τ2(ν_r, n);
+    the Otter's propeller speeds [n_port, n_stbd] [rad/s], ν̇_r = M⁻¹ F(ν_r, n)."""
+    return craft.acceleration(nu_r, n)
+
+
 def acceleration_jacobians(craft, nu_r, n):
-    """(∂ν̇_r/∂ν_r: (3, 3), ∂ν̇_r/∂n: (3, m)): the craft's hand-derived ones if it has them,
-    else forward-mode AD of `craft.acceleration`."""
+    """(∂ν̇_r/∂ν_r: (3, 3), ∂ν̇_r/∂n: (3, m)): the craft's hand-derived ones if it has them
+    (the catamaran), else forward-mode AD of `craft.acceleration` (the Otter)."""
     own = getattr(craft, "acceleration_jacobians", None)
     if own is not None:
         return own(nu_r, n)
     return jax.jacfwd(craft.acceleration, argnums=(0, 1))(nu_r, n)
 
 
+# ------------------------------------------------------------------------- the saturation
+
+
+def saturate(craft, n):
+    """n̄(n): (m,), the craft's intrinsic smooth saturation of its inputs n: (m,) (the
+    catamaran's moving differential bound, the Otter's per-propeller box)."""
+    return craft.saturate(n)
+
+
 def saturate_with_jacobian(craft, n):
-    """(n̄(n): (m,), ∂n̄/∂n: (m, m)): the craft's hand-derived pair if it has one, else
-    `craft.saturate` and its forward-mode Jacobian."""
+    """(n̄(n): (m,), ∂n̄/∂n: (m, m)): the craft's hand-derived pair if it has one (the
+    catamaran), else `craft.saturate` and its forward-mode Jacobian (the Otter)."""
     own = getattr(craft, "saturate_with_jacobian", None)
     if own is not None:
         return own(n)
     return craft.saturate(n), jax.jacfwd(craft.saturate)(n)
+
+
+# ------------------------------------------------------------------------------ the trims
+
+
+def trim_unchecked(craft, speed, yaw_rate):
+    """(Trim, TrimDiagnostics) for ξ = [speed, yaw_rate], without feasibility checks:
+    jittable, differentiable, vectorisable (the built-in crafts' are jitted)."""
+    return craft.trim_unchecked(speed, yaw_rate)
+
+
+def trim(craft, speed: float, yaw_rate: float):
+    """The craft's Trim for V_c = speed [m/s] > 0 and r_c = yaw_rate [rad/s]; raises
+    InfeasibleTrimError (a ValueError) naming the limit broken."""
+    return craft.trim(speed, yaw_rate)
+
+
+def project_trim(craft, trim, diagnostics, xp=jnp):
+    """(n: (M, m), feasible: (M,)) for batched trims and their diagnostics: the trim inputs
+    projected onto what the craft can fly, feasible where no projection was needed; xp the
+    array namespace (jnp, or numpy offline)."""
+    return craft.project_trim(trim, diagnostics, xp=xp)
+
+
+# -------------------------------------------------------------------------- the actuators
 
 
 def actuator_command(craft, n):
@@ -135,63 +185,28 @@ def actuator_command(craft, n):
     return jnp.clip(craft.actuator_speeds(n), lo, hi)
 
 
-def model_coefficients(craft) -> tuple[str, ...]:
-    """The names of the craft's coefficients a plant may perturb (`craft.model_coefficients`);
-    ValueError for a craft that declares none."""
-    names = getattr(craft, "model_coefficients", None)
-    if names is None:
-        raise ValueError(
-            f"vehicle: a {type(craft).__name__} declares no `model_coefficients`, so a plant "
-            "that differs from the model (mismatch) cannot be built for it"
-        )
-    return tuple(names)
+def actuator_inputs(craft, speeds):
+    """The craft's inputs: (m,) for actuator speeds: (m,) (catamaran: [n_p, n_s] → [n_c, n_d])."""
+    return craft.actuator_inputs(speeds)
 
 
-def replace_fields(craft, **changes):
-    """A copy of the craft with some fields changed: `_replace` of a NamedTuple,
-    `dataclasses.replace` of a dataclass (its `__post_init__` validates concrete values)."""
-    if hasattr(craft, "_replace"):
-        return craft._replace(**changes)
-    if dataclasses.is_dataclass(craft):
-        return dataclasses.replace(craft, **changes)
-    raise ValueError(
-        f"vehicle: cannot change the fields of a {type(craft).__name__} (neither a NamedTuple "
-        "nor a dataclass)"
-    )
+def delivered_input(craft, n):
+    """The input the actuators deliver for a command n: (m,) with no lag: each actuator's speed
+    clipped into its limits (`actuator_command`), back in the craft's inputs. The catamaran:
+    each propeller in [0, n_max], back in modes [n_c, n_d]."""
+    return craft.actuator_inputs(actuator_command(craft, n))
 
 
-def scale_coefficients(craft, factors: Mapping):
-    """The craft with c_j × f_j for each (name j → factor f_j) of `factors`; every name must be
-    one of its `model_coefficients` (ValueError naming the others)."""
-    allowed = model_coefficients(craft)
-    unknown = sorted(set(factors) - set(allowed))
-    if unknown:
-        raise ValueError(f"factors: unknown field(s) {unknown}; allowed: {list(allowed)}")
-    return replace_fields(craft, **{name: getattr(craft, name) * f for name, f in factors.items()})
+def actuator_limits(craft):
+    """(lo, hi): the bounds of each actuator's speed."""
+    return craft.actuator_limits()
 
 
-def perturb_vehicle(craft, mismatch: float, signs=None):
-    """A plant that differs from the model: every one of the craft's `model_coefficients`
-    c_j scaled by (1 + s_j · mismatch).
+def invalid_commands(craft, commands):
+    """(K,) bool for commands: (K, m): the ones the actuators cannot obey."""
+    return craft.invalid_commands(commands)
 
-    signs: a mapping of field → ±1; by default the craft's `mismatch_signs` (the pessimistic
-    case), +1 for a field it does not list. The catamaran: +1 for its added masses and damping
-    (heavier and more damped than the model), −1 for k_T (weaker propellers); the Otter the
-    same with C_d +1 and k_pos, k_neg −1.
-    """
-    names = model_coefficients(craft)
-    signs = {} if signs is None else dict(signs)
-    unknown = sorted(set(signs) - set(names))
-    if unknown:
-        raise ValueError(f"signs: unknown field(s) {unknown}; allowed: {list(names)}")
-    bad = {k: v for k, v in signs.items() if v not in (-1, 1)}
-    if bad:
-        raise ValueError(f"signs: each sign must be +1 or −1, got {bad}")
-    default = dict(getattr(craft, "mismatch_signs", {}))
-    return replace_fields(
-        craft,
-        **{
-            name: getattr(craft, name) * (1.0 + signs.get(name, default.get(name, 1.0)) * mismatch)
-            for name in names
-        },
-    )
+
+def validate(craft) -> None:
+    """ValueError naming a field of the craft (concrete values) out of range."""
+    craft.validate()

@@ -27,8 +27,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from nmpc_jax.model.catamaran import Vehicle, body_acceleration, body_acceleration_jacobians
-from nmpc_jax.model.saturation import saturate, saturate_with_jacobian
+from nmpc_jax.model.craft import (
+    Craft,
+    acceleration,
+    acceleration_jacobians,
+    saturate,
+    saturate_with_jacobian,
+)
 
 
 class StageReference(NamedTuple):
@@ -69,13 +74,13 @@ def _rotate_transpose(psi, w):
 
 
 def error_step(
-    vehicle: Vehicle, sample_time, current, integral: bool, x, u, ref: StageReference, ref_next
+    vehicle: Craft, sample_time, current, integral: bool, x, u, ref: StageReference, ref_next
 ):
     """x_{i+1} = f(x_i, u_i): (n_x,); ref is the stage-i trim, ref_next the stage-(i+1) one."""
     nu_e, eta_e, x_n = x[0:3], x[3:6], x[-2:]
     nu_r = nu_e + ref.nu
     n_bar = saturate(vehicle, ref.n + x_n)
-    acc = body_acceleration(vehicle, nu_r, n_bar)
+    acc = acceleration(vehicle, nu_r, n_bar)
     rot_c, _ = _rotate_transpose(eta_e[2], ref.nu)
     rot_f, _ = _rotate_transpose(eta_e[2] + ref.psi, current)
     r = nu_r[2]
@@ -89,7 +94,7 @@ def error_step(
 
 
 def error_step_jacobian(
-    vehicle: Vehicle, sample_time, current, integral: bool, x, ref: StageReference
+    vehicle: Craft, sample_time, current, integral: bool, x, ref: StageReference
 ):
     """A = ∂f/∂x: (n_x, n_x), derived by hand. (∂f/∂u = [0; I₂] is constant: u only enters
     the delay state.)
@@ -105,7 +110,7 @@ def error_step_jacobian(
     nu_e, eta_e, x_n = x[0:3], x[3:6], x[-2:]
     nu_r = nu_e + ref.nu
     n_bar, dsat = saturate_with_jacobian(vehicle, ref.n + x_n)
-    a_nu, a_n = body_acceleration_jacobians(vehicle, nu_r, n_bar)
+    a_nu, a_n = acceleration_jacobians(vehicle, nu_r, n_bar)
     _, drot_c = _rotate_transpose(eta_e[2], ref.nu)
     _, drot_f = _rotate_transpose(eta_e[2] + ref.psi, current)
     r = nu_r[2]

@@ -37,8 +37,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from nmpc_jax.model.catamaran import body_acceleration_jacobians
-from nmpc_jax.model.saturation import saturate_with_jacobian
+from nmpc_jax.model.craft import acceleration_jacobians, saturate_with_jacobian
 from nmpc_jax.ocp.adjoint import stage_derivatives
 from nmpc_jax.ocp.cost import stage_cost_hessians, terminal_cost, terminal_cost_hessian
 from nmpc_jax.ocp.error_model import StageReference
@@ -73,7 +72,7 @@ def input_curvature(prob: TrackingProblem, x, ref: StageReference, lam_next):
 
     def slope(x_n):
         n_bar, dsat = saturate_with_jacobian(prob.vehicle, ref.n + x_n)
-        _, a_n = body_acceleration_jacobians(prob.vehicle, nu_r, n_bar)
+        _, a_n = acceleration_jacobians(prob.vehicle, nu_r, n_bar)
         return prob.sample_time * (lam_next[0:3] @ a_n @ dsat)
 
     H = jax.jacfwd(slope)(x[-2:])

@@ -27,7 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax._util.pytree import frozen_pytree, static
-from nmpc_jax.model.craft import Craft, is_craft
+from nmpc_jax.model.craft import Craft, is_craft, validate
+from nmpc_jax.model.craft import trim as make_trim
 from nmpc_jax.ocp.cost import Bounds, Weights, check_bounds, check_spd
 from nmpc_jax.ocp.error_model import state_dim as _state_dim
 
@@ -77,7 +78,6 @@ def bryson_weights(
         )
     if vehicle is None:
         raise ValueError("weights.terminal: 'riccati' needs the vehicle (pass vehicle=...)")
-    from nmpc_jax.model.trim import trim as make_trim
     from nmpc_jax.ocp.lqr import trim_gain
 
     trim = make_trim(vehicle, 1.0, 0.0) if trim is None else trim
@@ -163,7 +163,7 @@ class TrackingProblem:
             object.__setattr__(self, "current", jnp.zeros(3))
         if not _is_concrete(self):
             return
-        self.vehicle.validate()
+        validate(self.vehicle)
         ts = self.sample_time
         if not (np.ndim(ts) == 0 and math.isfinite(float(ts)) and float(ts) > 0.0):
             raise ValueError(f"sample_time: must be a finite number > 0 s, got {ts!r}")

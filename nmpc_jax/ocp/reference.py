@@ -33,7 +33,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.model.trim import InfeasibleTrimError, Trim, trim, trim_unchecked
+from nmpc_jax.model.craft import project_trim, trim, trim_unchecked
+from nmpc_jax.model.trim import InfeasibleTrimError, Trim
 from nmpc_jax.ocp.error_model import StageReference
 
 
@@ -175,7 +176,7 @@ def _current_aware_trims(vehicle, section, eta, nu, current):
     # Where the quasi-trim cannot be flown (the catamaran: a reversed propeller), project onto
     # what the craft can do (`project_trim`: the catamaran's thrusts clipped at zero and |n_d|
     # kept inside the saturation's linear range; the Otter's propellers clipped into theirs).
-    n_new, feasible = vehicle.project_trim(new_trims, diag, xp=np)
+    n_new, feasible = project_trim(vehicle, new_trims, diag, xp=np)
     nu_new = np.asarray(new_trims.nu)
     beta = np.arctan2(nu_new[:, 1], nu_new[:, 0])
     heading = np.unwrap(np.arctan2(w[:, 1], w[:, 0]) - beta)

@@ -9,7 +9,7 @@ T_s the commanded inputs n are held; the actuators clip each speed to the craft'
 they follow at once). τ defaults to the craft's own `actuator_time_constant` (catamaran 0, the
 Otter's T_n = 0.1 s).
 The motion is integrated by RK4 with `substeps` sub-steps, through the same vector field as
-the predictor (`vehicle.plant_vector_field`); the plant's vehicle may differ from the
+the predictor (`nmpc_jax.model.vector_field`); the plant's vehicle may differ from the
 predictor's (model mismatch). Measurements add Gaussian noise with an explicit key.
 """
 
@@ -23,8 +23,8 @@ import jax.numpy as jnp
 
 from nmpc_jax._util.pytree import frozen_pytree, static
 from nmpc_jax.model import craft as _craft
-from nmpc_jax.model.catamaran import plant_vector_field
 from nmpc_jax.model.integrators import rk4
+from nmpc_jax.model.vector_field import plant_vector_field
 
 PLANT_STATE_DIM = 8
 
@@ -101,7 +101,7 @@ def plant_step(plant: Plant, state, n, sample_time) -> PlantStep:
 
     def field(s, props_cmd):
         props = jnp.where(lagged, s[6:], props_cmd)
-        inputs = plant.vehicle.actuator_inputs(props)
+        inputs = _craft.actuator_inputs(plant.vehicle, props)
         motion = plant_vector_field(plant.vehicle, s[:6], inputs, plant.current)
         props_dot = jnp.where(lagged, (props_cmd - s[6:]) / safe_tau, 0.0)
         return jnp.concatenate([motion, props_dot])
@@ -109,7 +109,7 @@ def plant_step(plant: Plant, state, n, sample_time) -> PlantStep:
     start = jnp.concatenate([state[:6], jnp.where(lagged, state[6:], target)])
     end = rk4(field, sample_time, plant.substeps)(start, target)
     end = end.at[6:].set(jnp.where(lagged, end[6:], target))
-    applied = plant.vehicle.actuator_inputs(0.5 * (start[6:] + end[6:]))
+    applied = _craft.actuator_inputs(plant.vehicle, 0.5 * (start[6:] + end[6:]))
     return PlantStep(end, applied)
 
 

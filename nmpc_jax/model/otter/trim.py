@@ -1,12 +1,13 @@
-"""Trims of the Otter (`nmpc_jax.model.otter`): ξ = [V, r] → (ν = [u, v, r], n = [n_port, n_stbd]).
+"""Trims of the Otter (`nmpc_jax.model.otter.parameters`): ξ = [V, r] → (ν = [u, v, r],
+n = [n_port, n_stbd]).
 
 At a trim ν̇_r = 0, i.e. F(ν_r, n) = 0 (M is invertible). The thrust acts only in surge and yaw,
 so the sway row fixes the sideslip alone: with u(v) = √(V² − v²),
 
     sway:  F_v(u(v), v, r; n = 0) = −(m − X_u̇) u r + Y_v v + Y_cf(v, r) = 0
 
-(C_RB and C_A give −m u r and +X_u̇ u r), a scalar Newton solve in v from v = 0 (forward-mode
-AD for the slope, `lax.fori_loop`, so it vectorises under `vmap`). Then, with F⁰ = F(ν, 0),
+(C_RB and C_A give −m u r and +X_u̇ u r), a scalar Newton solve in v from v = 0
+(`nmpc_jax.model.trim.solve_sideslip`: it vectorises under `vmap`). Then, with F⁰ = F(ν, 0),
 
     T_port + T_stbd = −F⁰_u,    y_p (T_port − T_stbd) = −F⁰_r,
 
@@ -23,12 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.model.otter import Otter, otter_acceleration, otter_forces
+from nmpc_jax.model.otter.forces import otter_acceleration, otter_forces
 from nmpc_jax.model.trim import (
     InfeasibleTrimError,
     Trim,
     TrimDiagnostics,
     check_converged,
+    solve_sideslip,
     trim_arguments,
 )
 
@@ -36,7 +38,7 @@ _NEWTON_ITERATIONS = 30
 
 
 @jax.jit
-def otter_trim_unchecked(p: Otter, speed, yaw_rate) -> tuple[Trim, TrimDiagnostics]:
+def otter_trim_unchecked(p, speed, yaw_rate) -> tuple[Trim, TrimDiagnostics]:
     """The Otter's trim for ξ = [speed, yaw_rate] (module docstring): jittable, differentiable,
     vectorisable, no feasibility checks. Diagnostics: thrusts [T_port, T_stbd] [N] and the
     residual max |ν̇_r| at (ν, n)."""
@@ -51,12 +53,7 @@ def otter_trim_unchecked(p: Otter, speed, yaw_rate) -> tuple[Trim, TrimDiagnosti
     def sway(v):
         return otter_forces(p, velocity(v), zero_n)[1]
 
-    def newton(_, v):
-        g, dg = jax.jvp(sway, (v,), (jnp.ones_like(v),))
-        step = g / jnp.where(dg == 0.0, 1.0, dg)
-        return jnp.clip(v - step, -0.99 * speed, 0.99 * speed)
-
-    v = jax.lax.fori_loop(0, _NEWTON_ITERATIONS, newton, jnp.zeros_like(speed))
+    v = solve_sideslip(sway, speed, _NEWTON_ITERATIONS)
     nu = velocity(v)
     free = otter_forces(p, nu, zero_n)
     t_sum, t_diff = -free[0], -free[2] / p.y_p
@@ -67,7 +64,7 @@ def otter_trim_unchecked(p: Otter, speed, yaw_rate) -> tuple[Trim, TrimDiagnosti
     return Trim(speed, yaw_rate, nu, n), TrimDiagnostics(thrusts, residual)
 
 
-def otter_trim(p: Otter, speed: float, yaw_rate: float) -> Trim:
+def otter_trim(p, speed: float, yaw_rate: float) -> Trim:
     """The Otter's trim for V = speed [m/s] > 0 and r = yaw_rate [rad/s]; raises
     InfeasibleTrimError (a ValueError) naming the propeller and the limit it breaks."""
     speed_f, yaw_f, where = trim_arguments(speed, yaw_rate)
@@ -85,7 +82,7 @@ def otter_trim(p: Otter, speed: float, yaw_rate: float) -> Trim:
     return t
 
 
-def otter_project_trim(p: Otter, trim: Trim, diagnostics: TrimDiagnostics, xp=jnp):
+def otter_project_trim(p, trim: Trim, diagnostics: TrimDiagnostics, xp=jnp):
     """(n: (M, 2), feasible: (M,)) for batched trims: each propeller clipped into the linear
     range [n_min + ε, n_max − ε]; feasible where no clip was needed (xp: jnp or numpy)."""
     del diagnostics

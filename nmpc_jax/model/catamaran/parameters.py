@@ -1,20 +1,8 @@
-"""The catamaran: its parameters and its equations of motion (paper eqs. (1)-(2)).
-
-Frames are NED: {I} has x north, y east; {B} has x forward, y starboard, and a positive yaw
-rate turns to starboard. With η = [x, y, ψ], ν_r = [u, v, r] the velocity relative to the
-water in {B}, and ν_f = [V_fx, V_fy, 0] a constant current in {I}:
-
-    η̇ = J(ψ) ν_r + ν_f,        J(ψ) = [[cψ, −sψ, 0], [sψ, cψ, 0], [0, 0, 1]]
-    m11 u̇ =  m22 v r + X_u u + X_uu |u| u + T_p + T_s
-    m22 v̇ = −m11 u r + Y_v v + Y_vv |v| v
-    m33 ṙ = (m11 − m22) u v + N_r r + N_rr |r| r + l (T_p − T_s)
-
-with m11 = m − X_u̇, m22 = m − Y_v̇, m33 = I_z − N_ṙ and thrusts T_i = k_T |n_i| n_i of the port
-and starboard propellers n_p = n_c + n_d, n_s = n_c − n_d.
-
-The vector field here takes the propeller modes that actually turn. The predictor feeds it the
-smoothly saturated n̄(n) (`nmpc_jax.model.saturation`); the plant simulator feeds it the speeds the
-actuators deliver. Both share this one function.
+"""The catamaran's parameters: the `Vehicle` pytree, its validation, the built-in surrogates
+of the DELFIMx, and its craft interface (`nmpc_jax.model.craft.Craft`), whose methods are backed
+by its own modules: the equations (`nmpc_jax.model.catamaran.dynamics`), the intrinsic
+saturation (`.saturation`) and the trims (`.trim`). Inputs are the propeller modes
+[n_c, n_d]; the port and starboard propellers turn at n_p = n_c + n_d, n_s = n_c − n_d.
 """
 
 from __future__ import annotations
@@ -27,7 +15,21 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from nmpc_jax._util.checks import require
-from nmpc_jax.model import craft as _craft
+from nmpc_jax.model.catamaran.dynamics import (
+    catamaran_acceleration,
+    catamaran_acceleration_jacobians,
+    propeller_modes,
+    propeller_speeds,
+)
+from nmpc_jax.model.catamaran.saturation import (
+    catamaran_saturate,
+    catamaran_saturate_with_jacobian,
+)
+from nmpc_jax.model.catamaran.trim import (
+    catamaran_project_trim,
+    catamaran_trim,
+    catamaran_trim_unchecked,
+)
 
 
 class Vehicle(NamedTuple):
@@ -79,21 +81,17 @@ class Vehicle(NamedTuple):
     mismatch_signs = MappingProxyType({"k_T": -1.0})
 
     def acceleration(self, nu_r, n):
-        """ν̇_r(ν_r, n̄): (3,) for the modes n̄ = [n_c, n_d] that turn (`body_acceleration`)."""
-        return _catamaran_acceleration(self, nu_r, n)
+        """ν̇_r(ν_r, n̄): (3,) for the modes n̄ = [n_c, n_d] that turn."""
+        return catamaran_acceleration(self, nu_r, n)
 
     def acceleration_jacobians(self, nu_r, n):
-        return body_acceleration_jacobians(self, nu_r, n)
+        return catamaran_acceleration_jacobians(self, nu_r, n)
 
     def saturate(self, n):
-        from nmpc_jax.model.saturation import saturate
-
-        return saturate(self, n)
+        return catamaran_saturate(self, n)
 
     def saturate_with_jacobian(self, n):
-        from nmpc_jax.model.saturation import saturate_with_jacobian
-
-        return saturate_with_jacobian(self, n)
+        return catamaran_saturate_with_jacobian(self, n)
 
     def actuator_speeds(self, n):
         """[n_c, n_d] → [n_p, n_s]."""
@@ -108,28 +106,13 @@ class Vehicle(NamedTuple):
         return 0.0, self.n_max
 
     def trim_unchecked(self, speed, yaw_rate):
-        from nmpc_jax.model.trim import trim_unchecked
-
-        return trim_unchecked(self, speed, yaw_rate)
+        return catamaran_trim_unchecked(self, speed, yaw_rate)
 
     def trim(self, speed, yaw_rate):
-        from nmpc_jax.model.trim import trim
-
-        return trim(self, speed, yaw_rate)
+        return catamaran_trim(self, speed, yaw_rate)
 
     def project_trim(self, trim, diagnostics, xp=jnp):
-        """(n: (M, 2), feasible: (M,)) for batched trims: thrusts clipped at zero (no reversed
-        propeller) and |n_d| kept inside the saturation's linear range
-        max(min(n_c, n_max − n_c) − ε, 0). xp: the array namespace (jnp, or numpy offline)."""
-        del trim
-        thrusts = xp.asarray(diagnostics.thrusts)
-        props = xp.sqrt(xp.maximum(thrusts, 0.0) / self.k_T)
-        n_c = 0.5 * (props[:, 0] + props[:, 1])
-        n_d_raw = 0.5 * (props[:, 0] - props[:, 1])
-        limit = xp.maximum(xp.minimum(n_c, self.n_max - n_c) - self.eps, 0.0)
-        n_d = xp.clip(n_d_raw, -limit, limit)
-        feasible = xp.all(thrusts >= 0.0, axis=1) & (xp.abs(n_d_raw) <= limit)
-        return xp.stack([n_c, n_d], axis=1), feasible
+        return catamaran_project_trim(self, trim, diagnostics, xp)
 
     def invalid_commands(self, commands):
         """(K,) bool: commands asking for a reversed propeller, |n_d| > n_c."""
@@ -245,100 +228,3 @@ def load_vehicle(name: str) -> Vehicle:
 
 # the model's identifiable coefficients: the hydrodynamic ones and the thrust coefficient
 MODEL_COEFFICIENTS = Vehicle.model_coefficients
-
-
-# the generic one: every craft's `model_coefficients` × (1 ± mismatch) (nmpc_jax.model.craft)
-perturb_vehicle = _craft.perturb_vehicle
-
-
-def rotation(psi):
-    """J(ψ): (3, 3), the rotation from {B} to {I} for the planar pose."""
-    c, s = jnp.cos(psi), jnp.sin(psi)
-    zero, one = jnp.zeros_like(psi), jnp.ones_like(psi)
-    return jnp.stack(
-        [jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])]
-    )
-
-
-def propeller_speeds(n):
-    """[n_c, n_d] → [n_p, n_s] = [n_c + n_d, n_c − n_d]; n: (..., 2)."""
-    return jnp.stack([n[..., 0] + n[..., 1], n[..., 0] - n[..., 1]], axis=-1)
-
-
-def propeller_modes(n_ps):
-    """[n_p, n_s] → [n_c, n_d] = [(n_p + n_s)/2, (n_p − n_s)/2]; n_ps: (..., 2)."""
-    return jnp.stack(
-        [0.5 * (n_ps[..., 0] + n_ps[..., 1]), 0.5 * (n_ps[..., 0] - n_ps[..., 1])], axis=-1
-    )
-
-
-def body_acceleration(vehicle, nu_r, n):
-    """ν̇_r(ν_r, n): (3,) of any craft (`nmpc_jax.model.craft.Craft`), for ν_r: (3,) and the craft's
-    own inputs n, the ones that act (saturate a command first):
-
-    * the catamaran (`Vehicle`): the propeller modes n = [n_c, n_d]: (2,), ν̇_r = M3⁻¹ τ2(ν_r, n);
-    * the Otter (`Otter`): the propeller speeds n = [n_port, n_stbd]: (2,) [rad/s],
-      ν̇_r = M⁻¹ F(ν_r, n) (`otter_acceleration`).
-    """
-    if not isinstance(vehicle, Vehicle):
-        return vehicle.acceleration(nu_r, n)
-    return _catamaran_acceleration(vehicle, nu_r, n)
-
-
-def _catamaran_acceleration(vehicle: Vehicle, nu_r, n):
-    """ν̇_r = M3⁻¹ τ2(ν_r, n): (3,), for ν_r: (3,) and propeller modes n = [n_c, n_d]: (2,)."""
-    u, v, r = nu_r[0], nu_r[1], nu_r[2]
-    n_p, n_s = n[0] + n[1], n[0] - n[1]
-    t_p = vehicle.k_T * jnp.abs(n_p) * n_p
-    t_s = vehicle.k_T * jnp.abs(n_s) * n_s
-    m11, m22, m33 = vehicle.m11, vehicle.m22, vehicle.m33
-    du = (m22 * v * r + vehicle.X_u * u + vehicle.X_uu * jnp.abs(u) * u + t_p + t_s) / m11
-    dv = (-m11 * u * r + vehicle.Y_v * v + vehicle.Y_vv * jnp.abs(v) * v) / m22
-    dr = (
-        (m11 - m22) * u * v
-        + vehicle.N_r * r
-        + vehicle.N_rr * jnp.abs(r) * r
-        + vehicle.l * (t_p - t_s)
-    ) / m33
-    return jnp.stack([du, dv, dr])
-
-
-def body_acceleration_jacobians(vehicle, nu_r, n):
-    """Jacobians of `body_acceleration`: (∂ν̇_r/∂ν_r: (3, 3), ∂ν̇_r/∂n: (3, m)); for a craft
-    other than the catamaran, `nmpc_jax.model.craft.acceleration_jacobians` (its own or by AD).
-
-    The catamaran's are hand-derived: d|a|a/da = 2|a|, so every entry is explicit; used by the
-    adjoint sweep and the LQR.
-    """
-    if not isinstance(vehicle, Vehicle):
-        return _craft.acceleration_jacobians(vehicle, nu_r, n)
-    u, v, r = nu_r[0], nu_r[1], nu_r[2]
-    m11, m22, m33 = vehicle.m11, vehicle.m22, vehicle.m33
-    dm = m11 - m22
-    a_nu = jnp.stack(
-        [
-            jnp.stack([vehicle.X_u + 2 * vehicle.X_uu * jnp.abs(u), m22 * r, m22 * v]) / m11,
-            jnp.stack([-m11 * r, vehicle.Y_v + 2 * vehicle.Y_vv * jnp.abs(v), -m11 * u]) / m22,
-            jnp.stack([dm * v, dm * u, vehicle.N_r + 2 * vehicle.N_rr * jnp.abs(r)]) / m33,
-        ]
-    )
-    n_p, n_s = n[0] + n[1], n[0] - n[1]
-    dt_p = 2 * vehicle.k_T * jnp.abs(n_p)  # dT_p/dn_p
-    dt_s = 2 * vehicle.k_T * jnp.abs(n_s)
-    zero = jnp.zeros_like(dt_p)
-    # n_p = n_c + n_d, n_s = n_c − n_d
-    a_n = jnp.stack(
-        [
-            jnp.stack([(dt_p + dt_s) / m11, (dt_p - dt_s) / m11]),
-            jnp.stack([zero, zero]),
-            jnp.stack([vehicle.l * (dt_p - dt_s) / m33, vehicle.l * (dt_p + dt_s) / m33]),
-        ]
-    )
-    return a_nu, a_n
-
-
-def plant_vector_field(vehicle, state, n, current):
-    """d/dt [η, ν_r] for state = [x, y, ψ, u, v, r]: (6,), the craft's inputs that act n: (2,)
-    (the catamaran's modes, the Otter's propeller speeds), current ν_f: (3,)."""
-    eta_dot = rotation(state[2]) @ state[3:] + current
-    return jnp.concatenate([eta_dot, body_acceleration(vehicle, state[3:], n)])

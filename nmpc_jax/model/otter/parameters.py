@@ -6,7 +6,7 @@ reverse) as modelled in T. I. Fossen's PythonVehicleSimulator, `vehicles/otter.p
 `Hmtrx`, `m2c`, `Hoerner` and `crossFlowDrag`. Written here from its equations, restricted to
 w = p = q = 0 (no heave, roll or pitch): the surge, sway and yaw rows and columns.
 
-Frames and velocities as in `nmpc_jax.model.catamaran` (NED; {B}: x forward, y starboard, r > 0
+Frames and velocities as in `nmpc_jax.model.vector_field` (NED; {B}: x forward, y starboard, r > 0
 turns to starboard). ν_r = [u, v, r] is the velocity relative to the water; a constant current ν_f
 in {I} enters only through η̇ = J(ψ) ν_r + ν_f. That is otter.py's own form: it integrates
 ν̇ = ν̇_c + M⁻¹(…) with ν̇_c = −S(ω)ν_c, i.e. ν̇_r = M⁻¹(…) with every term evaluated at ν_r
@@ -72,7 +72,8 @@ k_pos and k_neg (weaker propellers), as the catamaran's.
 
 The smooth saturation ε (not in otter.py, which clips n hard) is this project's: 0.01 n_max.
 Not included: heave, roll, pitch, waves, wind. The vehicle interface (`nmpc_jax.model.craft`) is
-implemented by the methods of `Otter`; its trims are in `nmpc_jax.model.otter_trim`.
+implemented by the methods of `Otter`, backed by its own modules: the forces, equations and
+saturation (`nmpc_jax.model.otter.forces`) and the trims (`nmpc_jax.model.otter.trim`).
 """
 
 from __future__ import annotations
@@ -86,7 +87,8 @@ import jax.numpy as jnp
 
 from nmpc_jax._util.checks import is_int, is_number, require
 from nmpc_jax._util.pytree import frozen_pytree, static
-from nmpc_jax.model.saturation import smooth_saturation
+from nmpc_jax.model.otter.forces import otter_acceleration, otter_saturate
+from nmpc_jax.model.otter.trim import otter_project_trim, otter_trim, otter_trim_unchecked
 
 
 @frozen_pytree
@@ -158,18 +160,12 @@ class Otter:
         return self.n_min, self.n_max
 
     def trim_unchecked(self, speed, yaw_rate):
-        from nmpc_jax.model.otter_trim import otter_trim_unchecked
-
         return otter_trim_unchecked(self, speed, yaw_rate)
 
     def trim(self, speed, yaw_rate):
-        from nmpc_jax.model.otter_trim import otter_trim
-
         return otter_trim(self, speed, yaw_rate)
 
     def project_trim(self, trim, diagnostics, xp=jnp):
-        from nmpc_jax.model.otter_trim import otter_project_trim
-
         return otter_project_trim(self, trim, diagnostics, xp)
 
     def invalid_commands(self, commands):
@@ -250,87 +246,3 @@ def otter() -> Otter:
         T_n=0.1,
         eps=0.01 * n_max,
     )
-
-
-def _sway_yaw_block(p: Otter):
-    """(m22, m26, m66) of M: the coupled sway–yaw block."""
-    return p.m - p.Y_vdot, p.m * p.x_g, p.I_z + p.m * p.x_g**2 - p.N_rdot
-
-
-def otter_mass_matrix(p: Otter):
-    """M = M_RB + M_A: (3, 3), rows and columns surge, sway, yaw:
-    [[m − X_u̇, 0, 0], [0, m − Y_v̇, m x_g], [0, m x_g, I_z + m x_g² − N_ṙ]]."""
-    m22, m26, m66 = _sway_yaw_block(p)
-    m11 = p.m - p.X_udot
-    zero = jnp.zeros_like(m11 * m26)
-    return jnp.stack(
-        [jnp.stack([m11, zero, zero]), jnp.stack([zero, m22, m26]), jnp.stack([zero, m26, m66])]
-    )
-
-
-def propeller_thrust(p: Otter, n):
-    """T_i = k n_i|n_i| with k = k_pos for n_i > 0, k_neg otherwise: (2,) for n: (2,).
-    C¹ in n (both branches have zero value and slope at 0)."""
-    return jnp.where(n > 0, p.k_pos, p.k_neg) * n * jnp.abs(n)
-
-
-def propeller_forces(p: Otter, n):
-    """τ(n) = [T_port + T_stbd, 0, y_p (T_port − T_stbd)]: (3,), n = [n_port, n_stbd]: (2,)."""
-    t = propeller_thrust(p, n)
-    return jnp.stack([t[0] + t[1], jnp.zeros_like(t[0]), p.y_p * (t[0] - t[1])])
-
-
-def cross_flow_drag(p: Otter, nu_r):
-    """τ_cf = [0, Y_cf, N_cf]: (3,), the strip sum of the module docstring for ν_r: (3,)."""
-    dx = p.L / p.strips
-    x = -0.5 * p.L + dx * jnp.arange(p.strips + 1, dtype=jnp.result_type(nu_r, float))
-    v_local = nu_r[1] + x * nu_r[2]
-    drag = -0.5 * p.rho * p.draft * p.C_d * jnp.abs(v_local) * v_local * dx
-    return jnp.stack([jnp.zeros_like(nu_r[0]), jnp.sum(drag), jnp.sum(x * drag)])
-
-
-def otter_forces(p: Otter, nu_r, n):
-    """The generalised force of the right-hand side, M ν̇_r = F: (3,), for ν_r = [u, v, r]: (3,)
-    and propeller speeds n = [n_port, n_stbd]: (2,) [rad/s]:
-
-        F = τ(n) − C_RB(ν_r) ν_r − C_A(ν_r) ν_r + D ν_r + [0, 0, N_rr |r| r] + τ_cf(ν_r).
-    """
-    u, v, r = nu_r[0], nu_r[1], nu_r[2]
-    c_rb = jnp.stack([-p.m * (v * r + p.x_g * r**2), p.m * u * r, p.m * p.x_g * u * r])
-    c_a = jnp.stack([p.Y_vdot * v * r, -p.X_udot * u * r, (p.X_udot - p.Y_vdot) * u * v])
-    damping = jnp.stack([p.X_u * u, p.Y_v * v, p.N_r * r + p.N_rr * jnp.abs(r) * r])
-    return propeller_forces(p, n) - c_rb - c_a + damping + cross_flow_drag(p, nu_r)
-
-
-def otter_acceleration(p: Otter, nu_r, n):
-    """ν̇_r = M⁻¹ F(ν_r, n): (3,) (`otter_forces`). Surge is decoupled; the sway–yaw block is
-    inverted in closed form. n are the speeds that turn (saturate a command first)."""
-    f = otter_forces(p, nu_r, n)
-    m22, m26, m66 = _sway_yaw_block(p)
-    det = m22 * m66 - m26**2
-    return jnp.stack(
-        [f[0] / (p.m - p.X_udot), (m66 * f[1] - m26 * f[2]) / det, (m22 * f[2] - m26 * f[1]) / det]
-    )
-
-
-def otter_saturate(p: Otter, n):
-    """n̄ = sat(n_i; n_min, n_max) per propeller with transition length ε: (2,) for n: (2,).
-    The Otter's input set is the box [n_min, n_max]² (both propellers reverse)."""
-    return smooth_saturation(n, p.n_min, p.n_max, p.eps)
-
-
-def otter_propeller_rate(p: Otter, n, n_command):
-    """ṅ = (n_command − n) / T_n: (2,), the first-order propeller lag of otter.py."""
-    return (n_command - n) / p.T_n
-
-
-def otter_trim_surge(p: Otter, n):
-    """Steady surge speed u* [m/s] for n_port = n_stbd = n (scalar, rad/s), with v = r = 0.
-
-    At v = r = 0 every Coriolis, cross-flow and yaw term vanishes and the thrust moment cancels,
-    so the surge balance 2 T(n) + X_u u = 0 gives u* = 2 T(n) / (−X_u) in closed form (otter.py
-    has no quadratic surge damping): u*(n_max) = 24.4 g / (−X_u) = U_max = 3.0864 m/s.
-    """
-    n = jnp.asarray(n)
-    t = propeller_thrust(p, jnp.stack([n, n]))
-    return (t[0] + t[1]) / -p.X_u
