@@ -37,15 +37,12 @@ from nmpc_jax.model.craft import (
 from nmpc_jax.model.craft import acceleration as body_acceleration
 from nmpc_jax.model.mismatch import perturb_vehicle
 from nmpc_jax.model.otter.forces import (
-    otter_acceleration,
     otter_forces,
     otter_mass_matrix,
     otter_propeller_rate,
-    otter_saturate,
     otter_trim_surge,
 )
 from nmpc_jax.model.otter.parameters import Otter, otter
-from nmpc_jax.model.otter.trim import otter_project_trim, otter_trim, otter_trim_unchecked
 from nmpc_jax.model.saturation import smooth_saturation
 from nmpc_jax.model.trim import InfeasibleTrimError, Trim
 from nmpc_jax.model.vector_field import plant_vector_field, rotation
@@ -157,15 +154,10 @@ __all__ = [
     "lqr_gain",
     "measurement_model",
     "otter",
-    "otter_acceleration",
     "otter_forces",
     "otter_mass_matrix",
-    "otter_project_trim",
     "otter_propeller_rate",
-    "otter_saturate",
-    "otter_trim",
     "otter_trim_surge",
-    "otter_trim_unchecked",
     "paper_sections",
     "perturb_vehicle",
     "piecewise_reference",

@@ -31,11 +31,9 @@ def test_both_crafts_implement_the_interface():
 
 def test_public_functions_dispatch_to_the_otter():
     nu, n = jnp.array([1.1, -0.1, 0.05]), jnp.array([70.0, -30.0])
-    np.testing.assert_array_equal(
-        nj.body_acceleration(OTTER, nu, n), nj.otter_acceleration(OTTER, nu, n)
-    )
+    np.testing.assert_array_equal(nj.body_acceleration(OTTER, nu, n), OTTER.acceleration(nu, n))
     wide = jnp.array([150.0, -150.0])
-    np.testing.assert_array_equal(nj.saturate(OTTER, wide), nj.otter_saturate(OTTER, wide))
+    np.testing.assert_array_equal(nj.saturate(OTTER, wide), OTTER.saturate(wide))
     np.testing.assert_allclose(
         nj.actuator_command(OTTER, wide), [OTTER.n_max, OTTER.n_min], rtol=0, atol=0
     )
@@ -51,11 +49,11 @@ def test_ad_jacobians_against_central_differences():
     h = 1e-6
     for j in range(3):
         e = jnp.zeros(3).at[j].set(h)
-        fd = nj.otter_acceleration(OTTER, nu + e, n) - nj.otter_acceleration(OTTER, nu - e, n)
+        fd = nj.body_acceleration(OTTER, nu + e, n) - nj.body_acceleration(OTTER, nu - e, n)
         np.testing.assert_allclose(a_nu[:, j], fd / (2 * h), rtol=1e-7, atol=1e-9)
     for j in range(2):
         e = jnp.zeros(2).at[j].set(h)
-        fd = nj.otter_acceleration(OTTER, nu, n + e) - nj.otter_acceleration(OTTER, nu, n - e)
+        fd = nj.body_acceleration(OTTER, nu, n + e) - nj.body_acceleration(OTTER, nu, n - e)
         np.testing.assert_allclose(a_n[:, j], fd / (2 * h), rtol=1e-7, atol=1e-11)
         fd = nj.saturate(OTTER, n + e) - nj.saturate(OTTER, n - e)
         np.testing.assert_allclose(dsat[:, j], fd / (2 * h), rtol=1e-7, atol=1e-11)

@@ -142,7 +142,7 @@ def test_derived_parameters():
 
 @pytest.fixture(scope="module")
 def jitted():
-    return jax.jit(nj.otter_forces), jax.jit(nj.otter_acceleration)
+    return jax.jit(nj.otter_forces), jax.jit(nj.body_acceleration)
 
 
 @pytest.mark.parametrize("nu_r, n", CASES)
@@ -206,7 +206,7 @@ def test_jit_matches_eager(jitted):
     p = nj.otter()
     nu_r, n = jnp.array([0.8, -0.3, 0.25]), jnp.array([-60.0, 80.0])
     np.testing.assert_allclose(
-        acceleration(p, nu_r, n), nj.otter_acceleration(p, nu_r, n), rtol=1e-14, atol=1e-15
+        acceleration(p, nu_r, n), nj.body_acceleration(p, nu_r, n), rtol=1e-14, atol=1e-15
     )
     # a changed leaf is a new value, not a recompile
     q = dataclasses.replace(p, N_rr=2 * p.N_rr)
@@ -218,10 +218,10 @@ def test_jit_matches_eager(jitted):
 def test_saturation_box():
     p = nj.otter()
     n = jnp.array([-500.0, -101.0, -30.0, 0.0, 50.0, 103.5, 500.0])
-    s = np.asarray(nj.otter_saturate(p, n))
+    s = np.asarray(nj.saturate(p, n))
     assert np.all(s > p.n_min) and np.all(s < p.n_max) and np.all(np.diff(s) > 0)
     np.testing.assert_allclose(s[2:5], [-30.0, 0.0, 50.0], rtol=0, atol=0)
-    two = np.asarray(nj.otter_saturate(p, jnp.array([200.0, -200.0])))
+    two = np.asarray(nj.saturate(p, jnp.array([200.0, -200.0])))
     assert p.n_max - p.eps < two[0] < p.n_max and p.n_min < two[1] < p.n_min + p.eps
 
 
