@@ -29,6 +29,14 @@ def test_both_crafts_implement_the_interface():
         nj.Plant(object())
 
 
+def test_the_problem_refuses_a_craft_the_error_model_does_not_support():
+    class Wide(nj.Vehicle):
+        input_dim = 3
+
+    with pytest.raises(ValueError, match=r"vehicle\.input_dim: must be 2, .*Wide\), got 3"):
+        nj.TrackingProblem(vehicle=Wide(*nj.delfimx()), horizon=2)
+
+
 def test_public_functions_dispatch_to_the_otter():
     nu, n = jnp.array([1.1, -0.1, 0.05]), jnp.array([70.0, -30.0])
     np.testing.assert_array_equal(nj.body_acceleration(OTTER, nu, n), OTTER.acceleration(nu, n))

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from nmpc_jax._util.checks import require
 from nmpc_jax.model.craft import (
     Craft,
     acceleration,
@@ -34,6 +35,8 @@ from nmpc_jax.model.craft import (
     saturate,
     saturate_with_jacobian,
 )
+
+_INPUTS = 2  # the inputs this error model is written for: u = n_e: (2,), x_n: (2,)
 
 
 class StageReference(NamedTuple):
@@ -49,6 +52,17 @@ class StageReference(NamedTuple):
 def state_dim(integral: bool) -> int:
     """10 with integral action, 8 without."""
     return 10 if integral else 8
+
+
+def check_craft(craft) -> None:
+    """ValueError unless the craft has the 2 inputs this error model is written for (its input
+    n_e: (2,), its delay state x_n: (2,), `state_dim`)."""
+    require(
+        craft.input_dim == _INPUTS,
+        "vehicle.input_dim",
+        f"must be {_INPUTS}, the inputs of the tracking error model (craft {type(craft).__name__})",
+        craft.input_dim,
+    )
 
 
 def wrap_angle(a):

@@ -30,9 +30,8 @@ from nmpc_jax._util.pytree import frozen_pytree, static
 from nmpc_jax.model.craft import Craft, is_craft, validate
 from nmpc_jax.model.craft import trim as make_trim
 from nmpc_jax.ocp.cost import Bounds, Weights, check_bounds, check_spd
+from nmpc_jax.ocp.error_model import check_craft
 from nmpc_jax.ocp.error_model import state_dim as _state_dim
-
-INPUT_DIM = 2
 
 # Bryson-style scales (the largest acceptable excursion of each error; Q_jj = 1/scale²).
 # State order: ν_e [u, v, r], η_e [x, y, ψ], x_i [x, y] (integral only), x_n [n_c, n_d].
@@ -149,11 +148,7 @@ class TrackingProblem:
                 f"vehicle: expected a craft (nmpc_jax.model.craft.Craft: nmpc_jax.Vehicle, "
                 f"nmpc_jax.Otter, …), got {type(self.vehicle)}"
             )
-        if self.vehicle.input_dim != INPUT_DIM:
-            raise ValueError(
-                f"vehicle.input_dim: the error model has {INPUT_DIM} inputs, the craft "
-                f"{type(self.vehicle).__name__} has {self.vehicle.input_dim}"
-            )
+        check_craft(self.vehicle)
         nx = self.state_dim
         if self.weights is None:
             vehicle = self.vehicle if _is_concrete(self.vehicle) else None
@@ -170,7 +165,7 @@ class TrackingProblem:
         if not isinstance(self.weights, Weights):
             raise ValueError(f"weights: expected nmpc_jax.Weights(Q, R, P), got {self.weights!r}")
         check_spd("weights.Q", self.weights.Q, nx)
-        check_spd("weights.R", self.weights.R, INPUT_DIM)
+        check_spd("weights.R", self.weights.R, self.input_dim)
         check_spd("weights.P", self.weights.P, nx)
         object.__setattr__(self, "weights", Weights(*(jnp.asarray(w) for w in self.weights)))
         if self.bounds is not None:
@@ -195,7 +190,8 @@ class TrackingProblem:
 
     @property
     def input_dim(self) -> int:
-        return INPUT_DIM
+        """The craft's input count (`check_craft`: 2)."""
+        return self.vehicle.input_dim
 
     def replace(self, **changes) -> TrackingProblem:
         """A copy with some fields changed (validated again)."""
