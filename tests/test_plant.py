@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
-from nmpc_jax.sim.plant import actuator_command, measure
+from nmpc_jax.sim.plant import measure
 
 TS = 0.2
 step = jax.jit(nj.plant_step)
@@ -70,7 +70,7 @@ def test_current_adds_its_drift_exactly(vehicle):
 def test_actuators_clip_each_propeller(vehicle, command, props, modes):
     plant = nj.Plant(vehicle)
     n = jnp.asarray(command)
-    np.testing.assert_array_equal(actuator_command(plant, n), props)
+    np.testing.assert_array_equal(nj.actuator_command(plant.vehicle, n), props)
     s0 = nj.plant_initial_state(plant, jnp.zeros(3), jnp.array([1.0, 0.0, 0.0]), jnp.zeros(2))
     out = step(plant, s0, n, TS)
     np.testing.assert_allclose(out.applied, modes, rtol=0, atol=1e-12)

@@ -86,15 +86,9 @@ def initial_state(plant: Plant, eta0, nu0, n0):
     return jnp.concatenate([jnp.asarray(eta0), jnp.asarray(nu0), props])
 
 
-def actuator_command(plant: Plant, n):
-    """The actuator speeds asked for (`nmpc_jax.model.craft.actuator_command`): the catamaran's
-    clip(n_c ± n_d, 0, n_max), the Otter's clip(n_i, n_min, n_max)."""
-    return _craft.actuator_command(plant.vehicle, n)
-
-
 def plant_step(plant: Plant, state, n, sample_time) -> PlantStep:
     """Advance the plant by one sample time with the commanded inputs n: (2,) held."""
-    target = actuator_command(plant, n)
+    target = _craft.actuator_command(plant.vehicle, n)
     tau = plant.motor_time_constant
     lagged = tau > 0.0
     safe_tau = jnp.where(lagged, tau, 1.0)
