@@ -11,15 +11,6 @@ from collections.abc import Callable
 import jax
 
 
-def euler(f: Callable, dt) -> Callable:
-    """x_{k+1} = x_k + dt f(x_k, u_k)."""
-
-    def step(x, u):
-        return x + dt * f(x, u)
-
-    return step
-
-
 def rk4(f: Callable, dt, substeps: int = 1) -> Callable:
     """Classical RK4 over dt in `substeps` equal sub-steps, u held constant."""
     if substeps < 1:
