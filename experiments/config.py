@@ -12,11 +12,12 @@ import dataclasses
 import json
 import math
 import pathlib
+from collections.abc import Mapping
 
 import jax.numpy as jnp
 import numpy as np
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 
 import nmpc_jax as nj
 from nmpc_jax.control.nmpc import TAILS
@@ -210,14 +211,29 @@ class ScenarioConfig:
     duration: float | None = None  # seconds to simulate; null: the whole reference
 
 
+def _open_cases() -> DictConfig:
+    """An empty name → [V_x, V_y, 0] mapping that takes new names on the command line.
+
+    Hydra composes in struct mode, where a key the config lacks needs `+`; this node opts out
+    of it (the flag of a node overrides its parent's), so `current.cases.<name>=[vx, vy, 0]`
+    adds a case. Its type stays dict[str, list[float]]: a value that is not a list of numbers
+    still fails at composition. (A CurrentConfig built in Python holds this node, a Mapping,
+    until it gets cases of its own; a composed one holds a dict after `to_object`.)"""
+    cases = dict[str, list[float]]
+    node = DictConfig({}, key_type=str, element_type=list[float], ref_type=cases, is_optional=False)
+    OmegaConf.set_struct(node, False)
+    return node
+
+
 @dataclasses.dataclass
 class CurrentConfig:
     """Named current vectors ν_f [m/s] (conf/current/), optionally a speed × direction grid,
     and how the controllers may use a nonzero current: blind (the paper: the predictor does
-    not know it), aware (trims recomputed for it), told (the error model is told it)."""
+    not know it), aware (trims recomputed for it), told (the error model is told it). A new
+    case needs no `+`: `current.cases.<name>=[vx, vy, 0]`."""
 
     name: str = MISSING
-    cases: dict[str, list[float]] = dataclasses.field(default_factory=dict)
+    cases: dict[str, list[float]] = dataclasses.field(default_factory=_open_cases)
     grid_speeds: list[float] = dataclasses.field(default_factory=list)  # [m/s]
     grid_directions_deg: list[float] = dataclasses.field(default_factory=list)  # from north
     modes: list[str] = dataclasses.field(default_factory=lambda: ["blind"])
@@ -471,7 +487,7 @@ def validate(cfg: TrackConfig) -> None:
         sc.duration,
     )
     cur = cfg.current
-    need(isinstance(cur.cases, dict), "current.cases", "must be a mapping name → [V_x, V_y, 0]",
+    need(isinstance(cur.cases, Mapping), "current.cases", "must be a mapping name → [V_x, V_y, 0]",
          cur.cases)  # fmt: skip
     for name, vec in cur.cases.items():
         vector(f"current.cases.{name}", vec, 3)

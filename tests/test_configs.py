@@ -118,6 +118,27 @@ def test_paper_pair_gives_the_four_documented_cases(config):
     assert names == ["no_current", "current", "current_aware", "current_told"]
 
 
+@pytest.mark.parametrize("plus", ["", "+"])
+def test_a_new_current_case_is_one_override(config, plus):
+    """`current.cases.<name>=[vx, vy, 0]` adds a case beside the group's own, with or without
+    Hydra's `+`, in every schema that holds a current; the entry keeps its type (a list of
+    numbers) and the key's name stays checked (a misspelt `current.casez.*` fails)."""
+    from hydra.errors import ConfigCompositionException
+
+    new = f"{plus}current.cases.across=[0.0,0.3,0.0]"
+    with initialize_config_dir(config_dir=str(CONF), version_base=None):
+        typed = config.to_object(compose(config_name="track", overrides=["current=paper", new]))
+        for bad in ("current.cases.across=fast", "current.casez.across=[0.0,0.3,0.0]"):
+            with pytest.raises(ConfigCompositionException):
+                compose(config_name="track", overrides=[bad])
+        importlib.import_module("experiments.sweep")
+        swept = compose(config_name="sweep", overrides=["current=none", new])
+    config.validate(typed)
+    assert typed.current.cases == {"current": [-0.1, 0.2, 0.0], "across": [0.0, 0.3, 0.0]}
+    assert [c.name for c in config.cases(typed)] == ["current", "across"]
+    assert dict(swept.current.cases) == {"no_current": [0.0] * 3, "across": [0.0, 0.3, 0.0]}
+
+
 def typed_track(config, overrides):
     with initialize_config_dir(config_dir=str(CONF), version_base=None):
         return config.to_object(compose(config_name="track", overrides=overrides))
