@@ -819,7 +819,7 @@ def plan(quick: bool, only):
             jobs.append(("nmpc", kw, {}, ("taskset", "-c", "0"), "threads: taskset -c 0"))
         flags = (os.environ.get("XLA_FLAGS", "") + " " + XLA_SINGLE).strip()
         jobs.append(("nmpc", kw, {"XLA_FLAGS": flags}, (), "threads: single-thread XLA"))
-        # the real-time iteration pinned too: its in-scan step is the issue-17 figure
+        # the real-time iteration pinned too: its in-scan step is the benchmark's ≤ 0.1 ms figure
         kw = {**kw, "solver": "rti", "iterations_per_sample": 1}
         if shutil.which("taskset"):
             jobs.append(("nmpc", kw, {}, ("taskset", "-c", "0"), "threads: taskset -c 0"))

@@ -33,7 +33,7 @@ monte_carlo:
   # Also allowed: nmpc_estimated, lqr_estimated, and the NMPCs inside the recovery supervisor
   # (the LQR law while the error exceeds controller.recovery.enter): nmpc_integral_recovery,
   # nmpc_estimated_recovery, nmpc_integral_estimated_recovery (it loses no run of the
-  # documented campaign, docs/results/robustness.md). sensors=gnss: only the *_estimated ones.
+  # documented campaign, docs/robustness.md). sensors=gnss: only the *_estimated ones.
   controllers: [nmpc, nmpc_integral, lqr, nmpc_integral_estimated]
   estimated_terminal: riccati_split         # terminal weight of the *_estimated NMPCs (null: weights.terminal)
   current_speed: [0.0, 0.6]                 # uniform [m/s]

@@ -3,6 +3,7 @@
 # Groups (conf/<group>/<option>.yaml): vehicle, scenario, controller, solver, weights, current,
 # sensors, experiment (presets). Schema and ranges: experiments/config.py (TrackConfig); a wrong key
 # fails at composition, a value out of range at start, each naming the key.
+# A current of your own beside the group's: current.cases.<name>=[V_x,V_y,0.0] (docs/currents.md).
 defaults:
   - track_schema
   - vehicle: delfimx

@@ -1,4 +1,4 @@
-"""Figures of docs/results/current_estimation.md from the trajectories.npz of track.py runs.
+"""Figures of docs/currents.md from the trajectories.npz of track.py runs.
 
     python experiments/current_estimation_plots.py OUT LABEL=RUN_DIR[:CASE] ...
 

@@ -114,7 +114,7 @@ log = logging.getLogger(__name__)
 
 # NMPC without / with integral action, LQR (integral), all blind to the current as in the paper;
 # `<name>_estimated`: the same controller fed by the current EKF with current-aware trims online
-# (mode `estimated`, docs/results/current_estimation.md)
+# (mode `estimated`, docs/currents.md)
 # `<nmpc name>_recovery`: that NMPC inside the recovery supervisor, handing over to the LQR law
 # of the same error model while far off (`controller.recovery.enter` / `leave`,
 # nmpc_jax.control.supervisor)

@@ -195,7 +195,7 @@ __all__ = [
     "wrap_angle",
 ]
 
-# Differentiable solves, weight tuning and identification (issue 5).
+# Differentiable solves, weight tuning and identification.
 from nmpc_jax.learning.differentiable import (
     DifferentiableNMPC,
     ImplicitOptions,

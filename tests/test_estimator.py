@@ -1,4 +1,4 @@
-"""Sensors, the current EKF and the online current-aware trims (issue 13).
+"""Sensors, the current EKF and the online current-aware trims (docs/currents.md).
 
 Float64, small: open-loop filter runs of a few hundred samples, closed loops with the LQR
 (no solve) of 30 samples, one short NMPC loop with N = 5.

@@ -86,7 +86,7 @@ def test_second_run_does_not_recompile(setup):
     assert [f._cache_size() for f in (realtime._start, realtime._iterate, realtime._end)] == sizes
 
 
-# ------------------------------------------------------------------ abort policies (issue 14)
+# ------------------------------------------------------------------------------ abort policies
 # A fake clock makes every abort deterministic: each reading advances it by the current step's
 # speed (time units per reading), and the budget is 3.5 units, so a step at speed 1 reads
 # start = t, then t + 1, t + 2, t + 3 (each within budget: one more chunk of one iteration)

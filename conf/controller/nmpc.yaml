@@ -14,7 +14,7 @@ budget: null              # wall-clock budget per step [s]; null: 1.25 T_s
 chunk: 2                  # BFGS iterations per jitted call of the wall-clock runner
 abort_policy: iterate     # command sent when the budget aborts a solve: iterate (the aborted
                           # iterate's) | keep_once (keep on the first abort in a row) | keep
-                          # (the previous command, the paper's rule); docs/realtime_stress.md
+                          # (the previous command, the paper's rule); docs/realtime.md
 slowdown: 1.0             # the runner's measured times × slowdown: simulates a slower computer
 baseline: true            # also run the LQR gain-switching baseline
 recovery:                 # hand over to the LQR law while far off (nmpc_jax.control.supervisor)

@@ -1,6 +1,6 @@
 # @package _global_
-# The strong current of issue 13, ν_f = [0.49, −0.27, 0] m/s, in mode estimated, with the
-# configuration that keeps the NMPC on the path (docs/results/current_estimation.md):
+# A strong current, ν_f = [0.49, −0.27, 0] m/s, in mode estimated, with the
+# configuration that keeps the NMPC on the path (docs/currents.md, "The strong current"):
 # the terminal weight without the integral state's Riccati price and a 16 s horizon.
 #   python experiments/track.py controller.realtime=false experiment=strong_current [sensors=gnss]
 defaults:

@@ -1,6 +1,6 @@
 # @package _global_
-# Issue 15: learn Q, R and a full SPD terminal weight P that let a 10-stage horizon track like
-# a 30-stage one. One command runs the whole study (docs/results/short_horizon.md):
+# Learn Q, R and a full SPD terminal weight P that let a 10-stage horizon track like a
+# 30-stage one. One command runs the whole study (docs/tuning.md, "A 10-stage horizon"):
 #   python experiments/tune.py study=short_horizon
 #   python experiments/tune.py study=short_horizon hydra.run.dir=D   # rerun: resumes in D
 # Training: 8 closed loops of 60 s (K = 300 samples), each over three sections of its own —

@@ -1,6 +1,6 @@
 """A recovery supervisor: the NMPC tracks, a feedback law takes over while the craft is far off.
 
-Why (docs/results/current_estimation.md, "the low-thrust corner"): the NMPC's error-space
+Why (docs/currents.md, "the low-thrust corner"): the NMPC's error-space
 cost is a local model. Where the current makes the reference unflyable and the craft falls tens
 of metres behind, the horizon problem's optimum is to park at the corner of the input set
 (n̄_c at its minimum, n̄_d at the validity edge) and drift: over a 6 s (or 16 s) horizon the

@@ -64,7 +64,7 @@ def bryson_weights(
     [ν_e, η_e, x_n], Q's own block on x_i, no coupling. The Riccati P of the augmented model
     prices x_i at the linear model's infinite-horizon cost-to-go; at errors of metres the
     predicted x_i (tens of m s after 6 s) then dominates the terminal cost and the NMPC can
-    prefer to drift (docs/results/current_estimation.md, the strong current).
+    prefer to drift (docs/currents.md, the strong current).
     """
     scales = [*nu, *eta, *(integral_scale if integral else ()), *delay]
     Q = jnp.diag(1.0 / jnp.asarray(scales, dtype=float) ** 2)

@@ -5,9 +5,8 @@ from Python with NumPy arrays.
 the jitted function is handed and what it hands back: the problem's and the options' leaves
 are checked and passed one by one (a few tens), every argument is a transfer, and every
 output fetched on its own is a synchronisation and a transfer. For a warm step of a few
-hundred microseconds that is a large share: a third of a warm Gauss–Newton step at N = 30 on
-one CPU core, 0.93 → 0.59 ms (docs/benchmarks.md: the peers table's "host" rows against the
-rows of the same solvers called with the problem as an argument).
+hundred microseconds that is a large share (measured in docs/solvers.md, "Host calls": the
+peers table's "host" rows against the same solvers called with the problem as an argument).
 
 `HostSolver(prob, solver)` does what a code-generated solver does (acados's
 `AcadosOcpSolver`, CasADi's `nlpsol`): the problem and the solver's options are compiled into
