@@ -53,7 +53,7 @@ def run_metrics(
     its recovery law was in charge (only those: the other controllers' chunk files keep their
     fields). vehicle: the craft whose `invalid_commands` count the validity violations
     (default: the catamaran's rule |n_d| > n_c, as its own)."""
-    e = nj.metrics.position_error(traj)  # (B, K + 1)
+    e = nj.position_error(traj)  # (B, K + 1)
     B, K = traj.stopped.shape
     stopped = np.asarray(traj.stopped, bool)  # (B, K)
     live = ~stopped  # the steps whose solves ran
@@ -72,7 +72,7 @@ def run_metrics(
     e_finite = np.where(np.isfinite(e), e, np.inf)
     err_max = _masked_max(e_finite, record)
     after = record & (np.arange(K + 1)[None, :] >= settle)
-    heading = nj.metrics.heading_error(traj)  # |wrap(ψ − ψ_c)| [rad]
+    heading = nj.heading_error(traj)  # |wrap(ψ − ψ_c)| [rad]
     heading = np.where(np.isfinite(heading), heading, np.inf)
     cmd, trim_next = traj.command, traj.trim_n[:, 1:]
     codes = np.stack([np.sum(traj.result == c, axis=1) for c in range(N_CODES)], axis=1)
@@ -385,7 +385,7 @@ def replay_figure(runs: dict, sample_time: float, title: str = ""):
     fig, axes = plotting.plt.subplots(n + 1, 1, figsize=(8.0, 2.4 * (n + 1)), sharex=True)
     for i, (label, tr) in enumerate(runs.items()):
         t = np.asarray(tr.time)
-        e = nj.metrics.position_error(tr)
+        e = nj.position_error(tr)
         axes[0].plot(t, e, color=plotting.colour(label, i), lw=1.1, label=label)
         ax = axes[i + 1]
         stopped = np.asarray(tr.stopped, bool)

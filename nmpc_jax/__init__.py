@@ -5,7 +5,7 @@ Model Predictive Control for Autonomous Surface Craft". The default vehicle `del
 documented surrogate, not identified DELFIMx data.
 """
 
-from nmpc_jax.analysis.metrics import tracking_metrics
+from nmpc_jax.analysis.metrics import heading_error, position_error, tracking_metrics
 from nmpc_jax.control.baseline import LQRState, LQRSwitching
 from nmpc_jax.control.controller import Abort, Controller, ControlOutput, Fallback
 from nmpc_jax.control.nmpc import NMPC, NMPCState, bfgs_solve
@@ -146,6 +146,7 @@ __all__ = [
     "error_step",
     "error_step_jacobian",
     "gauss_newton_solve",
+    "heading_error",
     "horizon_cost",
     "horizon_window",
     "is_craft",
@@ -164,6 +165,7 @@ __all__ = [
     "plant_initial_state",
     "plant_step",
     "plant_vector_field",
+    "position_error",
     "propeller_modes",
     "propeller_speeds",
     "result_name",

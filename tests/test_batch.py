@@ -279,7 +279,7 @@ def test_the_stop_rule_ends_lost_runs_and_leaves_the_others_alone(ref, nmpc_runs
     ungated runs; each other run is the ungated one up to its first sample k_s beyond it,
     then stopped (solves SKIPPED with no iteration, plant held) — in a batch and alone."""
     nmpcs, plants, s0, keys, runs = nmpc_runs
-    errors = [nj.metrics.position_error(r) for r in runs]
+    errors = [nj.position_error(r) for r in runs]
     peaks = sorted(float(e.max()) for e in errors)
     stop = 0.5 * (peaks[2] + peaks[3])  # two runs stop, three fly to the end
     got = batched_closed_loop(
