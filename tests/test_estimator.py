@@ -96,6 +96,27 @@ def test_current_estimate_converges_from_a_wrong_guess(vehicle, suite):
     assert np.all(std < 0.5 * np.asarray(ekf.initial_std)[6:])
 
 
+def test_the_filter_state_is_read_through_names():
+    """`EKFState`'s accessors name the entries of ẑ = [η̂, ν̂_r, V̂_f] (and diag(P)), on one
+    state and on a record with a leading axis."""
+    z = jnp.arange(1.0, 9.0)
+    P = jnp.diag(z) + 0.1
+    for state, lead in (
+        (nj.EKFState(z, P), ()),
+        (nj.EKFState(jnp.stack([z, -z]), jnp.stack([P, 2 * P])), (2,)),
+    ):
+        mean = np.asarray(state.mean)
+        np.testing.assert_array_equal(state.pose, mean[..., :3])
+        np.testing.assert_array_equal(state.velocity, mean[..., 3:6])
+        np.testing.assert_array_equal(state.current, mean[..., 6:8])
+        np.testing.assert_array_equal(state.motion, mean[..., :6])
+        np.testing.assert_array_equal(
+            state.variance, np.diagonal(np.asarray(state.cov), axis1=-2, axis2=-1)
+        )
+        assert state.variance.shape == (*lead, 8)
+    np.testing.assert_array_equal(nj.EKFState(z, P).variance, z + 0.1)
+
+
 def test_nees_lies_in_its_chi_square_band(vehicle):
     """With the truth drawn from the filter's own model (Q, R), the normalised estimation error
     squared ε_k = eᵀP⁻¹e, averaged over R runs and K samples, has R K ε̄ ~ χ²(8 R K)."""

@@ -51,6 +51,10 @@ from nmpc_jax.model.integrators import rk4
 from nmpc_jax.ocp.error_model import wrap_angle
 
 ESTIMATE_DIM = 8
+#: the entries of the filter state z: pose η [x, y, ψ], velocity through the water ν_r
+#: [u, v, r], inertial current V_f [V_fx, V_fy], and the motion state [η, ν_r] a tracking
+#: controller reads
+POSE, VELOCITY, CURRENT, MOTION = slice(0, 3), slice(3, 6), slice(6, 8), slice(0, 6)
 #: default process noise per sample: pose [m, m, rad], velocity [m/s, m/s, rad/s], current [m/s]
 DEFAULT_PROCESS_NOISE = (1e-3, 1e-3, 1e-4, 2e-3, 2e-3, 1e-3, 2e-4, 2e-4)
 #: default initial standard deviation: pose, velocity, current (an unknown current of ~0.5 m/s)
@@ -58,10 +62,37 @@ DEFAULT_INITIAL_STD = (1.0, 1.0, 0.1, 0.3, 0.3, 0.05, 0.5, 0.5)
 
 
 class EKFState(NamedTuple):
-    """mean: (8,) ẑ = [x, y, ψ, u, v, r, V_fx, V_fy]; cov: (8, 8) its covariance P."""
+    """mean: (8,) ẑ = [x, y, ψ, u, v, r, V_fx, V_fy]; cov: (8, 8) its covariance P. The
+    accessors read the mean's entries (any leading axes: a batch or a record over time)."""
 
     mean: jax.Array
     cov: jax.Array
+
+    @property
+    def pose(self) -> jax.Array:
+        """η̂ = [x̂, ŷ, ψ̂]: (3,)."""
+        return self.mean[..., POSE]
+
+    @property
+    def velocity(self) -> jax.Array:
+        """ν̂_r = [û, v̂, r̂]: (3,) the velocity through the water, in {B}."""
+        return self.mean[..., VELOCITY]
+
+    @property
+    def current(self) -> jax.Array:
+        """V̂_f = [V̂_fx, V̂_fy]: (2,) the inertial current, in {I}."""
+        return self.mean[..., CURRENT]
+
+    @property
+    def motion(self) -> jax.Array:
+        """y = [η̂, ν̂_r]: (6,) what a tracking controller reads (the measurement it would get
+        from the `paper` suite)."""
+        return self.mean[..., MOTION]
+
+    @property
+    def variance(self) -> jax.Array:
+        """diag(P): (8,) the variance of each entry of ẑ."""
+        return jnp.diagonal(self.cov, axis1=-2, axis2=-1)
 
 
 @frozen_pytree
@@ -120,15 +151,15 @@ class CurrentEKF:
         modes = vehicle.actuator_inputs(_craft.actuator_command(vehicle, command))
 
         def field(q, n):
-            current = jnp.concatenate([q[6:8], jnp.zeros_like(q[:1])])
-            motion = plant_vector_field(vehicle, q[:6], n, current)
-            return jnp.concatenate([motion, jnp.zeros_like(q[6:8])])
+            current = jnp.concatenate([q[CURRENT], jnp.zeros_like(q[:1])])
+            motion = plant_vector_field(vehicle, q[MOTION], n, current)
+            return jnp.concatenate([motion, jnp.zeros_like(q[CURRENT])])
 
         return rk4(field, self.sample_time, self.substeps)(z, modes)
 
     def observation(self, z):
         """h(z): (6,) the suite's noise-free measurement of the filter state z: (8,)."""
-        return measurement_model(self.suite, z, z[6:8])
+        return measurement_model(self.suite, z, z[CURRENT])
 
     # ---------------------------------------------------------------- filter
 
@@ -176,8 +207,3 @@ class CurrentEKF:
         cov = 0.5 * (cov + cov.T)
         ok = jnp.all(jnp.isfinite(mean)) & jnp.all(jnp.isfinite(cov))
         return EKFState(jnp.where(ok, mean, z), jnp.where(ok, cov, P + Q))
-
-
-def estimate_controls(estimate):
-    """What a tracking controller reads of the estimate: y = [η̂, ν̂_r]: (6,) of ẑ: (8,)."""
-    return estimate[:6]
