@@ -7,7 +7,13 @@ documented surrogate, not identified DELFIMx data.
 
 from nmpc_jax.analysis.metrics import tracking_metrics
 from nmpc_jax.control.baseline import LQRState, LQRSwitching
-from nmpc_jax.control.controller import Abort, Controller, ControlOutput, Fallback
+from nmpc_jax.control.controller import (
+    Abort,
+    Controller,
+    ControlOutput,
+    Fallback,
+    PhasedController,
+)
 from nmpc_jax.control.nmpc import NMPC, NMPCState, bfgs_solve
 from nmpc_jax.control.supervisor import Mode, RecoverySupervisor, SupervisorState
 from nmpc_jax.estimation.estimator import CurrentEKF, EKFState
@@ -106,6 +112,7 @@ __all__ = [
     "Mode",
     "NMPCState",
     "Otter",
+    "PhasedController",
     "Plant",
     "RealTimeIteration",
     "RecoverySupervisor",

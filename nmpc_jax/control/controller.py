@@ -17,6 +17,18 @@ recompiles) with two methods:
 `NMPC` (nmpc_jax.control.nmpc), `LQRSwitching` (nmpc_jax.control.baseline) and `DifferentiableNMPC`
 (nmpc_jax.learning.differentiable) implement it; docs/extending.md adds one.
 
+A controller with a solve can also offer it in phases, for the wall-clock runner
+(`nmpc_jax.sim.realtime`), which runs the solve in chunks and checks its clock in between
+(`PhasedController`):
+
+    prepared = controller.prepare(state, y, ref, k, active=True)   # error state, warm start
+    prepared = controller.iterate(prepared, max_iterations)         # up to that many more
+    state, out = controller.finish(state, prepared, abort)          # decide; `Abort` code
+
+`prepared.solver.done` (() bool) says whether the solve has stopped (converged, failed or
+spent its iteration budget), and `step` is `finish(state, iterate(prepare(...)))`. `NMPC` and
+`RecoverySupervisor` (nmpc_jax.control.supervisor, with an NMPC primary) implement it.
+
 The error state of the paper's tracking controllers (NMPC and LQR alike) is built by
 `measured_error_state` from the measurement and the controller's own integral and delay
 states, and the integral state is advanced by `integrate_position_error` (anti-windup rules).
@@ -80,6 +92,33 @@ class Controller(Protocol):
     def init(self, ref: Reference, previous=None) -> Any: ...
 
     def step(self, state, y, ref: Reference, k, active=True) -> tuple[Any, ControlOutput]: ...
+
+
+class PreparedSolve(Protocol):
+    """What `PhasedController.prepare` and `iterate` return: any value whose `solver` is the
+    solver's state, with `done`: () bool, True once the solve has stopped (converged, failed,
+    or spent the solver's iteration budget; a skipped solve starts done)."""
+
+    @property
+    def solver(self) -> Any: ...
+
+
+@runtime_checkable
+class PhasedController(Controller, Protocol):
+    """A `Controller` whose step is offered in phases (module docstring): `prepare` sets the
+    solve up at sample k (with `active` as in `step`), `iterate` runs up to `max_iterations`
+    more iterations (None: all that the solver's budget allows), `finish` decides the command
+    from the solve as it stands, `abort` the `Abort` code the wall-clock runner asks for
+    (NONE where the solve was not aborted). `isinstance(c, PhasedController)` checks that the
+    five methods exist, not their signatures."""
+
+    def prepare(self, state, y, ref: Reference, k, active=True) -> PreparedSolve: ...
+
+    def iterate(self, prepared: PreparedSolve, max_iterations=None) -> PreparedSolve: ...
+
+    def finish(
+        self, state, prepared: PreparedSolve, abort=Abort.NONE
+    ) -> tuple[Any, ControlOutput]: ...
 
 
 def measured_error_state(integral: bool, state, y, ref: Reference, k):

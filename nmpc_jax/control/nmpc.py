@@ -105,9 +105,10 @@ class NMPCState(NamedTuple):
 
 
 class Prepared(NamedTuple):
-    """A solve set up at one step, before the iterations run (see `nmpc_jax.sim.realtime`): the
-    solver's state (`nmpc_jax.solvers.protocol`), its objective's args (problem, x0, window), and
-    η_e."""
+    """A solve set up at one step, before the iterations run (the `PreparedSolve` of
+    `nmpc_jax.control.controller`, read by `nmpc_jax.sim.realtime`): the solver's state
+    (`nmpc_jax.solvers.protocol`; `solver.done` once it has stopped), its objective's args
+    (problem, x0, window), and η_e."""
 
     solver: Any
     args: tuple
@@ -117,7 +118,8 @@ class Prepared(NamedTuple):
 @frozen_pytree
 @dataclasses.dataclass(frozen=True)
 class NMPC:
-    """The controller (the `nmpc_jax.control.controller.Controller` interface). problem: the
+    """The controller (the `nmpc_jax.control.controller.PhasedController` interface: a
+    `Controller` whose step is prepare/iterate/finish). problem: the
     predictor; options: the solver, any `nmpc_jax.solvers.protocol.Solver` (default: BFGS with the
     paper's stop rule and budget, `BFGSOptions`); integral_limit: anti-windup clip of x_i
     [m s]; integral_gate: the position error [m] below which x_i integrates; gradient (the

@@ -28,8 +28,8 @@ both integral states are the one in charge's (both integrate the same error by t
 rules). While recovering, the primary's stored plan is the acting command held over the
 horizon, so the hand-back warm starts from what the craft is doing.
 
-The supervisor is a `Controller` (init/step) and, with an `NMPC` primary, also offers the
-prepare/iterate/finish split of the wall-clock runner (`nmpc_jax.sim.realtime`): the recovery
+The supervisor is a `PhasedController` (init/step and, with an `NMPC` primary, the
+prepare/iterate/finish split of the wall-clock runner, `nmpc_jax.sim.realtime`): the recovery
 law's command is computed in `prepare`, so its time counts against the budget.
 """
 
