@@ -288,6 +288,19 @@ def test_a_slowed_clock_is_a_smaller_budget(hard, monkeypatch):
     assert nj.slowed_clock(1, clock) is clock
 
 
+def test_a_controller_without_phases_is_refused_by_name(setup):
+    """The runner needs prepare/iterate/finish (`nj.PhasedController`): the NMPC and the
+    supervisor have them, the LQR (init/step only) is refused before anything runs."""
+    ctrl, plant, ref, s0 = setup
+    prob = ctrl.problem
+    lqr = nj.LQRSwitching.from_trims(prob, nj.section_trims(prob.vehicle, nj.paper_sections()))
+    assert isinstance(ctrl, nj.PhasedController)
+    assert isinstance(nj.RecoverySupervisor(ctrl, lqr), nj.PhasedController)
+    assert isinstance(lqr, nj.Controller) and not isinstance(lqr, nj.PhasedController)
+    with pytest.raises(ValueError, match=r"^controller: .*PhasedController.*, got LQRSwitching$"):
+        nj.run_realtime(lqr, plant, ref, s0, steps=2)
+
+
 def test_bad_policy_and_slowdown_name_the_field(setup):
     ctrl, plant, ref, s0 = setup
     allowed = r"\['iterate', 'keep_once', 'keep'\]"

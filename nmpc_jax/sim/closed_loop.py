@@ -15,6 +15,9 @@ s_{k+1} = s_k, applied modes 0. `Trajectory.stopped` marks those samples; sample
 the run's record (e_{k_s} > stop_error is its last, censored, error). Without `stop_error`
 (None, the default) the program is the ungated one.
 
+The sample step (measure, estimate, window; the controller; the plant step and the filter's
+prediction) is `nmpc_jax.sim.sample`'s, which the wall-clock runner calls too.
+
 Sensors and estimator (optional, both None by default: the measurement is
 `nmpc_jax.sim.plant.measure`, y = [η, ν_r], and the controller reads it). `sensors`
 (`nmpc_jax.estimation.sensors.Sensors`) replaces the measurement by its suite's (`paper` or `gnss`).
@@ -35,8 +38,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.estimation.online_reference import current_aware_reference
-from nmpc_jax.sim.plant import Plant, measure, plant_step
+from nmpc_jax.control.controller import ControlOutput
+from nmpc_jax.sim.plant import Plant
+from nmpc_jax.sim.sample import EstimateRecord, advance, initial_prior, observe, record
 
 
 class Trajectory(NamedTuple):
@@ -102,76 +106,76 @@ def closed_loop_unchecked(
     ctrl0 = controller.init(ref, None)
     first = ref.n[0]
     gated = stop_error is not None  # static: None traces the ungated program
-    estimated = estimator is not None  # static too
-    if estimated:
-        horizon = controller.problem.horizon
-        est0 = estimator.init(jnp.zeros(6, s0.dtype))
-    else:
-        est0 = None
+    horizon = None if estimator is None else controller.problem.horizon
 
     def body(carry, k):
         s, ctrl, acting, key, live, prior = carry
-        key, sub = jax.random.split(key)
-        if sensors is None:
-            y = measure(plant, s, sub)
-        else:
-            y = sensors.measure(s, plant.current, sub)
-        ref_k, extra = ref, ()
-        y_ctrl = y
-        if estimated:
-            prior = jax.tree_util.tree_map(
-                lambda a, b: jnp.where(k == 0, a, b), estimator.init(y), prior
-            )
-            post, skipped = estimator.update(prior, y)
-            ref_k, stages = current_aware_reference(
-                estimator.vehicle, ref, k, horizon, post.mean[6:8]
-            )
-            y_ctrl = post.mean[:6]
-            extra = (post.mean, jnp.diag(post.cov), skipped, stages.feasible[0],
-                     stages.eta[:2], stages.n[:2])  # fmt: skip
+        obs = observe(plant, sensors, estimator, ref, horizon, s, key, k, prior)
+        estimate = record(obs)
         if gated:
             e = jnp.hypot(s[0] - ref.eta[k, 0], s[1] - ref.eta[k, 1])
             live = live & (e <= stop_error)  # a NaN error stops the run too
-            ctrl, out = controller.step(ctrl, y_ctrl, ref_k, k, active=live)
+            ctrl, out = controller.step(ctrl, obs.fed, obs.reference, k, active=live)
         else:
-            ctrl, out = controller.step(ctrl, y_ctrl, ref_k, k)
-        nxt = plant_step(plant, s, acting, sample_time)
-        state, applied = nxt.state, nxt.applied
+            ctrl, out = controller.step(ctrl, obs.fed, obs.reference, k)
+        nxt = advance(plant, s, acting, sample_time, estimator, obs.posterior)
+        state, applied = nxt.plant.state, nxt.plant.applied
         if gated:
             state = jnp.where(live, state, s)
             applied = jnp.where(live, applied, jnp.zeros_like(applied))
-        if estimated:
-            prior = estimator.predict(post, acting)
-        carry = (state, ctrl, out.command, key, live, prior)
-        return carry, (state, y, out, applied, ~live, extra)
+        carry = (state, ctrl, out.command, obs.key, live, nxt.prior)
+        return carry, (state, obs.measured, out, applied, ~live, estimate)
 
-    init = (s0, ctrl0, first, key, jnp.ones((), bool), est0)
-    _, (states, ys, outs, applied, stopped, extra) = jax.lax.scan(body, init, jnp.arange(steps))
-    records = {}
-    eta_ref, trim_n = ref.eta[: steps + 1], ref.n[: steps + 1]
-    if estimated:
-        mean, var, skipped, feasible, eta_w, n_w = extra
-        eta_ref = jnp.concatenate([eta_w[:, 0], eta_w[-1:, 1]])
-        trim_n = jnp.concatenate([n_w[:, 0], n_w[-1:, 1]])
+    init = (s0, ctrl0, first, key, jnp.ones((), bool), initial_prior(estimator, s0.dtype))
+    _, (states, ys, outs, applied, stopped, estimates) = jax.lax.scan(body, init, jnp.arange(steps))
+    solve_time = jnp.full(steps, jnp.nan, dtype=s0.dtype)  # a scan cannot time its steps
+    return assemble_trajectory(ref, s0, states, ys, outs, applied, solve_time, stopped, estimates)
+
+
+def assemble_trajectory(
+    ref,
+    s0,
+    states,
+    measured,
+    outputs: ControlOutput,
+    applied,
+    solve_time,
+    stopped,
+    estimates: EstimateRecord | None = None,
+) -> Trajectory:
+    """The `Trajectory` of K samples from their records: s0: (8,); states: (K, 8) s_1 … s_K;
+    measured: (K, 6); outputs: the controller's `ControlOutput`s stacked over the samples
+    (every field with a leading axis K); applied: (K, 2); solve_time: (K,); stopped: (K,)
+    bool; estimates: the samples' `EstimateRecord`s stacked (None without an estimator).
+    eta_ref and trim_n are the reference's samples 0 … K, or with an estimator the online
+    window's: stage 0 of each sample's window, and stage 1 of the last one for sample K."""
+    steps = measured.shape[0]
+    eta_ref, trim_n, records = ref.eta[: steps + 1], ref.n[: steps + 1], {}
+    if estimates is not None:
+        eta_ref = jnp.concatenate([estimates.eta_window[:, 0], estimates.eta_window[-1:, 1]])
+        trim_n = jnp.concatenate([estimates.n_window[:, 0], estimates.n_window[-1:, 1]])
         records = dict(
-            estimate=mean, estimate_var=var, skipped=skipped, reference_feasible=feasible
+            estimate=estimates.estimate,
+            estimate_var=estimates.estimate_var,
+            skipped=estimates.skipped,
+            reference_feasible=estimates.reference_feasible,
         )
     return Trajectory(
         time=ref.time[: steps + 1],
-        state=jnp.concatenate([s0[None], states]),
+        state=jnp.concatenate([jnp.asarray(s0)[None], states]),
         eta_ref=eta_ref,
         trim_n=trim_n,
-        measured=ys,
-        command=outs.command,
-        decided=outs.decided,
+        measured=measured,
+        command=outputs.command,
+        decided=outputs.decided,
         applied=applied,
-        iterations=outs.iterations,
-        result=outs.result,
-        evaluations=outs.evaluations,
-        cost=outs.cost,
-        solve_time=jnp.full(steps, jnp.nan, dtype=s0.dtype),
-        fallback=outs.fallback,
-        abort=outs.abort,
+        iterations=outputs.iterations,
+        result=outputs.result,
+        evaluations=outputs.evaluations,
+        cost=outputs.cost,
+        solve_time=solve_time,
+        fallback=outputs.fallback,
+        abort=outputs.abort,
         stopped=stopped,
         **records,
     )

@@ -36,17 +36,19 @@ solve times, is multiplied by `slowdown`.
 
 This is a Python loop over samples around jitted pieces, so its timings include dispatch;
 `closed_loop` is the deterministic, fully jitted alternative (a fixed iteration budget, no
-clock). A sample costs one jitted call when its solve is done within the first chunk:
+clock). Both run the same sample step (`nmpc_jax.sim.sample`: `observe`, the controller,
+`advance`), the runner with the controller in phases (a `PhasedController`). A sample costs
+one jitted call when its solve is done within the first chunk:
 
-    start:  measure y_k (new noise key), with an estimator its update, the online re-trim
-            of the window and its prediction (as `closed_loop`), `NMPC.prepare`, the first
-            `chunk` iterations, and,
-            speculatively, `NMPC.finish` (no abort) and the plant step over [k, k+1) with
-            the command acting now; used as they are when the solve is done
-    (otherwise more chunks of `NMPC.iterate`, each ending with a host check of `done` and
-    the clock, then)
-    end:    `NMPC.finish` (with the policy's `Abort` code if the budget ran out) and the
-            plant step
+    start:  `observe` (measure y_k with a new noise key; with an estimator its update and the
+            online re-trim of the window), `prepare`, the first `chunk` iterations, and,
+            speculatively, `finish` (no abort) and `advance` (the plant step over [k, k+1)
+            with the command acting now, and the filter's prediction, which no decision at k
+            changes); used as they are when the solve is done
+    (otherwise more chunks of `iterate`, each ending with a host check of `done` and the
+    clock, then)
+    end:    `finish` (with the policy's `Abort` code if the budget ran out) and the plant
+            step again (the prediction made in start stands)
 
 The measurement and the plant step are computed inside these calls, so the recorded wall
 time also holds their (small) computation. The controller, plant and reference are
@@ -71,37 +73,30 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax.control.controller import Abort
-from nmpc_jax.control.nmpc import NMPC
-from nmpc_jax.estimation.online_reference import current_aware_reference
-from nmpc_jax.sim.closed_loop import Trajectory, check_sensors, resolve_steps
-from nmpc_jax.sim.plant import Plant, measure, plant_step
+from nmpc_jax.control.controller import Abort, PhasedController
+from nmpc_jax.sim.closed_loop import (
+    Trajectory,
+    assemble_trajectory,
+    check_sensors,
+    resolve_steps,
+)
+from nmpc_jax.sim.plant import Plant
+from nmpc_jax.sim.sample import advance, initial_prior, observe, record
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
 def _start(treedef, leaves, state, s, key, k, n, acting, ts, prior):
-    """Measure, filter (with an estimator: its update, the online current-aware window and
-    the prediction to the next sample, as `closed_loop` does), prepare and the first chunk."""
+    """`observe`, prepare and the first chunk; speculatively, finish (not aborted) and
+    `advance` (module docstring)."""
     controller, plant, ref, sensors, estimator = jax.tree_util.tree_unflatten(treedef, leaves)
-    key, sub = jax.random.split(key)
-    y = measure(plant, s, sub) if sensors is None else sensors.measure(s, plant.current, sub)
-    y_ctrl, ref_k, extra = y, ref, None
-    if estimator is not None:
-        prior = jax.tree_util.tree_map(
-            lambda a, b: jnp.where(k == 0, a, b), estimator.init(y), prior
-        )
-        post, skipped = estimator.update(prior, y)
-        ref_k, stages = current_aware_reference(
-            estimator.vehicle, ref, k, controller.problem.horizon, post.mean[6:8]
-        )
-        y_ctrl = post.mean[:6]
-        prior = estimator.predict(post, acting)
-        extra = (post.mean, jnp.diag(post.cov), skipped, stages.feasible[0],
-                 stages.eta[:2], stages.n[:2])  # fmt: skip
-    prepared = controller.iterate(controller.prepare(state, y_ctrl, ref_k, k), n)
+    horizon = None if estimator is None else controller.problem.horizon
+    obs = observe(plant, sensors, estimator, ref, horizon, s, key, k, prior)
+    estimate = record(obs)
+    prepared = controller.iterate(controller.prepare(state, obs.fed, obs.reference, k), n)
     # what `_end` gives when this first chunk finished the solve (not aborted)
     new_state, out = controller.finish(state, prepared, jnp.asarray(Abort.NONE, jnp.int32))
-    return prepared, y, key, (new_state, out, plant_step(plant, s, acting, ts)), prior, extra
+    nxt = advance(plant, s, acting, ts, estimator, obs.posterior)
+    return prepared, obs.measured, obs.key, (new_state, out, nxt.plant), nxt.prior, estimate
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
@@ -114,7 +109,7 @@ def _iterate(treedef, leaves, prepared, n):
 def _end(treedef, leaves, state, prepared, abort, s, acting, ts):
     controller, plant = jax.tree_util.tree_unflatten(treedef, leaves)[:2]
     state, out = controller.finish(state, prepared, abort)
-    return state, out, plant_step(plant, s, acting, ts)
+    return state, out, advance(plant, s, acting, ts).plant  # `_start` made the prediction
 
 
 ABORT_POLICIES = ("iterate", "keep_once", "keep")
@@ -168,7 +163,7 @@ def device_leaves(tree):
 
 
 def run_realtime(
-    controller: NMPC,
+    controller: PhasedController,
     plant: Plant,
     ref,
     s0,
@@ -183,17 +178,24 @@ def run_realtime(
 ) -> Trajectory:
     """Simulate like `closed_loop`, but with a wall-clock budget [s] per solve.
 
+    controller: a `PhasedController` (prepare/iterate/finish: an `NMPC`, a
+    `RecoverySupervisor` over one; ValueError naming `controller` otherwise);
     budget: seconds per sample (default 1.25 T_s); chunk ≥ 1: iterations per jitted call;
     clock: seconds, read at the start of a step, before each further chunk and at its end
     (`slowed_clock` simulates a slower computer); abort_policy: one of ABORT_POLICIES, the
     command sent when the budget aborts a solve (module docstring; default `iterate`).
-    sensors, estimator: as in `closed_loop` (the filter's update, the online re-trim of the
-    window and its prediction run inside each timed step, before the solve: their time
-    counts against the budget, as on a craft).
+    sensors, estimator: as in `closed_loop` (the filter's update and the online re-trim of the
+    window run inside each timed step before the solve, and its prediction in the same call:
+    their time counts against the budget, as on a craft).
     Returns a Trajectory whose `solve_time` holds the measured wall time of each step, whose
     `result` marks aborted solves as MAX_ITERATIONS (a budget hit) and whose `abort` holds
     the `Abort` code applied at each step; with an estimator, its records as `closed_loop`'s.
     """
+    if not isinstance(controller, PhasedController):
+        raise ValueError(
+            "controller: the wall-clock runner needs a PhasedController (init/step and "
+            f"prepare/iterate/finish), got {type(controller).__name__}"
+        )
     prob = controller.problem
     ts = float(prob.sample_time)
     budget = 1.25 * ts if budget is None else float(budget)
@@ -214,11 +216,8 @@ def run_realtime(
     state = controller.init(ref, None)
     acting = ref.n[0]
     s = jnp.asarray(s0)
-    prior = None if estimator is None else estimator.init(jnp.zeros(6, s.dtype))
-    extras = []
-    rows = {name: [] for name in ("state", "y", "command", "decided", "applied", "iterations",
-                                  "result", "evaluations", "cost", "solve_time")}  # fmt: skip
-    rows["fallback"], rows["abort"] = [], []
+    prior = initial_prior(estimator, s.dtype)
+    states, ys, outs, applied, solve_time, estimates = [], [], [], [], [], []
     # Compile every jitted piece before the clock runs: one untimed call of each on the first
     # sample's arguments (results discarded), so no compile lands inside a timed step (the
     # first sample whose solve needs a second chunk would otherwise compile `_iterate` and
@@ -229,7 +228,7 @@ def run_realtime(
     overruns = 0  # consecutive aborted solves, up to this step
     for k in range(steps):
         start = clock()
-        prepared, y, key, ended, prior, extra = _start(
+        prepared, y, key, ended, prior, estimate = _start(
             treedef, leaves, state, s, key, ks[k], chunk_arr, acting, ts_arr, prior
         )
         first = True
@@ -246,44 +245,28 @@ def run_realtime(
             ended = _end(treedef, leaves, state, prepared, codes[code], s, acting, ts_arr)
         state, out, nxt = ended
         jax.block_until_ready(out)
-        rows["solve_time"].append(clock() - start)
+        solve_time.append(clock() - start)
         acting = out.command
         s = nxt.state
-        for name, value in (("state", s), ("y", y), ("command", out.command),
-                            ("decided", out.decided), ("applied", nxt.applied),
-                            ("iterations", out.iterations), ("result", out.result),
-                            ("evaluations", out.evaluations), ("cost", out.cost)):  # fmt: skip
-            rows[name].append(value)
-        rows["fallback"].append(out.fallback)
-        rows["abort"].append(out.abort)
-        extras.append(extra)
-    stack = {name: np.stack([np.asarray(v) for v in vals]) for name, vals in rows.items()}
-    eta_ref, trim_n, records = ref.eta[: steps + 1], ref.n[: steps + 1], {}
-    if estimator is not None:
-        mean, var, skipped, feasible, eta_w, n_w = (
-            jnp.asarray(np.stack([np.asarray(e[i]) for e in extras])) for i in range(6)
+        states.append(s)
+        ys.append(y)
+        outs.append(out)
+        applied.append(nxt.applied)
+        estimates.append(estimate)
+
+    def stacked(records):
+        return jax.tree_util.tree_map(
+            lambda *rows: jnp.asarray(np.stack([np.asarray(v) for v in rows])), *records
         )
-        eta_ref = jnp.concatenate([eta_w[:, 0], eta_w[-1:, 1]])
-        trim_n = jnp.concatenate([n_w[:, 0], n_w[-1:, 1]])
-        records = dict(
-            estimate=mean, estimate_var=var, skipped=skipped, reference_feasible=feasible
-        )
-    return Trajectory(
-        time=ref.time[: steps + 1],
-        state=jnp.concatenate([jnp.asarray(s0)[None], jnp.asarray(stack["state"])]),
-        eta_ref=eta_ref,
-        trim_n=trim_n,
-        measured=jnp.asarray(stack["y"]),
-        command=jnp.asarray(stack["command"]),
-        decided=jnp.asarray(stack["decided"]),
-        applied=jnp.asarray(stack["applied"]),
-        iterations=jnp.asarray(stack["iterations"]),
-        result=jnp.asarray(stack["result"]),
-        evaluations=jnp.asarray(stack["evaluations"]),
-        cost=jnp.asarray(stack["cost"]),
-        solve_time=jnp.asarray(stack["solve_time"]),
-        fallback=jnp.asarray(stack["fallback"]),
-        abort=jnp.asarray(stack["abort"]),
-        stopped=jnp.zeros(steps, bool),  # the wall-clock runner has no stop rule
-        **records,
+
+    return assemble_trajectory(
+        ref,
+        s0,
+        stacked(states),
+        stacked(ys),
+        stacked(outs),
+        stacked(applied),
+        stacked(solve_time),
+        jnp.zeros(steps, bool),  # the wall-clock runner has no stop rule
+        None if estimator is None else stacked(estimates),
     )

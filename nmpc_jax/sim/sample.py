@@ -1,0 +1,107 @@
+"""The sample step of every closed loop: what happens at sample k around the controller.
+
+    observe   y_k = the measurement of the plant state s_k (`nmpc_jax.sim.plant.measure`, or
+              the sensor suite's), with a new noise key; with an estimator: its prior (the
+              filter's `init` on y_0 at k = 0), its update with y_k, the reference window
+              k … k + N re-trimmed for the current estimate V̂_f,k
+              (`nmpc_jax.estimation.online_reference.current_aware_reference`, N the
+              controller problem's horizon), and the controller fed y = [η̂, ν̂_r]; without
+              one, the controller is fed y_k and the reference as it is
+    (the controller: `step`, or the wall-clock runner's prepare/iterate/finish)
+    advance   the plant over [k, k + 1) with the command acting then (decided at k − 1), and
+              the filter's prediction to k + 1 with that command
+
+Neither half reads the controller's decision at k (it acts from k + 1 on), so the wall-clock
+runner may advance before the solve has finished. `record` is what a `Trajectory` keeps of a
+sample's estimate. The jitted closed loop (`nmpc_jax.sim.closed_loop`, vmapped by
+`nmpc_jax.sim.batch`) and the wall-clock runner (`nmpc_jax.sim.realtime`) call these.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from nmpc_jax.estimation.online_reference import AwareStages, current_aware_reference
+from nmpc_jax.sim.plant import Plant, PlantStep, measure, plant_step
+
+
+class Observation(NamedTuple):
+    """What sample k observes, before the controller. measured: (6,) y_k; fed: (6,) what the
+    controller reads (y_k, or the estimate's [η̂, ν̂_r]); reference: the `Reference` the
+    controller reads (the window re-trimmed for V̂_f,k with an estimator); key: the key of the
+    next sample. With an estimator (None without one): posterior: the filter's `EKFState`
+    after its update with y_k; skipped: () bool, True where the update was skipped (y_k not
+    finite); stages: the window's `AwareStages` (N + 1 stages)."""
+
+    measured: jax.Array
+    fed: jax.Array
+    reference: Any
+    key: jax.Array
+    posterior: Any = None
+    skipped: jax.Array | None = None
+    stages: AwareStages | None = None
+
+
+class Advance(NamedTuple):
+    """What sample k hands to sample k + 1. plant: the `PlantStep` over [k, k + 1) (the state
+    s_{k+1}: (8,) and the inputs applied: (2,)); prior: the filter's prior `EKFState` at
+    k + 1 (None without an estimator)."""
+
+    plant: PlantStep
+    prior: Any = None
+
+
+class EstimateRecord(NamedTuple):
+    """What a `Trajectory` keeps of sample k's estimate. estimate: (8,) the posterior mean ẑ_k;
+    estimate_var: (8,) the diagonal of its covariance; skipped: () bool; reference_feasible:
+    () bool, the window's stage 0 flown without projection; eta_window: (2, 3), n_window:
+    (2, 2) the window's poses and trim inputs at stages 0 and 1 (the online reference of
+    samples k and k + 1)."""
+
+    estimate: jax.Array
+    estimate_var: jax.Array
+    skipped: jax.Array
+    reference_feasible: jax.Array
+    eta_window: jax.Array
+    n_window: jax.Array
+
+
+def initial_prior(estimator, dtype):
+    """The filter's prior carried into sample 0 (replaced there by its `init` on y_0, whose
+    structure it has): `init` on zeros, or None without an estimator."""
+    return None if estimator is None else estimator.init(jnp.zeros(6, dtype))
+
+
+def observe(plant: Plant, sensors, estimator, ref, horizon: int, s, key, k, prior) -> Observation:
+    """Sample k's measurement and, with an estimator, its filter update and current-aware
+    window (module docstring). s: (8,) the plant state s_k; key: this sample's key (split
+    here: the noise uses one half, the next sample the other); k: () int; prior: the filter's
+    prior (`initial_prior` at k = 0), ignored without an estimator; horizon: N."""
+    key, sub = jax.random.split(key)
+    y = measure(plant, s, sub) if sensors is None else sensors.measure(s, plant.current, sub)
+    if estimator is None:
+        return Observation(y, y, ref, key)
+    prior = jax.tree_util.tree_map(lambda a, b: jnp.where(k == 0, a, b), estimator.init(y), prior)
+    post, skipped = estimator.update(prior, y)
+    ref_k, stages = current_aware_reference(estimator.vehicle, ref, k, horizon, post.current)
+    return Observation(y, post.motion, ref_k, key, post, skipped, stages)
+
+
+def record(observation: Observation) -> EstimateRecord | None:
+    """The estimate's record of one sample (None without an estimator)."""
+    if observation.posterior is None:
+        return None
+    post, stages = observation.posterior, observation.stages
+    return EstimateRecord(post.mean, post.variance, observation.skipped, stages.feasible[0],
+                          stages.eta[:2], stages.n[:2])  # fmt: skip
+
+
+def advance(plant: Plant, s, acting, sample_time, estimator=None, posterior=None) -> Advance:
+    """The plant over [k, k + 1) from s: (8,) with the command acting: (2,) held, and with an
+    estimator its prediction from `posterior` (the observation's) with the same command."""
+    nxt = plant_step(plant, s, acting, sample_time)
+    prior = None if estimator is None else estimator.predict(posterior, acting)
+    return Advance(nxt, prior)
