@@ -4,10 +4,10 @@ from Python with NumPy arrays.
 `bfgs_solve(prob, U0, x0, window, options)` called from Python pays, at every call, for what
 the jitted function is handed and what it hands back: the problem's and the options' leaves
 are checked and passed one by one (a few tens), every argument is a transfer, and every
-output fetched on its own is a synchronisation and a transfer. For a warm step of a few
-hundred microseconds that is a large share: a third of a warm Gauss–Newton step at N = 30 on
-one CPU core, 0.93 → 0.59 ms (docs/benchmarks.md: the peers table's "host" rows against the
-rows of the same solvers called with the problem as an argument).
+output fetched on its own is a synchronisation and a transfer. For a warm step, which
+runs only a few iterations, that is a large share of the call (docs/benchmarks.md measures
+it: the peers table's "host" rows against the rows of the same solvers called with the
+problem as an argument).
 
 `HostSolver(prob, solver)` does what a code-generated solver does (acados's
 `AcadosOcpSolver`, CasADi's `nlpsol`): the problem and the solver's options are compiled into
@@ -21,7 +21,7 @@ packed on the host into one array (one transfer in); it gets back one array, unp
 a `HostSolution` of NumPy values. The solve is `solver.init`/`run`/`solution` on the
 objective (`nmpc_jax.ocp.objective`), the same to rounding (the compiler may fold the constants
 in another order; tests/test_host.py). New numbers in the problem or the options mean a new
-`HostSolver` (a new compile, a few seconds); for sweeps, batches and gradients use the
+`HostSolver` (a new compile); for sweeps, batches and gradients use the
 jitted functions, which take the problem as an argument.
 
 `HostController(controller, ref)` does the same for a whole controller step (error state,

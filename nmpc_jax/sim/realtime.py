@@ -19,13 +19,10 @@ and the abort policy says which command is sent (`NMPC.finish`'s `Abort` code):
 
 With a non-finite previous command every policy sends the iterate. Why `iterate` is the
 default: under `keep`, once a few solves overrun the command stays frozen, the error grows,
-every following solve is harder and overruns too, and the craft is lost (then nearly every
-step aborts); the iterate's command follows the plan however few iterations fitted.
-Measured on the paper's scenario without current (docs/realtime_stress.md,
-`experiments/stress.py`, 2-core machine, typical solve 0.6 ms):
-the mean error after 30 s is 0.044 m at 250 ms; `iterate` keeps 0.044–0.050 m down to
-0.5 ms, `keep` is lost (27–110 m) at 2 ms and below, and `keep_once` tracks like `iterate`
-(within the noise) but keeps up to hundreds of stale commands and has a larger initial error.
+every following solve is harder and overruns too, and the craft can be lost (then nearly
+every step aborts); the iterate's command follows the plan however few iterations fitted.
+docs/realtime_stress.md (`experiments/stress.py`) measures the three policies against the
+budget on the paper's scenario.
 
 `Trajectory.abort` records, per step, whether the solve was aborted and which command was
 sent (the `Abort` code applied); `Trajectory.result` marks aborted solves as MAX_ITERATIONS
@@ -56,10 +53,9 @@ flattened once into device arrays, so a call passes a flat tuple of arrays (jax'
 dispatch path) instead of flattening the dataclass pytrees in Python at every call.
 
 Threads: for one controller in real time, run the process pinned to one core
-(`taskset -c 0 python ...`). XLA's CPU thread pool costs more than it gains on operations
-this small; `python benchmarks/run.py --only threads` measures it against the default and
-against `XLA_FLAGS=--xla_cpu_multi_thread_eigen=false` (pinning was the faster on the 2-core
-benchmark machine; see docs/benchmarks.md).
+(`taskset -c 0 python ...`): XLA's CPU thread pool costs more than it gains on operations
+this small. `python benchmarks/run.py --only threads` measures it against the default and
+against `XLA_FLAGS=--xla_cpu_multi_thread_eigen=false` (docs/benchmarks.md gives the figures).
 """
 
 from __future__ import annotations
