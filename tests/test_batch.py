@@ -9,6 +9,7 @@ apart by tens after 6 steps of the paper's initial transient). Converged solves 
 sensitivity, and the runs then agree to ~1e-12.
 """
 
+import dataclasses
 import itertools
 import json
 import os
@@ -23,6 +24,8 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
+from nmpc_jax.analysis.metrics import position_error
+from nmpc_jax.extend import frozen_pytree
 from nmpc_jax.sim.batch import Batched, batched_closed_loop, broadcast, stack_pytrees
 
 V = nj.delfimx()
@@ -115,14 +118,35 @@ def test_nmpc_batch_equals_a_loop_of_closed_loops(nmpc_runs, nmpc_batched):
     assert sum(batch.batched) == 2 and batch.size == B
 
 
-def test_chunks_equal_one_chunk_and_compile_once(ref, nmpc_runs, nmpc_batched):
-    from nmpc_jax.sim.batch import _run_chunk
+TRACES = []
 
+
+@frozen_pytree
+@dataclasses.dataclass(frozen=True)
+class TracedNMPC:
+    """An NMPC that counts the traces of the closed loop that holds it (in `TRACES`): the loop
+    calls `init` once per trace, and a jitted program is traced once per compile. A pytree
+    type of its own, so its programs are compiled afresh."""
+
+    nmpc: nj.NMPC
+
+    @property
+    def problem(self):
+        return self.nmpc.problem
+
+    def init(self, ref, previous=None):
+        TRACES.append(1)
+        return self.nmpc.init(ref, previous)
+
+    def step(self, state, y, ref, k, active=True):
+        return self.nmpc.step(state, y, ref, k, active)
+
+
+def test_chunks_equal_one_chunk_and_compile_once(ref, nmpc_runs, nmpc_batched):
     nmpcs, plants, s0, keys, _ = nmpc_runs
-    calls = []
-    size = _run_chunk._cache_size()
+    calls, traces = [], len(TRACES)
     chunked = batched_closed_loop(
-        stack_pytrees(nmpcs),
+        stack_pytrees([TracedNMPC(c) for c in nmpcs]),
         stack_pytrees(plants),
         ref,
         s0,
@@ -131,7 +155,7 @@ def test_chunks_equal_one_chunk_and_compile_once(ref, nmpc_runs, nmpc_batched):
         chunk_size=2,
         progress=lambda done, total, seconds: calls.append((done, total, seconds)),
     )
-    assert _run_chunk._cache_size() == size + 1  # three chunks (the last padded), one compile
+    assert len(TRACES) == traces + 1  # three chunks (the last padded), one compile
     assert [c[:2] for c in calls] == [(2, B), (4, B), (5, B)]
     assert all(b[2] >= a[2] >= 0 for a, b in itertools.pairwise(calls))
     for field in nj.Trajectory._fields:
@@ -279,7 +303,7 @@ def test_the_stop_rule_ends_lost_runs_and_leaves_the_others_alone(ref, nmpc_runs
     ungated runs; each other run is the ungated one up to its first sample k_s beyond it,
     then stopped (solves SKIPPED with no iteration, plant held) — in a batch and alone."""
     nmpcs, plants, s0, keys, runs = nmpc_runs
-    errors = [nj.metrics.position_error(r) for r in runs]
+    errors = [position_error(r) for r in runs]
     peaks = sorted(float(e.max()) for e in errors)
     stop = 0.5 * (peaks[2] + peaks[3])  # two runs stop, three fly to the end
     got = batched_closed_loop(
