@@ -321,15 +321,20 @@ def test_bad_policy_and_slowdown_name_the_field(setup):
 def test_an_estimator_runs_inside_the_timed_step_as_in_closed_loop(setup):
     """With gnss sensors and the current EKF, a generous budget: the same filter records,
     window references and commands as the jitted closed loop (to rounding: two compiled
-    programs), and a gnss suite without an estimator is refused with its field named."""
+    programs), and a gnss suite without an estimator is refused with its field named.
+
+    The solves converge (cost_tol = 0): an iterate stopped at a budget or at the paper's
+    |ΔJ̄| rule depends on rounding, and the two programs' differences of 1e-13 then grow to
+    ~1e-6 in the commands of a few samples later; converged ones agree to ~1e-14."""
     ctrl, plant, ref, s0 = setup
+    ctrl = nj.NMPC(ctrl.problem, nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-10, max_iterations=200))
     noise = jnp.asarray([0.1, 0.1, 0.01, 0.02, 0.02, 0.005])
     plant = nj.Plant(plant.vehicle, current=jnp.asarray([-0.1, 0.2, 0.0]))
     sensors = nj.Sensors(noise, suite="gnss")
     ekf = nj.CurrentEKF(plant.vehicle, TS, measurement_noise=noise, suite="gnss")
     key = jax.random.PRNGKey(2)
     kw = dict(sensors=sensors, estimator=ekf)
-    rt = nj.run_realtime(ctrl, plant, ref, s0, key, steps=6, budget=1e3, chunk=20, **kw)
+    rt = nj.run_realtime(ctrl, plant, ref, s0, key, steps=6, budget=1e3, chunk=200, **kw)
     cl = nj.closed_loop(ctrl, plant, ref, s0, key, steps=6, **kw)
     for field in ("estimate", "estimate_var", "skipped", "reference_feasible", "eta_ref",
                   "trim_n", "command", "state"):  # fmt: skip
