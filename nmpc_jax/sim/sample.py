@@ -75,11 +75,13 @@ def initial_prior(estimator, dtype):
     return None if estimator is None else estimator.init(jnp.zeros(6, dtype))
 
 
-def observe(plant: Plant, sensors, estimator, ref, horizon: int, s, key, k, prior) -> Observation:
+def observe(
+    plant: Plant, sensors, estimator, ref, horizon: int | None, s, key, k, prior
+) -> Observation:
     """Sample k's measurement and, with an estimator, its filter update and current-aware
     window (module docstring). s: (8,) the plant state s_k; key: this sample's key (split
-    here: the noise uses one half, the next sample the other); k: () int; prior: the filter's
-    prior (`initial_prior` at k = 0), ignored without an estimator; horizon: N."""
+    here: the noise uses one half, the next sample the other); k: () int; horizon: N, and
+    prior: the filter's prior (`initial_prior` at k = 0), both unused without an estimator."""
     key, sub = jax.random.split(key)
     y = measure(plant, s, sub) if sensors is None else sensors.measure(s, plant.current, sub)
     if estimator is None:
