@@ -20,7 +20,7 @@ packed on the host into one array (one transfer in); it gets back one array, unp
 a `HostSolution` of NumPy values. The solve is `solver.init`/`run`/`solution` on the
 objective (`nmpc_jax.ocp.objective`), the same to rounding (the compiler may fold the constants
 in another order; tests/test_host.py). New numbers in the problem or the options mean a new
-`HostSolver` (a new compile, a few seconds); for sweeps, batches and gradients use the
+`HostSolver` (a new compile); for sweeps, batches and gradients use the
 jitted functions, which take the problem as an argument.
 
 `HostController(controller, ref)` does the same for a whole controller step (error state,
