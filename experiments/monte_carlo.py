@@ -108,6 +108,8 @@ from experiments.monte_carlo_summary import (
 )
 from nmpc_jax.analysis import plotting
 from nmpc_jax.extend import require
+from nmpc_jax.model import craft
+from nmpc_jax.model.catamaran import MODEL_COEFFICIENTS
 from nmpc_jax.sim.batch import Batched
 
 log = logging.getLogger(__name__)
@@ -151,13 +153,13 @@ def kind(name: str) -> Kind:
 DEFAULT_CONTROLLERS = ("nmpc", "nmpc_integral", "lqr", "nmpc_integral_estimated")
 # the catamaran's, each drawn × (1 + U(−m, m)), in this order; a campaign uses its craft's
 # `model_coefficients` (`campaign_fields`)
-MISMATCH_FIELDS = nj.vehicle.MODEL_COEFFICIENTS
+MISMATCH_FIELDS = MODEL_COEFFICIENTS
 N_UNIFORMS = 6 + len(MISMATCH_FIELDS)  # the catamaran's: 16
 
 
 def campaign_fields(vehicle) -> tuple[str, ...]:
     """The coefficients the campaign perturbs: the craft's `model_coefficients`, in order."""
-    return nj.craft.model_coefficients(vehicle)
+    return craft.model_coefficients(vehicle)
 
 
 @dataclasses.dataclass
@@ -200,9 +202,9 @@ def validate(cfg: MonteCarloConfig) -> None:
     config.validate(dataclasses.replace(cfg, sensors=paper))
     o = cfg.monte_carlo
     require(
-        cfg.sensors.suite in nj.sensors.SUITES,
+        cfg.sensors.suite in nj.SUITES,
         "sensors.suite",
-        f"one of {list(nj.sensors.SUITES)}",
+        f"one of {list(nj.SUITES)}",
         cfg.sensors.suite,
     )
 
@@ -373,7 +375,7 @@ class Setup:
     controller its (sensors, estimator) pair ((None, None): the plant's `measure`, no filter);
     fields: the craft's model coefficients the plants perturb (`campaign_fields`)."""
 
-    vehicle: nj.craft.Craft
+    vehicle: craft.Craft
     ref: nj.Reference
     controllers: dict
     steps: int
@@ -447,7 +449,7 @@ def plants_and_states(cfg: MonteCarloConfig, s: Setup, d: dict):
     eta_start = np.asarray(s.ref.eta[0])
     nu0 = jnp.asarray(cfg.scenario.initial.nu, dtype=jnp.float64)
     for b in range(d["current"].shape[0]):
-        true = nj.craft.scale_coefficients(
+        true = craft.scale_coefficients(
             s.vehicle, {name: float(f) for name, f in zip(s.fields, d["factors"][b])}
         )
         plant = nj.Plant(
