@@ -26,7 +26,7 @@ from nmpc_jax.extend import require as need
 from nmpc_jax.model.catamaran import VEHICLES
 from nmpc_jax.ocp.cost import check_spd
 from nmpc_jax.ocp.objective import OBJECTIVES
-from nmpc_jax.ocp.problem import DEFAULT_SCALES, TERMINALS
+from nmpc_jax.ocp.problem import BRYSON_SCALES, TERMINALS
 from nmpc_jax.sim.realtime import DEFAULT_ABORT_POLICY
 
 # the allowed names: the library's own tables (TAILS, SUITES, TERMINALS, the objectives), and
@@ -158,14 +158,14 @@ class WeightsConfig:
     or (source = file) Q, R, P read from a JSON file such as experiments/tune.py's
     weights_after.json (`load_weights_file`; the scales are then unused)."""
 
-    nu: list[float] = dataclasses.field(default_factory=lambda: list(DEFAULT_SCALES["nu"]))
-    eta: list[float] = dataclasses.field(default_factory=lambda: list(DEFAULT_SCALES["eta"]))
+    nu: list[float] = dataclasses.field(default_factory=lambda: list(BRYSON_SCALES["nu"]))
+    eta: list[float] = dataclasses.field(default_factory=lambda: list(BRYSON_SCALES["eta"]))
     integral: list[float] = dataclasses.field(
-        default_factory=lambda: list(DEFAULT_SCALES["integral_scale"])
+        default_factory=lambda: list(BRYSON_SCALES["integral_scale"])
     )
-    delay: list[float] = dataclasses.field(default_factory=lambda: list(DEFAULT_SCALES["delay"]))
+    delay: list[float] = dataclasses.field(default_factory=lambda: list(BRYSON_SCALES["delay"]))
     input: list[float] = dataclasses.field(
-        default_factory=lambda: list(DEFAULT_SCALES["input_scale"])
+        default_factory=lambda: list(BRYSON_SCALES["input_scale"])
     )
     # riccati: P from the DARE at the first section's trim | scaled | riccati_split: the DARE
     # without the integral state, Q's block on x_i (nmpc_jax.bryson_weights)

@@ -24,6 +24,8 @@ def test_defaults():
         (dict(sample_time=-0.2), "sample_time: must be a finite number > 0"),
         (dict(sample_time=0.0), "sample_time"),
         (dict(sample_time=float("nan")), "sample_time"),
+        (dict(sample_time="0.2"), "^sample_time: must be a finite number > 0"),
+        (dict(current=[0.1, 0.2]), r"^current: must be 3 finite numbers"),
         (dict(horizon=0), "horizon: must be an integer ≥ 1, got 0"),
         (dict(horizon=2.5), "horizon"),
         (dict(horizon=True), "horizon"),
@@ -93,3 +95,26 @@ def test_default_weights_are_spd_and_documented_scales():
     for m in w:
         assert np.all(np.linalg.eigvalsh(np.asarray(m)) > 0)
     assert float(w.Q[3, 3]) == pytest.approx(1.0)  # 1 m position error ↔ unit weight
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(nu=(0.5, 0.5)), r"^weights\.nu: must be 3 finite scales > 0"),
+        (dict(eta=(1.0, -1.0, 0.5)), r"^weights\.eta: "),
+        (dict(integral_scale=(10.0, float("inf"))), r"^weights\.integral_scale: "),
+        (dict(delay=(40.0, True)), r"^weights\.delay: "),
+        (dict(input_scale="40"), r"^weights\.input_scale: "),
+        (dict(terminal="dare"), r"^weights\.terminal: unknown option"),
+        (dict(terminal_factor=0.0), r"^weights\.terminal_factor: must be a finite number > 0"),
+        (dict(terminal_factor=float("nan")), r"^weights\.terminal_factor: "),
+    ],
+)
+def test_bad_bryson_arguments_are_named(kw, match):
+    """Every argument is checked, also those the terminal weight does not use (a riccati P
+    ignores terminal_factor)."""
+    with pytest.raises(ValueError, match=match):
+        nj.bryson_weights(True, **{"terminal": "scaled", **kw})
+    if "terminal" not in kw:
+        with pytest.raises(ValueError, match=match):
+            nj.bryson_weights(True, vehicle=V, **kw)

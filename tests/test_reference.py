@@ -140,6 +140,12 @@ def test_matching_start_is_accepted(vehicle):
             r"^sections\[1\]\.start",
         ),
         ([(1.0, 0.0, 10.0)], r"^sections\[0\]: expected a Section"),
+        ([nj.Section(1.0, 0.0, 10.0), nj.Section(0.0, 0.0, 1.0)], r"^sections\[1\]\.speed: "),
+        ([nj.Section(float("nan"), 0.0, 1.0)], r"^sections\[0\]\.speed: "),
+        ([nj.Section(True, 0.0, 1.0)], r"^sections\[0\]\.speed: "),
+        ([nj.Section(1.0, float("inf"), 1.0)], r"^sections\[0\]\.yaw_rate: "),
+        ([nj.Section(1.0, 0.0, 1.0, start=(0.0, 0.0))], r"^sections\[0\]\.start: "),
+        ([nj.Section(1.0, 0.0, 1.0, start=(0.0, float("nan"), 0.0))], r"^sections\[0\]\.start: "),
     ],
 )
 def test_malformed_sections_raise_naming_the_field(vehicle, sections, match):

@@ -12,11 +12,14 @@ max(a − a_upper, 0) + max(a_lower − a, 0), the form used here: it also admit
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from nmpc_jax._util.checks import require
 
 
 class Weights(NamedTuple):
@@ -124,25 +127,23 @@ def check_spd(name: str, matrix, size: int) -> np.ndarray:
 
 
 def check_bounds(bounds: Bounds, state_dim: int) -> None:
-    """Validate shapes, order and weights of a Bounds with concrete values."""
+    """Validate shapes, order and weights of a Bounds with concrete values; the first bad
+    component j is named `bounds.<state|input>_<lower|upper|weight>[j]`."""
+    names = ("lower", "upper", "weight")
     for field, size in (("state", state_dim), ("input", 2)):
-        lower = np.asarray(getattr(bounds, f"{field}_lower"), dtype=float)
-        upper = np.asarray(getattr(bounds, f"{field}_upper"), dtype=float)
-        weight = np.asarray(getattr(bounds, f"{field}_weight"), dtype=float)
-        for name, arr in (("lower", lower), ("upper", upper), ("weight", weight)):
+        arrays = [np.asarray(getattr(bounds, f"{field}_{name}"), dtype=float) for name in names]
+        for name, arr in zip(names, arrays):
             if arr.shape != (size,):
                 raise ValueError(
                     f"bounds.{field}_{name}: expected shape ({size},), got {arr.shape}"
                 )
-            if np.any(np.isnan(arr)):
-                raise ValueError(f"bounds.{field}_{name}: must not contain NaN")
-        if np.any(lower > upper):
-            j = int(np.argmax(lower > upper))
-            raise ValueError(
-                f"bounds.{field}_lower[{j}] = {lower[j]} exceeds {field}_upper[{j}] = {upper[j]}"
-            )
-        if not np.all(np.isfinite(weight) & (weight >= 0)):
-            raise ValueError(f"bounds.{field}_weight: must be finite and ≥ 0, got {weight}")
+        for j, box in enumerate(np.stack(arrays, axis=1).tolist()):
+            key = f"bounds.{field}_{{}}[{j}]".format
+            for name, value in zip(names, box):
+                require(not math.isnan(value), key(name), f"the {name} must not be NaN", box)
+            require(box[0] <= box[1], key("lower"), "the lower bound must be ≤ the upper one", box)
+            ok = math.isfinite(box[2]) and box[2] >= 0
+            require(ok, key("weight"), "the weight must be a finite number ≥ 0", box)
 
 
 def unbounded(state_dim: int) -> Bounds:

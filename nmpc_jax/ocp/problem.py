@@ -20,12 +20,12 @@ exactly the code it had before padding existed.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nmpc_jax._util.checks import is_concrete, is_real, is_vector, require, shown
 from nmpc_jax._util.pytree import frozen_pytree, static
 from nmpc_jax.model.craft import Craft, is_craft
 from nmpc_jax.ocp.cost import Bounds, Weights, check_bounds, check_spd
@@ -36,18 +36,18 @@ INPUT_DIM = 2
 # Bryson-style scales (the largest acceptable excursion of each error; Q_jj = 1/scale²).
 # State order: ν_e [u, v, r], η_e [x, y, ψ], x_i [x, y] (integral only), x_n [n_c, n_d].
 TERMINALS = ("riccati", "scaled", "riccati_split")
-DEFAULT_SCALES = dict(nu=(0.5, 0.5, 0.2), eta=(1.0, 1.0, 0.5), integral_scale=(10.0, 10.0),
+BRYSON_SCALES = dict(nu=(0.5, 0.5, 0.2), eta=(1.0, 1.0, 0.5), integral_scale=(10.0, 10.0),
                       delay=(40.0, 40.0), input_scale=(40.0, 40.0))  # fmt: skip
 
 
 def bryson_weights(
     integral: bool = True,
     *,
-    nu=DEFAULT_SCALES["nu"],
-    eta=DEFAULT_SCALES["eta"],
-    integral_scale=DEFAULT_SCALES["integral_scale"],
-    delay=DEFAULT_SCALES["delay"],
-    input_scale=DEFAULT_SCALES["input_scale"],
+    nu=BRYSON_SCALES["nu"],
+    eta=BRYSON_SCALES["eta"],
+    integral_scale=BRYSON_SCALES["integral_scale"],
+    delay=BRYSON_SCALES["delay"],
+    input_scale=BRYSON_SCALES["input_scale"],
     terminal: str = "riccati",
     terminal_factor: float = 10.0,
     vehicle: Craft | None = None,
@@ -65,16 +65,26 @@ def bryson_weights(
     prices x_i at the linear model's infinite-horizon cost-to-go; at errors of metres the
     predicted x_i (tens of m s after 6 s) then dominates the terminal cost and the NMPC can
     prefer to drift (docs/results/current_estimation.md, the strong current).
+    Raises ValueError naming `weights.<argument>` for a scale that is not finite and > 0 (the
+    sizes of BRYSON_SCALES), an unknown terminal or a terminal_factor that is not > 0.
     """
+    scale_args = dict(nu=nu, eta=eta, integral_scale=integral_scale, delay=delay,
+                      input_scale=input_scale)  # fmt: skip
+    if is_concrete(scale_args):
+        for key, value in scale_args.items():
+            size = len(BRYSON_SCALES[key])
+            ok = is_vector(value, size) and bool(np.all(np.asarray(value) > 0))
+            require(ok, f"weights.{key}", f"must be {size} finite scales > 0", value)
+    allowed = f"unknown option, allowed: {list(TERMINALS)}"
+    require(terminal in TERMINALS, "weights.terminal", allowed, terminal)
+    if is_concrete(terminal_factor):
+        ok = is_real(terminal_factor) and float(terminal_factor) > 0
+        require(ok, "weights.terminal_factor", "must be a finite number > 0", terminal_factor)
     scales = [*nu, *eta, *(integral_scale if integral else ()), *delay]
     Q = jnp.diag(1.0 / jnp.asarray(scales, dtype=float) ** 2)
     R = jnp.diag(1.0 / jnp.asarray(input_scale, dtype=float) ** 2)
     if terminal == "scaled":
         return Weights(Q=Q, R=R, P=terminal_factor * Q)
-    if terminal not in TERMINALS:
-        raise ValueError(
-            f"weights.terminal: unknown option {terminal!r}; allowed: {list(TERMINALS)}"
-        )
     if vehicle is None:
         raise ValueError("weights.terminal: 'riccati' needs the vehicle (pass vehicle=...)")
     from nmpc_jax.model.trim import trim as make_trim
@@ -95,7 +105,7 @@ def bryson_weights(
 def default_weights(
     integral: bool = True, vehicle: Craft | None = None, sample_time=0.2
 ) -> Weights:
-    """The project's defaults: `bryson_weights` with DEFAULT_SCALES and the Riccati terminal
+    """The project's defaults: `bryson_weights` with BRYSON_SCALES and the Riccati terminal
     weight at the 1 m/s straight-line trim (P = 10 Q if no vehicle is given).
 
     A documented starting point, not the paper's (unpublished) weights; see docs/design.md,
@@ -104,10 +114,6 @@ def default_weights(
     if vehicle is None:
         return bryson_weights(integral, terminal="scaled")
     return bryson_weights(integral, vehicle=vehicle, sample_time=sample_time)
-
-
-def _is_concrete(tree) -> bool:
-    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
 
 
 @frozen_pytree
@@ -155,18 +161,20 @@ class TrackingProblem:
                 f"{type(self.vehicle).__name__} has {self.vehicle.input_dim}"
             )
         nx = self.state_dim
+        if is_concrete(self.sample_time):
+            ts = self.sample_time
+            ok = is_real(ts) and float(ts) > 0.0
+            require(ok, "sample_time", "must be a finite number > 0 s", ts)
+        if is_concrete(self.vehicle):
+            self.vehicle.validate()
         if self.weights is None:
-            vehicle = self.vehicle if _is_concrete(self.vehicle) else None
+            vehicle = self.vehicle if is_concrete(self.vehicle) else None
             weights = default_weights(self.integral, vehicle, float(self.sample_time))
             object.__setattr__(self, "weights", weights)
         if self.current is None:
             object.__setattr__(self, "current", jnp.zeros(3))
-        if not _is_concrete(self):
+        if not is_concrete(self):
             return
-        self.vehicle.validate()
-        ts = self.sample_time
-        if not (np.ndim(ts) == 0 and math.isfinite(float(ts)) and float(ts) > 0.0):
-            raise ValueError(f"sample_time: must be a finite number > 0 s, got {ts!r}")
         if not isinstance(self.weights, Weights):
             raise ValueError(f"weights: expected nmpc_jax.Weights(Q, R, P), got {self.weights!r}")
         check_spd("weights.Q", self.weights.Q, nx)
@@ -178,11 +186,8 @@ class TrackingProblem:
                 raise ValueError(f"bounds: expected nmpc_jax.Bounds or None, got {self.bounds!r}")
             check_bounds(self.bounds, nx)
             object.__setattr__(self, "bounds", Bounds(*(jnp.asarray(b) for b in self.bounds)))
-        current = np.asarray(self.current, dtype=float)
-        if current.shape != (3,) or not np.all(np.isfinite(current)):
-            raise ValueError(
-                f"current: expected a finite (3,) vector [V_fx, V_fy, 0], got {current}"
-            )
+        ok = is_vector(self.current, 3)
+        require(ok, "current", "must be 3 finite numbers [V_fx, V_fy, 0] m/s", shown(self.current))
         object.__setattr__(self, "current", jnp.asarray(self.current))
         if self.active_horizon is not None:
             object.__setattr__(

@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nmpc_jax._util.checks import is_real, is_vector, require
 from nmpc_jax.model.trim import InfeasibleTrimError, Trim, trim, trim_unchecked
 from nmpc_jax.ocp.error_model import StageReference
 
@@ -41,7 +42,8 @@ from nmpc_jax.ocp.error_model import StageReference
 class Section:
     """A trim flown for `duration` seconds: speed V [m/s] > 0, yaw_rate r [rad/s]
     (r < 0 turns to port). `start`, if given, is the pose [x, y, ψ] the section must start at
-    (checked against the end of the previous section)."""
+    (checked against the end of the previous section). A reference checks its sections'
+    fields (`section_trims`, naming `sections[i].<field>`)."""
 
     speed: float
     yaw_rate: float
@@ -87,21 +89,26 @@ def _advance(pose: np.ndarray, nu: np.ndarray, r: float, dt: np.ndarray) -> np.n
 
 
 def section_trims(vehicle, sections: Sequence[Section]) -> list[Trim]:
-    """The trim of each section; raises ValueError naming an infeasible or malformed section."""
+    """The trim of each section; raises ValueError naming the field of a malformed section
+    (`sections[i].speed`: finite > 0 m/s, `.yaw_rate`: finite, `.duration`: finite > 0 s,
+    `.start`: None or 3 finite numbers) or an infeasible one (`sections[i]`)."""
     if len(sections) == 0:
         raise ValueError("sections: the reference needs at least one section, got none")
     trims = []
     for i, sec in enumerate(sections):
-        if not isinstance(sec, Section):
-            raise ValueError(f"sections[{i}]: expected a Section, got {sec!r}")
-        if not (math.isfinite(sec.duration) and sec.duration > 0):
-            raise ValueError(
-                f"sections[{i}].duration: must be a finite number > 0 s, got {sec.duration}"
-            )
+        key = f"sections[{i}]"
+        require(isinstance(sec, Section), key, "expected a Section", sec)
+        ok = is_real(sec.speed) and float(sec.speed) > 0
+        require(ok, f"{key}.speed", "must be a finite number > 0 m/s", sec.speed)
+        require(is_real(sec.yaw_rate), f"{key}.yaw_rate", "must be a finite number", sec.yaw_rate)
+        ok = is_real(sec.duration) and float(sec.duration) > 0
+        require(ok, f"{key}.duration", "must be a finite number > 0 s", sec.duration)
+        ok = sec.start is None or is_vector(sec.start, 3)
+        require(ok, f"{key}.start", "must be None or 3 finite numbers [x, y, ψ]", sec.start)
         try:
             trims.append(trim(vehicle, sec.speed, sec.yaw_rate))
         except InfeasibleTrimError as err:
-            raise InfeasibleTrimError(f"sections[{i}]: {err}") from None
+            raise InfeasibleTrimError(f"{key}: infeasible for this craft: {err}") from None
     return trims
 
 
@@ -121,8 +128,8 @@ def piecewise_reference(
     Raises ValueError for an empty list, a non-positive duration, an infeasible trim, or a
     section whose `start` does not continue the previous one (discontinuous, beyond `tol`).
     """
-    if not (math.isfinite(sample_time) and sample_time > 0):
-        raise ValueError(f"sample_time: must be a finite number > 0 s, got {sample_time}")
+    ok = is_real(sample_time) and float(sample_time) > 0
+    require(ok, "sample_time", "must be a finite number > 0 s", sample_time)
     trims = section_trims(vehicle, sections)
     starts, ends, poses = [], [], []
     t0 = 0.0
