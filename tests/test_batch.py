@@ -314,3 +314,16 @@ def test_the_stop_rule_ends_lost_runs_and_leaves_the_others_alone(ref, nmpc_runs
     for bad in (0.0, -1.0, True, "1", float("nan")):
         with pytest.raises(ValueError, match="^stop_error: must be None or"):
             batched_closed_loop(nmpcs[0], plants[0], ref, s0, steps=STEPS, stop_error=bad)
+
+
+def test_the_options_are_checked_before_any_work():
+    """`check_batch_arguments`, the batched loop's own options (experiments/sweep.py and
+    experiments/monte_carlo.py check their config with it)."""
+    from nmpc_jax.sim.batch import check_batch_arguments
+
+    assert check_batch_arguments(64, "all", 4, 50) == 50.0
+    for kw, key in [(dict(chunk_size=0), "chunk_size"), (dict(vectorize=1.5), "vectorize"),
+                    (dict(devices=[]), "devices"), (dict(devices="gpu"), "devices"),
+                    (dict(stop_error=-1.0), "stop_error")]:  # fmt: skip
+        with pytest.raises(ValueError, match=f"^{key}: "):
+            check_batch_arguments(**kw)

@@ -143,6 +143,10 @@ def test_measurement_noise(vehicle):
         (dict(pose_noise=jnp.zeros(2)), r"^plant\.pose_noise: "),
         (dict(motor_time_constant=-0.1), r"^plant\.motor_time_constant: "),
         (dict(motor_time_constant=float("nan")), r"^plant\.motor_time_constant: "),
+        (dict(motor_time_constant=float("inf")), r"^plant\.motor_time_constant: "),
+        (dict(motor_time_constant="0.1"), r"^plant\.motor_time_constant: "),
+        (dict(pose_noise=[0.1, True, 0.0]), r"^plant\.pose_noise: "),
+        (dict(vehicle=nj.delfimx()._replace(m=-1.0)), r"^vehicle\.m: "),
         (dict(substeps=0), r"^plant\.substeps: "),
         (dict(substeps=2.0), r"^plant\.substeps: "),
         (dict(substeps=True), r"^plant\.substeps: "),
@@ -150,7 +154,17 @@ def test_measurement_noise(vehicle):
 )
 def test_bad_plant_fields_raise_naming_the_field(vehicle, kwargs, match):
     with pytest.raises(ValueError, match=match):
-        nj.Plant(vehicle, **kwargs)
+        nj.Plant(**{"vehicle": vehicle, **kwargs})
+
+
+@pytest.mark.parametrize(
+    "eta0, nu0, match",
+    [([0.0, 0.0], [1.0, 0.0, 0.0], r"^eta0: must be 3 finite numbers"),
+     ([0.0, 0.0, 0.0], [1.0, float("nan"), 0.0], r"^nu0: must be 3 finite numbers")],
+)  # fmt: skip
+def test_bad_initial_state_names_the_argument(vehicle, eta0, nu0, match):
+    with pytest.raises(ValueError, match=match):
+        nj.plant_initial_state(nj.Plant(vehicle), eta0, nu0, jnp.zeros(2))
 
 
 def test_more_substeps_converge_at_fourth_order(vehicle):

@@ -303,6 +303,11 @@ def test_bad_policy_and_slowdown_name_the_field(setup):
     for bad in (0, -1.0, float("inf"), float("nan"), True, "2"):
         with pytest.raises(ValueError, match=r"^slowdown: must be a finite number > 0"):
             nj.slowed_clock(bad)
+    for budget in (-1.0, float("inf"), float("nan"), "1"):
+        with pytest.raises(ValueError, match=r"^budget: must be None or a finite number ≥ 0"):
+            realtime.check_runner_arguments(budget, 2, "iterate")
+    with pytest.raises(ValueError, match=r"^chunk: must be an integer ≥ 1"):
+        realtime.check_runner_arguments(None, 0, "iterate")
 
 
 def test_an_estimator_runs_inside_the_timed_step_as_in_closed_loop(setup):

@@ -52,6 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nmpc_jax._util.checks import is_int, require
 from nmpc_jax.sim.closed_loop import (
     Trajectory,
     check_sensors,
@@ -219,17 +220,25 @@ def _run_chunk(
     return mapped((shared, sample_time, stop_error), batched)
 
 
+def check_batch_arguments(chunk_size=None, devices=None, vectorize=None, stop_error=None):
+    """`batched_closed_loop`'s own options, ValueError naming the first bad one: chunk_size and
+    vectorize None or an integer ≥ 1; devices None, "all" or a non-empty list of devices;
+    stop_error None or a position error > 0 m. Returns stop_error as a float (or None)."""
+    for key, value in (("chunk_size", chunk_size), ("vectorize", vectorize)):
+        ok = value is None or (is_int(value) and value >= 1)
+        require(ok, key, "must be an integer ≥ 1 or None", value)
+    if isinstance(devices, str) or devices is None:
+        ok = devices in (None, "all")
+    else:
+        ok = len(list(devices)) > 0
+    require(ok, "devices", "expected None, 'all' or a non-empty list of devices", devices)
+    return check_stop_error(stop_error)
+
+
 def _resolve_devices(devices):
     if devices is None:
         return None
-    if isinstance(devices, str):
-        if devices != "all":
-            raise ValueError(f"devices: expected None, 'all' or a list of devices, got {devices!r}")
-        return list(jax.devices())
-    devices = list(devices)
-    if not devices:
-        raise ValueError("devices: the list of devices is empty")
-    return devices
+    return list(jax.devices()) if devices == "all" else list(devices)
 
 
 def batched_closed_loop(
@@ -317,19 +326,9 @@ def batched_closed_loop(
     example_ctrl, example_ref = args[0].example, args[2].example
     check_sensors(example_ctrl, args[5].example, args[6].example)
     steps = resolve_steps(example_ctrl, example_ref, steps)
-    if vectorize is not None and (
-        isinstance(vectorize, bool) or not isinstance(vectorize, (int, np.integer)) or vectorize < 1
-    ):
-        raise ValueError(f"vectorize: must be an integer ≥ 1 or None, got {vectorize!r}")
+    stop_error = check_batch_arguments(chunk_size, devices, vectorize, stop_error)
     vectorize = None if vectorize is None else int(vectorize)
-    stop_error = check_stop_error(stop_error)
-    if chunk_size is None:
-        chunk_size = total
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)):
-        raise ValueError(f"chunk_size: must be an integer ≥ 1 or None, got {chunk_size!r}")
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size: must be an integer ≥ 1 or None, got {chunk_size}")
-    chunk_size = min(int(chunk_size), total)
+    chunk_size = total if chunk_size is None else min(int(chunk_size), total)
     devices = _resolve_devices(devices)
     n_dev = 1 if devices is None else len(devices)
     length = n_dev * math.ceil(chunk_size / n_dev)  # padded chunk length, the same for all

@@ -20,7 +20,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from nmpc_jax._util.checks import is_concrete, is_int, is_real, is_vector, require, shown
 from nmpc_jax._util.pytree import frozen_pytree, static
 from nmpc_jax.model import craft as _craft
 from nmpc_jax.model.catamaran import plant_vector_field
@@ -45,12 +47,8 @@ class Plant:
     substeps: int = static(4)
 
     def __post_init__(self):
-        if (
-            isinstance(self.substeps, bool)
-            or not isinstance(self.substeps, int)
-            or self.substeps < 1
-        ):
-            raise ValueError(f"plant.substeps: must be an integer ≥ 1, got {self.substeps!r}")
+        ok = is_int(self.substeps) and self.substeps >= 1
+        require(ok, "plant.substeps", "must be an integer ≥ 1", self.substeps)
         if not _craft.is_craft(self.vehicle):
             raise ValueError(
                 "plant.vehicle: expected a craft (nmpc_jax.model.craft.Craft), got "
@@ -58,21 +56,21 @@ class Plant:
             )
         if self.motor_time_constant is None:
             object.__setattr__(self, "motor_time_constant", self.vehicle.actuator_time_constant)
-        leaves = jax.tree_util.tree_leaves(
-            (self.current, self.motor_time_constant, self.pose_noise, self.velocity_noise)
-        )
-        if any(isinstance(leaf, jax.core.Tracer) for leaf in leaves):
+        values = (self.current, self.motor_time_constant, self.pose_noise, self.velocity_noise)
+        if is_concrete(self.vehicle):
+            self.vehicle.validate()
+        if not is_concrete(values):
             return
         for name in ("current", "pose_noise", "velocity_noise"):
-            value = jnp.asarray(getattr(self, name))
-            if value.shape != (3,) or not bool(jnp.all(jnp.isfinite(value))):
-                raise ValueError(f"plant.{name}: expected a finite (3,) vector, got {value}")
-            if name != "current" and bool(jnp.any(value < 0)):
-                raise ValueError(f"plant.{name}: standard deviations must be ≥ 0, got {value}")
-            object.__setattr__(self, name, value)
-        tau = float(self.motor_time_constant)
-        if not tau >= 0.0:
-            raise ValueError(f"plant.motor_time_constant: must be ≥ 0 s, got {tau}")
+            value = getattr(self, name)
+            require(is_vector(value, 3), f"plant.{name}", "must be 3 finite numbers", shown(value))
+            if name != "current":
+                ok = bool(np.all(np.asarray(value) >= 0))
+                require(ok, f"plant.{name}", "standard deviations must be ≥ 0", shown(value))
+            object.__setattr__(self, name, jnp.asarray(value))
+        tau = self.motor_time_constant
+        ok = is_real(tau) and float(tau) >= 0.0
+        require(ok, "plant.motor_time_constant", "must be a finite number ≥ 0 s", shown(tau))
 
 
 class PlantStep(NamedTuple):
@@ -81,7 +79,11 @@ class PlantStep(NamedTuple):
 
 
 def initial_state(plant: Plant, eta0, nu0, n0):
-    """s_0: (8,) from the pose η0: (3,), velocity ν0: (3,) and the craft's inputs n0: (2,)."""
+    """s_0: (8,) from the pose η0: (3,), velocity ν0: (3,) and the craft's inputs n0: (2,);
+    ValueError naming `eta0` or `nu0` unless it is 3 finite numbers (when concrete)."""
+    for key, value in (("eta0", eta0), ("nu0", nu0)):
+        ok = not is_concrete(value) or is_vector(value, 3)
+        require(ok, key, "must be 3 finite numbers", shown(value))
     props = _craft.actuator_command(plant.vehicle, jnp.asarray(n0))
     return jnp.concatenate([jnp.asarray(eta0), jnp.asarray(nu0), props])
 

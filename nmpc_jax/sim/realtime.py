@@ -71,6 +71,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nmpc_jax._util.checks import is_int, is_real, require
 from nmpc_jax.control.controller import Abort
 from nmpc_jax.control.nmpc import NMPC
 from nmpc_jax.estimation.online_reference import current_aware_reference
@@ -132,6 +133,15 @@ def check_abort_policy(abort_policy) -> str:
     return abort_policy
 
 
+def check_runner_arguments(budget, chunk, abort_policy) -> None:
+    """`run_realtime`'s own arguments, ValueError naming the first bad one: budget None (1.25
+    T_s) or a finite number ≥ 0 s, chunk an integer ≥ 1, abort_policy one of ABORT_POLICIES."""
+    ok = budget is None or (is_real(budget) and float(budget) >= 0)
+    require(ok, "budget", "must be None or a finite number ≥ 0 s", budget)
+    require(is_int(chunk) and chunk >= 1, "chunk", "must be an integer ≥ 1", chunk)
+    check_abort_policy(abort_policy)
+
+
 def abort_code(abort_policy: str, overruns: int) -> int:
     """The `Abort` code the runner asks `NMPC.finish` for when a solve is aborted as the
     `overruns`-th (≥ 1) of consecutive aborted solves: KEEP while overruns ≤ the policy's
@@ -183,7 +193,7 @@ def run_realtime(
 ) -> Trajectory:
     """Simulate like `closed_loop`, but with a wall-clock budget [s] per solve.
 
-    budget: seconds per sample (default 1.25 T_s); chunk ≥ 1: iterations per jitted call;
+    budget: seconds per sample ≥ 0 (default 1.25 T_s); chunk ≥ 1: iterations per jitted call;
     clock: seconds, read at the start of a step, before each further chunk and at its end
     (`slowed_clock` simulates a slower computer); abort_policy: one of ABORT_POLICIES, the
     command sent when the budget aborts a solve (module docstring; default `iterate`).
@@ -194,14 +204,10 @@ def run_realtime(
     `result` marks aborted solves as MAX_ITERATIONS (a budget hit) and whose `abort` holds
     the `Abort` code applied at each step; with an estimator, its records as `closed_loop`'s.
     """
+    check_runner_arguments(budget, chunk, abort_policy)
     prob = controller.problem
     ts = float(prob.sample_time)
     budget = 1.25 * ts if budget is None else float(budget)
-    if not budget >= 0:
-        raise ValueError(f"budget: must be ≥ 0 s, got {budget}")
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-        raise ValueError(f"chunk: must be an integer ≥ 1, got {chunk!r}")
-    check_abort_policy(abort_policy)
     check_sensors(controller, sensors, estimator)
     steps = resolve_steps(controller, ref, steps)
     key = jax.random.PRNGKey(0) if key is None else key
