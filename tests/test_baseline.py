@@ -153,3 +153,19 @@ def test_the_closed_loop_follows_the_line_from_a_small_error(lqr, plant, ref):
     assert m["validity_violations"] == 0
     e = np.hypot(*(np.asarray(traj.state[:, :2]) - np.asarray(traj.eta_ref[:, :2])).T)
     assert e[-1] < e[0]
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(integral_limit=0.0), r"^controller\.integral_limit: must be a number > 0"),
+        (dict(integral_gate=-1.0), r"^controller\.integral_gate: "),
+        (dict(integral_gate=float("nan")), r"^controller\.integral_gate: "),
+        (dict(gains=jnp.zeros((3, 2, 8))), r"^gains: must have the shape \(S, 2, 10\)"),
+    ],
+)
+def test_bad_fields_are_named(prob, lqr, kw, match):
+    """The anti-windup rules are the NMPC's (`check_integral_rules`); inf turns them off."""
+    with pytest.raises(ValueError, match=match):
+        nj.LQRSwitching(**{"problem": prob, "gains": lqr.gains, **kw})
+    nj.LQRSwitching(prob, lqr.gains, integral_limit=float("inf"))

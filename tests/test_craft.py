@@ -195,6 +195,12 @@ def test_perturb_vehicle_scales_exactly_the_model_coefficients(craft):
     assert nj.body_acceleration(true, nu, n)[0] < nj.body_acceleration(craft, nu, n)[0]
 
 
+def test_perturb_vehicle_names_a_mismatch_out_of_range():
+    for bad in (-0.1, 1.0, float("nan"), "0.1"):
+        with pytest.raises(ValueError, match=r"^mismatch: must be a finite number in \[0, 1\)"):
+            nj.perturb_vehicle(OTTER, bad)
+
+
 def test_perturb_vehicle_names_bad_signs_and_a_craft_without_coefficients():
     with pytest.raises(ValueError, match=r"signs: unknown field\(s\) \['k_T'\]; allowed"):
         nj.perturb_vehicle(OTTER, 0.1, {"k_T": 1.0})

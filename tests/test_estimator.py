@@ -278,6 +278,9 @@ def test_sensor_and_estimator_checks(vehicle):
         nj.CurrentEKF(vehicle, initial_current=jnp.zeros(3))
     with pytest.raises(ValueError, match="estimator.suite"):
         nj.CurrentEKF(vehicle, suite="sonar")
+    for bad in (0.0, float("nan"), float("inf"), "0.2"):
+        with pytest.raises(ValueError, match="^estimator.sample_time: must be a finite number"):
+            nj.CurrentEKF(vehicle, sample_time=bad)
     lqr, plant, ref, s0, sensors, ekf, _ = _lqr_loop_parts(vehicle)
     with pytest.raises(ValueError, match="sensors.suite"):
         nj.closed_loop(lqr, plant, ref, s0, steps=5, sensors=sensors)

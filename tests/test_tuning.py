@@ -120,6 +120,10 @@ def test_tracking_loss_settle_and_norm_by_hand():
     np.testing.assert_allclose(got, want, rtol=1e-12)
     with pytest.raises(ValueError, match="loss.position: unknown option"):
         tracking_loss(traj, LossWeights(position="cube"))
+    for kw, key in [(dict(heading=-1.0), "heading"), (dict(effort=float("nan")), "effort"),
+                    (dict(settle=-1), "settle"), (dict(settle=1.5), "settle")]:  # fmt: skip
+        with pytest.raises(ValueError, match=f"^loss.{key}: must be"):
+            LossWeights(**kw)
 
 
 def test_per_scenario_references_batch_like_a_loop():

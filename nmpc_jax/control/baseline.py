@@ -19,11 +19,14 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from nmpc_jax._util.checks import is_concrete, require
 from nmpc_jax._util.pytree import frozen_pytree
 from nmpc_jax.control.controller import (
     ControlOutput,
     Fallback,
+    check_integral_rules,
     integrate_position_error,
     measured_error_state,
 )
@@ -44,12 +47,19 @@ class LQRState(NamedTuple):
 @dataclasses.dataclass(frozen=True)
 class LQRSwitching:
     """problem: the error model and weights (its horizon is unused); gains: (S, 2, n_x), one per
-    section; integral_limit, integral_gate: the same anti-windup rules as `NMPC`."""
+    section; integral_limit, integral_gate: the same anti-windup rules as `NMPC` (> 0)."""
 
     problem: TrackingProblem
     gains: jax.Array
     integral_limit: float = float("inf")
     integral_gate: float = float("inf")
+
+    def __post_init__(self):
+        check_integral_rules(self.integral_limit, self.integral_gate)
+        if is_concrete(self.gains):
+            n_x = self.problem.state_dim
+            ok = np.ndim(self.gains) == 3 and np.shape(self.gains)[1:] == (2, n_x)
+            require(ok, "gains", f"must have the shape (S, 2, {n_x})", np.shape(self.gains))
 
     @classmethod
     def from_trims(cls, problem: TrackingProblem, trims: Sequence[Trim], **kw) -> LQRSwitching:

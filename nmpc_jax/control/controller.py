@@ -29,6 +29,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import jax
 import jax.numpy as jnp
 
+from nmpc_jax._util.checks import is_concrete, is_real, require
 from nmpc_jax.ocp.error_model import tracking_error
 from nmpc_jax.ocp.reference import Reference
 
@@ -97,3 +98,13 @@ def integrate_position_error(x_i, eta_e, sample_time, limit, gate):
     active = jnp.linalg.norm(pos) < jnp.asarray(gate, pos.dtype)
     limit = jnp.asarray(limit, pos.dtype)
     return jnp.clip(x_i + jnp.where(active, sample_time * pos, jnp.zeros_like(pos)), -limit, limit)
+
+
+def check_integral_rules(limit, gate) -> None:
+    """The anti-windup rules of `integrate_position_error`, when concrete: limit and gate > 0
+    (inf: no clip, always integrate); ValueError naming `controller.integral_limit` or
+    `controller.integral_gate`."""
+    for name, value in (("integral_limit", limit), ("integral_gate", gate)):
+        if is_concrete(value):
+            ok = is_real(value, finite=False) and float(value) > 0
+            require(ok, f"controller.{name}", "must be a number > 0 (inf: off)", value)

@@ -62,6 +62,7 @@ from nmpc_jax.control.controller import (
     Abort,
     ControlOutput,
     Fallback,
+    check_integral_rules,
     integrate_position_error,
     measured_error_state,
 )
@@ -144,10 +145,7 @@ class NMPC:
             raise ValueError(
                 f"solver.max_iterations: the budget must allow at least one iteration, got {budget}"
             )
-        for name in ("integral_limit", "integral_gate"):
-            value = getattr(self, name)
-            if isinstance(value, (int, float)) and not value > 0:
-                raise ValueError(f"controller.{name}: must be > 0, got {value}")
+        check_integral_rules(self.integral_limit, self.integral_gate)
 
     def init(self, ref: Reference, previous=None) -> NMPCState:
         """Start with every stage at its trim input; `previous` (default: the trim at k = 0) is

@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nmpc_jax._util.checks import is_concrete, is_real, require
 from nmpc_jax._util.pytree import frozen_pytree, static
 from nmpc_jax.estimation.sensors import SUITES, measurement_model
 from nmpc_jax.model import craft as _craft
@@ -100,8 +101,9 @@ class CurrentEKF:
                   ("initial_current", 2, False), ("initial_std", 8, True))  # fmt: skip
         if any(isinstance(getattr(self, f), jax.core.Tracer) for f, _, _ in fields):
             return
-        if isinstance(self.sample_time, (int, float)) and not self.sample_time > 0:
-            raise ValueError(f"estimator.sample_time: must be > 0 s, got {self.sample_time}")
+        if is_concrete(self.sample_time):
+            ok = is_real(self.sample_time) and self.sample_time > 0
+            require(ok, "estimator.sample_time", "must be a finite number > 0 s", self.sample_time)
         for name, size, positive in fields:
             value = np.asarray(getattr(self, name), dtype=float)
             ok = value.shape == (size,) and np.all(np.isfinite(value))

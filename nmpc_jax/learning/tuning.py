@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nmpc_jax._util.checks import is_int, is_real, require
 from nmpc_jax.learning.identification import replace_leaves
 from nmpc_jax.ocp.cost import Weights, check_spd
 from nmpc_jax.ocp.error_model import wrap_angle
@@ -153,15 +154,27 @@ POSITION_TERMS = ("squared", "norm")
 _NORM_SMOOTHING = 1e-3  # δ [m] of the smoothed norm
 
 
-class LossWeights(NamedTuple):
-    """heading: w_ψ [m²/rad²]; effort: w_u [m²/(rad/s)²] of the actuation-effort term;
-    settle: k_0, the samples at the start left out of the tracking terms; position: the
-    position term ρ, "squared" or "norm" (module docstring). Python numbers (static)."""
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    """heading: w_ψ [m²/rad²] ≥ 0; effort: w_u [m²/(rad/s)²] ≥ 0 of the actuation-effort term;
+    settle: k_0 ≥ 0, the samples at the start left out of the tracking terms; position: the
+    position term ρ, "squared" or "norm" (module docstring). Python numbers (static, hashable);
+    ValueError naming `loss.<field>` for a value out of range."""
 
     heading: float = 1.0
     effort: float = 1e-4
     settle: int = 0
     position: str = "squared"
+
+    def __post_init__(self):
+        for name in ("heading", "effort"):
+            value = getattr(self, name)
+            ok = is_real(value) and value >= 0
+            require(ok, f"loss.{name}", "must be a finite number ≥ 0", value)
+        ok = is_int(self.settle) and self.settle >= 0
+        require(ok, "loss.settle", "must be an integer ≥ 0 (samples)", self.settle)
+        allowed = f"unknown option, allowed: {list(POSITION_TERMS)}"
+        require(self.position in POSITION_TERMS, "loss.position", allowed, self.position)
 
 
 class Scenarios(NamedTuple):
@@ -189,9 +202,6 @@ def stack_references(refs, samples: int) -> Reference:
 
 def tracking_loss(traj: Trajectory, loss: LossWeights = LossWeights()):
     """ℓ of one trajectory (module docstring): () — differentiable in the trajectory."""
-    if loss.position not in POSITION_TERMS:
-        raise ValueError(f"loss.position: unknown option {loss.position!r}, "
-                         f"allowed: {list(POSITION_TERMS)}")  # fmt: skip
     k0 = loss.settle
     pos = traj.state[k0:, :2] - traj.eta_ref[k0:, :2]
     head = wrap_angle(traj.state[k0:, 2] - traj.eta_ref[k0:, 2])

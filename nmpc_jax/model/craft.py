@@ -58,6 +58,8 @@ from typing import Protocol, runtime_checkable
 import jax
 import jax.numpy as jnp
 
+from nmpc_jax._util.checks import is_concrete, is_real, require
+
 __all__ = [
     "Craft",
     "acceleration_jacobians",
@@ -177,8 +179,11 @@ def perturb_vehicle(craft, mismatch: float, signs=None):
     signs: a mapping of field → ±1; by default the craft's `mismatch_signs` (the pessimistic
     case), +1 for a field it does not list. The catamaran: +1 for its added masses and damping
     (heavier and more damped than the model), −1 for k_T (weaker propellers); the Otter the
-    same with C_d +1 and k_pos, k_neg −1.
+    same with C_d +1 and k_pos, k_neg −1. mismatch: in [0, 1) (checked when concrete).
     """
+    if is_concrete(mismatch):
+        ok = is_real(mismatch) and 0 <= float(mismatch) < 1
+        require(ok, "mismatch", "must be a finite number in [0, 1)", mismatch)
     names = model_coefficients(craft)
     signs = {} if signs is None else dict(signs)
     unknown = sorted(set(signs) - set(names))
