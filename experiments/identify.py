@@ -115,7 +115,7 @@ def run(cfg: IdentifyConfig) -> dict:
     states, modes = record(cfg, ident.model_plant(nominal, names, truth))
     if cfg.noise > 0:
         key = jax.random.PRNGKey(cfg.seed)
-        scales = jnp.asarray(ident.DEFAULT_SCALES)
+        scales = jnp.asarray(ident.PREDICTION_SCALES)
         noise = cfg.noise * scales * jax.random.normal(key, (states.shape[0], 6))
         states = states.at[:, :6].add(noise)
 

@@ -35,7 +35,7 @@ from nmpc_jax.sim.plant import Plant, plant_step
 
 CURRENT_NAMES = ("current_x", "current_y")
 COEFFICIENTS = MODEL_COEFFICIENTS  # the catamaran's (a craft's own: `coefficient_names`)
-DEFAULT_SCALES = (0.1, 0.1, 0.05, 0.05, 0.05, 0.02)  # x, y [m], ψ [rad], u, v [m/s], r [rad/s]
+PREDICTION_SCALES = (0.1, 0.1, 0.05, 0.05, 0.05, 0.02)  # x, y [m], ψ [rad], u, v [m/s], r [rad/s]
 
 __all__ = [
     "COEFFICIENTS",
@@ -123,7 +123,7 @@ def model_controller(controller, names: Sequence[str], theta):
 
 
 def prediction_error(
-    theta, plant: Plant, names: Sequence[str], states, modes, sample_time, scales=DEFAULT_SCALES
+    theta, plant: Plant, names: Sequence[str], states, modes, sample_time, scales=PREDICTION_SCALES
 ):
     """E(θ): () the mean one-step prediction error (module docstring).
 
