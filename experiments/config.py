@@ -3,15 +3,20 @@ typed nmpc_jax objects. Config stays here, at the edge: the library never sees H
 
 The dataclasses are registered in Hydra's ConfigStore as the schema of conf/track.yaml (and
 conf/sea_trial.yaml), so a misspelt key or a value of the wrong type fails at composition with
-the key named; `validate` then checks ranges and names the key of any value out of range.
+the key named. `validate` checks what is the config's own (the types of a config built without
+Hydra, the choices of a group, the rules between groups) and builds the library objects once:
+each checks its own values, and `named` re-raises its error under the config's key.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import pathlib
+import types
+import typing
 
 import jax.numpy as jnp
 import numpy as np
@@ -19,65 +24,24 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
 import nmpc_jax as nj
-from nmpc_jax.control.nmpc import TAILS
-from nmpc_jax.estimation.sensors import SUITES
+from nmpc_jax.estimation.estimator import DEFAULT_INITIAL_STD, DEFAULT_PROCESS_NOISE
 from nmpc_jax.extend import is_int, is_number
 from nmpc_jax.extend import require as need
 from nmpc_jax.model.catamaran import VEHICLES
 from nmpc_jax.ocp.cost import check_spd
-from nmpc_jax.ocp.objective import OBJECTIVES
-from nmpc_jax.ocp.problem import BRYSON_SCALES, TERMINALS
-from nmpc_jax.sim.realtime import DEFAULT_ABORT_POLICY
+from nmpc_jax.ocp.problem import BRYSON_SCALES
+from nmpc_jax.sim.realtime import DEFAULT_ABORT_POLICY, check_runner_arguments
 
-# the allowed names: the library's own tables (TAILS, SUITES, TERMINALS, the objectives), and
-# the two that exist only here, at the edge
-GRADIENTS = tuple(OBJECTIVES)
+# the allowed names that exist only here, at the edge (the library checks its own)
 KINDS = ("nmpc", "lqr")
 MODES = ("blind", "aware", "told", "estimated")
+WEIGHT_SOURCES = ("bryson", "file")
 
 
-@dataclasses.dataclass
-class VehicleConfig:
-    """A craft's parameters (SI units), its `craft` kind and a name; the values come from the
-    `vehicle` config group, so no number is defaulted here. The group's options are the
-    library's built-in crafts (`nmpc_jax.model.catamaran.VEHICLES` for the catamarans and
-    `nmpc_jax.model.otter()`, registered below, the one copy of their numbers) and any
-    conf/vehicle/<name>.yaml. `craft: catamaran` takes the fields of `nmpc_jax.Vehicle`,
-    `craft: otter` those of `nmpc_jax.Otter`; the fields of the other kind stay null."""
-
-    name: str = MISSING
-    craft: str = "catamaran"  # catamaran | otter
-    # fields of both kinds
-    m: float = MISSING
-    I_z: float = MISSING
-    X_udot: float = MISSING
-    Y_vdot: float = MISSING
-    N_rdot: float = MISSING
-    X_u: float = MISSING
-    Y_v: float = MISSING
-    N_r: float = MISSING
-    N_rr: float = MISSING
-    n_max: float = MISSING
-    eps: float = MISSING
-    # the catamaran's own
-    X_uu: float | None = None
-    Y_vv: float | None = None
-    l: float | None = None
-    k_T: float | None = None
-    n_c_min: float | None = None
-    n_c_max: float | None = None
-    # the Otter's own
-    x_g: float | None = None
-    L: float | None = None
-    draft: float | None = None
-    C_d: float | None = None
-    rho: float | None = None
-    y_p: float | None = None
-    k_pos: float | None = None
-    k_neg: float | None = None
-    n_min: float | None = None
-    T_n: float | None = None
-    strips: int | None = None
+def _listed(values):
+    """A list field whose default is a copy of `values` (the library's defaults, where it has
+    them)."""
+    return dataclasses.field(default_factory=lambda: list(values))
 
 
 # the fields each kind of craft takes (the rest of VehicleConfig must stay null)
@@ -85,6 +49,30 @@ CRAFT_FIELDS = {
     "catamaran": tuple(nj.Vehicle._fields),
     "otter": tuple(f.name for f in dataclasses.fields(nj.Otter)),
 }
+
+
+def _vehicle_fields():
+    """name, craft, the parameters both kinds have (required), then each kind's own (null for
+    the other kind), in the library's order and with its types."""
+    cat, otter = CRAFT_FIELDS["catamaran"], CRAFT_FIELDS["otter"]
+    hints = typing.get_type_hints(nj.Otter)
+    both = [(f, float, dataclasses.field(default=MISSING)) for f in cat if f in otter]
+    own = [f for f in (*cat, *otter) if not (f in cat and f in otter)]
+    return [
+        ("name", str, dataclasses.field(default=MISSING)),
+        ("craft", str, dataclasses.field(default="catamaran")),  # catamaran | otter
+        *both,
+        *((f, hints.get(f, float) | None, dataclasses.field(default=None)) for f in own),
+    ]
+
+
+VehicleConfig = dataclasses.make_dataclass("VehicleConfig", _vehicle_fields())
+VehicleConfig.__doc__ = """A craft's parameters (SI units), its `craft` kind and a name; the
+values come from the `vehicle` config group, so no number is defaulted here. The group's options
+are the library's built-in crafts (`nmpc_jax.model.catamaran.VEHICLES` for the catamarans and
+`nmpc_jax.model.otter()`, registered below, the one copy of their numbers) and any
+conf/vehicle/<name>.yaml. The fields are those of `nmpc_jax.Vehicle` and `nmpc_jax.Otter`:
+`craft: catamaran` takes the former, `craft: otter` the latter; the other kind's stay null."""
 
 
 # The solvers of `controller.solver` and their options classes.
@@ -149,24 +137,17 @@ class ControllerConfig:
     recovery: RecoveryConfig = dataclasses.field(default_factory=RecoveryConfig)
 
 
-WEIGHT_SOURCES = ("bryson", "file")
-
-
 @dataclasses.dataclass
 class WeightsConfig:
     """Bryson scales (largest acceptable excursion; Q_jj = 1/scale²) and the terminal weight,
     or (source = file) Q, R, P read from a JSON file such as experiments/tune.py's
     weights_after.json (`load_weights_file`; the scales are then unused)."""
 
-    nu: list[float] = dataclasses.field(default_factory=lambda: list(BRYSON_SCALES["nu"]))
-    eta: list[float] = dataclasses.field(default_factory=lambda: list(BRYSON_SCALES["eta"]))
-    integral: list[float] = dataclasses.field(
-        default_factory=lambda: list(BRYSON_SCALES["integral_scale"])
-    )
-    delay: list[float] = dataclasses.field(default_factory=lambda: list(BRYSON_SCALES["delay"]))
-    input: list[float] = dataclasses.field(
-        default_factory=lambda: list(BRYSON_SCALES["input_scale"])
-    )
+    nu: list[float] = _listed(BRYSON_SCALES["nu"])
+    eta: list[float] = _listed(BRYSON_SCALES["eta"])
+    integral: list[float] = _listed(BRYSON_SCALES["integral_scale"])
+    delay: list[float] = _listed(BRYSON_SCALES["delay"])
+    input: list[float] = _listed(BRYSON_SCALES["input_scale"])
     # riccati: P from the DARE at the first section's trim | scaled | riccati_split: the DARE
     # without the integral state, Q's block on x_i (nmpc_jax.bryson_weights)
     terminal: str = "riccati"
@@ -177,8 +158,8 @@ class WeightsConfig:
 
 @dataclasses.dataclass
 class InitialConfig:
-    eta: list[float] = dataclasses.field(default_factory=lambda: [0.0, -1.0, -math.pi / 4])
-    nu: list[float] = dataclasses.field(default_factory=lambda: [0.6, 0.0, 0.0])
+    eta: list[float] = _listed([0.0, -1.0, -math.pi / 4])
+    nu: list[float] = _listed([0.6, 0.0, 0.0])
 
 
 @dataclasses.dataclass
@@ -186,8 +167,8 @@ class PlantConfig:
     substeps: int = 4  # RK4 sub-steps per T_s
     # first-order propeller lag [s]; null: the craft's own (catamaran 0, the Otter's T_n = 0.1)
     motor_time_constant: float | None = None
-    pose_noise: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    velocity_noise: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    pose_noise: list[float] = _listed([0.0, 0.0, 0.0])
+    velocity_noise: list[float] = _listed([0.0, 0.0, 0.0])
     mismatch: float = 0.0  # relative error of each of the craft's model coefficients
 
 
@@ -218,9 +199,9 @@ class CurrentConfig:
 
     name: str = MISSING
     cases: dict[str, list[float]] = dataclasses.field(default_factory=dict)
-    grid_speeds: list[float] = dataclasses.field(default_factory=list)  # [m/s]
-    grid_directions_deg: list[float] = dataclasses.field(default_factory=list)  # from north
-    modes: list[str] = dataclasses.field(default_factory=lambda: ["blind"])
+    grid_speeds: list[float] = _listed([])  # [m/s]
+    grid_directions_deg: list[float] = _listed([])  # from north
+    modes: list[str] = _listed(["blind"])
 
 
 @dataclasses.dataclass
@@ -237,16 +218,13 @@ class SensorsConfig:
 @dataclasses.dataclass
 class EstimatorConfig:
     """The current EKF of mode `estimated` (`nmpc_jax.CurrentEKF`): process noise per sample
-    of [x, y, ψ, u, v, r, V_fx, V_fy], the initial current guess and initial std, a floor
-    on the measurement std the filter assumes (its R), and the process model's RK4 sub-steps."""
+    of [x, y, ψ, u, v, r, V_fx, V_fy], the initial current guess and initial std (the filter's
+    defaults), a floor on the measurement std the filter assumes (its R), and the process
+    model's RK4 sub-steps."""
 
-    process_noise: list[float] = dataclasses.field(
-        default_factory=lambda: [1e-3, 1e-3, 1e-4, 2e-3, 2e-3, 1e-3, 2e-4, 2e-4]
-    )
-    initial_current: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])
-    initial_std: list[float] = dataclasses.field(
-        default_factory=lambda: [1.0, 1.0, 0.1, 0.3, 0.3, 0.05, 0.5, 0.5]
-    )
+    process_noise: list[float] = _listed(DEFAULT_PROCESS_NOISE)
+    initial_current: list[float] = _listed([0.0, 0.0])
+    initial_std: list[float] = _listed(DEFAULT_INITIAL_STD)
     noise_floor: float = 1e-3
     substeps: int = 1
 
@@ -313,12 +291,84 @@ def to_object(cfg) -> TrackConfig:
 
 # ------------------------------------------------------------------------------ validation
 
+# The library's keys in the config: a library error "horizon: …" is "controller.horizon: …"
+# (`named`; a key's sub-keys follow it: "plant.substeps" is "scenario.plant.substeps").
+LIBRARY_KEYS = {
+    "horizon": "controller.horizon",
+    "integral": "controller.integral",
+    "budget": "controller.budget",
+    "chunk": "controller.chunk",
+    "abort_policy": "controller.abort_policy",
+    "slowdown": "controller.slowdown",
+    "weights.integral_scale": "weights.integral",
+    "weights.input_scale": "weights.input",
+    "sections": "scenario.sections",
+    "eta0": "scenario.initial.eta",
+    "nu0": "scenario.initial.nu",
+    "plant": "scenario.plant",
+    "mismatch": "scenario.plant.mismatch",
+    "estimator.sample_time": "sample_time",
+}
 
-def validate(cfg: TrackConfig) -> None:
+
+@contextlib.contextmanager
+def named(keys: dict[str, str]):
+    """Re-raise a library ValueError "<key>: …" under the config's key: `keys` maps library
+    keys to the config's, the longest one the error's key starts with (whole parts) applies
+    and the rest of the key follows it."""
+    try:
+        yield
+    except ValueError as err:
+        key, colon, rest = str(err).partition(":")
+        found = [k for k in keys if key == k or key.startswith((f"{k}.", f"{k}["))]
+        if not colon or not found:
+            raise
+        match = max(found, key=len)
+        raise ValueError(keys[match] + key[len(match) :] + colon + rest) from None
+
+
+def _fits(value, kind) -> bool:
+    """Whether `value` has the type `kind` of a schema's scalar or list field (a number may be
+    inf or NaN: the library checks ranges)."""
+    if typing.get_origin(kind) is list:
+        item = typing.get_args(kind)[0]
+        return isinstance(value, (list, tuple)) and all(_fits(v, item) for v in value)
+    if kind is float:
+        return is_number(value, finite=False)
+    return is_int(value) if kind is int else kind is typing.Any or type(value) is kind
+
+
+def check_types(value, kind, key: str = "") -> None:
+    """ValueError naming `key` unless `value` has the type `kind`: a structured config's
+    dataclass (field by field), a field's annotation (a list of sections and a mapping entry
+    by entry), as Hydra checks at composition; a config built without Hydra is caught here."""
+    origin, args = typing.get_origin(kind), typing.get_args(kind)
+    if dataclasses.is_dataclass(kind):
+        hints = typing.get_type_hints(kind)
+        for f in dataclasses.fields(kind):
+            check_types(getattr(value, f.name), hints[f.name], f"{key}.{f.name}".lstrip("."))
+    elif origin in (typing.Union, types.UnionType):  # X | None
+        if value is not None:
+            check_types(value, args[0], key)
+    elif origin is dict or (origin is list and dataclasses.is_dataclass(args[0])):
+        need(isinstance(value, origin), key, f"must be a {origin.__name__}", value)
+        for k, v in value.items() if origin is dict else enumerate(value):
+            check_types(v, args[-1], f"{key}.{k}" if origin is dict else f"{key}[{k}]")
+    else:
+        name = kind.__name__ if isinstance(kind, type) else str(kind)
+        need(_fits(value, kind), key, f"must be of type {name}", value)
+
+
+def choice(key: str, value, allowed) -> None:
+    need(value in allowed, key, f"unknown option, allowed: {list(allowed)}", value)
+
+
+def validate(cfg: TrackConfig) -> dict:
     """Raise ValueError naming the first key whose value has the wrong type or is out of range
-    (one line: "<key>: <rule>, got <value>"). Checks every number, list, name and flag, the
-    vehicle's physical ranges and that every section's trim can be flown (a config built
-    without Hydra, whose types nobody checked, is caught here too)."""
+    (one line: "<key>: <rule>, got <value>"): the config's own rules here, then every library
+    object built once (`check_library`: the vehicle's physical ranges, every section's trim,
+    the weights, the controllers, the plant, the sensors, the filter). Returns the vehicle
+    and the predictor it built, {"vehicle", "problem"}, for an experiment's own checks."""
 
     def integer(key: str, value, low: int) -> None:
         need(is_int(value) and value >= low, key, f"must be an integer ≥ {low}", value)
@@ -326,75 +376,13 @@ def validate(cfg: TrackConfig) -> None:
     def number(key: str, value, rule: str, ok=lambda v: True) -> None:
         need(is_number(value) and ok(value), key, f"must be a finite number {rule}", value)
 
-    def flag(key: str, value) -> None:
-        need(isinstance(value, bool), key, "must be true or false", value)
-
-    def choice(key: str, value, allowed) -> None:
-        need(
-            isinstance(value, str) and value in allowed,
-            key,
-            f"unknown option, allowed: {list(allowed)}",
-            value,
-        )
-
-    def vector(key: str, value, size: int, ok=lambda v: True, rule: str = "") -> None:
-        need(
-            isinstance(value, (list, tuple))
-            and len(value) == size
-            and all(is_number(v) for v in value),
-            key,
-            f"must be a list of {size} finite numbers",
-            value,
-        )
-        need(all(ok(v) for v in value), key, rule, value)
-
-    def numbers(key: str, value) -> None:
-        need(
-            isinstance(value, (list, tuple)) and all(is_number(v) for v in value),
-            key,
-            "must be a list of finite numbers",
-            value,
-        )
-
-    number("sample_time", cfg.sample_time, "> 0 s", lambda v: v > 0)
-    integer("seed", cfg.seed, 0)
-    flag("plots", cfg.plots)
-    vehicle = _validate_vehicle(cfg.vehicle)
+    check_types(cfg, type(cfg))
+    need(cfg.seed >= 0, "seed", "must be an integer ≥ 0", cfg.seed)
     c = cfg.controller
     choice("controller.kind", c.kind, KINDS)
-    integer("controller.horizon", c.horizon, 1)
-    for key in ("integral", "keep_hessian", "frozen", "realtime", "baseline"):
-        flag(f"controller.{key}", getattr(c, key))
     choice("controller.solver", c.solver, SOLVERS)
-    choice("controller.gradient", c.gradient, GRADIENTS)
-    choice("controller.tail", c.tail, TAILS)
-    _check_bounds(cfg, vehicle)
+    # the config's anti-windup clip is finite (the library's default, inf, turns it off)
     number("controller.integral_limit", c.integral_limit, "> 0 m s", lambda v: v > 0)
-    need(
-        isinstance(c.integral_gate, (int, float))
-        and not isinstance(c.integral_gate, bool)
-        and c.integral_gate > 0,
-        "controller.integral_gate",
-        "must be > 0 m (inf: always integrate)",
-        c.integral_gate,
-    )
-    need(
-        c.budget is None or (is_number(c.budget) and c.budget >= 0),
-        "controller.budget",
-        "must be ≥ 0 s or null",
-        c.budget,
-    )
-    integer("controller.chunk", c.chunk, 1)
-    choice("controller.abort_policy", c.abort_policy, nj.ABORT_POLICIES)
-    number("controller.slowdown", c.slowdown, "> 0 (1: this computer)", lambda v: v > 0)
-    flag("controller.recovery.enabled", c.recovery.enabled)
-    number("controller.recovery.enter", c.recovery.enter, "> 0 m", lambda v: v > 0)
-    number(
-        "controller.recovery.leave",
-        c.recovery.leave,
-        f"in (0, controller.recovery.enter = {c.recovery.enter}) m",
-        lambda v: 0 < v < c.recovery.enter,
-    )
     s = cfg.solver
     integer("solver.max_iterations", s.max_iterations, 1)
     integer("solver.max_evaluations", s.max_evaluations, 2)
@@ -417,110 +405,61 @@ def validate(cfg: TrackConfig) -> None:
         "must be an integer ≥ 1 or null (off)",
         s.iterations_per_sample,
     )
-    w = cfg.weights
-    for key, size in (("nu", 3), ("eta", 3), ("integral", 2), ("delay", 2), ("input", 2)):
-        vector(f"weights.{key}", getattr(w, key), size, lambda v: v > 0, "scales must be > 0")
-    choice("weights.terminal", w.terminal, TERMINALS)
-    number("weights.terminal_factor", w.terminal_factor, "> 0", lambda v: v > 0)
-    choice("weights.source", w.source, WEIGHT_SOURCES)
-    if w.source == "file":
-        load_weights_file(w.file, nj.state_dim(c.integral))
-    sc = cfg.scenario
-    need(
-        isinstance(sc.sections, (list, tuple)) and len(sc.sections) >= 1,
-        "scenario.sections",
-        "the reference needs at least one section",
-        sc.sections,
-    )
-    for i, sec in enumerate(sc.sections):
-        key = f"scenario.sections[{i}]"
-        number(f"{key}.speed", sec.speed, "> 0 m/s", lambda v: v > 0)
-        number(f"{key}.yaw_rate_deg", sec.yaw_rate_deg, "[deg/s]")
-        number(f"{key}.duration", sec.duration, "> 0 s", lambda v: v > 0)
-        if sec.start is not None:
-            vector(f"{key}.start", sec.start, 3)
-        try:
-            nj.trim(vehicle, sec.speed, math.radians(sec.yaw_rate_deg))
-        except nj.InfeasibleTrimError as err:
-            raise ValueError(f"{key}: infeasible for this vehicle: {err}") from None
-    vector("scenario.initial.eta", sc.initial.eta, 3)
-    vector("scenario.initial.nu", sc.initial.nu, 3)
-    p = sc.plant
-    integer("scenario.plant.substeps", p.substeps, 1)
-    if p.motor_time_constant is not None:
-        number("scenario.plant.motor_time_constant", p.motor_time_constant, "≥ 0 s or null",
-               lambda v: v >= 0)  # fmt: skip
-    number("scenario.plant.mismatch", p.mismatch, "in [0, 1)", lambda v: 0 <= v < 1)
-    if p.mismatch > 0 and getattr(vehicle, "model_coefficients", None) is None:
-        raise ValueError(
-            f"scenario.plant.mismatch: must be 0 for a {type(vehicle).__name__}: it declares no "
-            f"`model_coefficients` for a perturbed plant to scale, got {p.mismatch}"
-        )
-    for key in ("pose_noise", "velocity_noise"):
-        vector(
-            f"scenario.plant.{key}",
-            getattr(p, key),
-            3,
-            lambda v: v >= 0,
-            "standard deviations must be ≥ 0",
-        )
-    need(
-        sc.duration is None or (is_number(sc.duration) and sc.duration >= cfg.sample_time),
-        "scenario.duration",
-        "must be ≥ sample_time or null",
-        sc.duration,
-    )
+    choice("weights.source", cfg.weights.source, WEIGHT_SOURCES)
+    duration = cfg.scenario.duration
+    ok = duration is None or (is_number(duration) and duration >= cfg.sample_time)
+    need(ok, "scenario.duration", "must be ≥ sample_time or null", duration)
     cur = cfg.current
-    need(isinstance(cur.cases, dict), "current.cases", "must be a mapping name → [V_x, V_y, 0]",
-         cur.cases)  # fmt: skip
-    for name, vec in cur.cases.items():
-        vector(f"current.cases.{name}", vec, 3)
-    numbers("current.grid_speeds", cur.grid_speeds)
-    need(
-        all(v >= 0 for v in cur.grid_speeds),
-        "current.grid_speeds",
-        "must be ≥ 0 m/s",
-        cur.grid_speeds,
-    )
-    numbers("current.grid_directions_deg", cur.grid_directions_deg)
-    need(
-        bool(cur.grid_speeds) == bool(cur.grid_directions_deg),
-        "current.grid_directions_deg",
-        "a grid needs both speeds and directions",
-        cur.grid_directions_deg,
-    )
-    need(
-        isinstance(cur.modes, (list, tuple))
-        and len(cur.modes) >= 1
-        and all(isinstance(m, str) and m in MODES for m in cur.modes),
-        "current.modes",
-        f"a non-empty list of {list(MODES)}",
-        cur.modes,
-    )
+    ok = all(is_number(v) and v >= 0 for v in cur.grid_speeds)
+    need(ok, "current.grid_speeds", "must be finite numbers ≥ 0 m/s", cur.grid_speeds)
+    ok = all(is_number(v) for v in cur.grid_directions_deg)
+    need(ok, "current.grid_directions_deg", "must be finite numbers", cur.grid_directions_deg)
+    need(bool(cur.grid_speeds) == bool(cur.grid_directions_deg), "current.grid_directions_deg",
+         "a grid needs both speeds and directions", cur.grid_directions_deg)  # fmt: skip
+    ok = len(cur.modes) >= 1 and all(m in MODES for m in cur.modes)
+    need(ok, "current.modes", f"a non-empty list of {list(MODES)}", cur.modes)
     need(len(cases(cfg)) >= 1, "current.cases", "select at least one current", cur.cases)
-    se = cfg.sensors
-    choice("sensors.suite", se.suite, SUITES)
-    if se.noise is not None:
-        vector("sensors.noise", se.noise, 6, lambda v: v >= 0, "standard deviations must be ≥ 0")
     need(
-        se.suite == "paper" or all(case.mode == "estimated" for case in cases(cfg)),
+        cfg.sensors.suite == "paper" or all(case.mode == "estimated" for case in cases(cfg)),
         "sensors.suite",
         "gnss does not measure ν_r, which the controllers read: use current.modes [estimated]"
         " (a zero current runs blind, so leave it out)",
-        se.suite,
+        cfg.sensors.suite,
     )
-    est = cfg.estimator
-    vector("estimator.process_noise", est.process_noise, 8, lambda v: v > 0, "stds must be > 0")
-    vector("estimator.initial_current", est.initial_current, 2)
-    vector("estimator.initial_std", est.initial_std, 8, lambda v: v > 0, "stds must be > 0")
-    number("estimator.noise_floor", est.noise_floor, "> 0", lambda v: v > 0)
-    integer("estimator.substeps", est.substeps, 1)
+    number("estimator.noise_floor", cfg.estimator.noise_floor, "> 0", lambda v: v > 0)
+    return check_library(cfg)
 
 
-def _validate_vehicle(vcfg: VehicleConfig):
-    """The vehicle of the config; a ValueError naming `vehicle.<field>` for a value that is
-    not a finite number (a MISSING field, "???", included), or a field of the other kind."""
-    return build_vehicle(vcfg)
+def check_library(cfg: TrackConfig) -> dict:
+    """Build every library object of `cfg` once, each of which checks its own values, with
+    every part in use or not (the LQR, the supervisor, the filter, each named current), so
+    that a bad value fails before anything runs; a ValueError names the config's key."""
+    c, blind = cfg.controller, Case("", (0.0, 0.0, 0.0), "blind")
+    with named(LIBRARY_KEYS):
+        vehicle = build_vehicle(cfg.vehicle)
+    keys = dict(LIBRARY_KEYS)
+    for i in range(len(cfg.scenario.sections)):
+        keys[f"sections[{i}].yaw_rate"] = f"scenario.sections[{i}].yaw_rate_deg"
+    for part, names in zip(("state", "input"), bounds_names(c.integral, vehicle)):
+        keys |= {f"bounds.{part}_{x}[{j}]": f"bounds.{part}.{name}"
+                 for j, name in enumerate(names) for x in ("lower", "upper", "weight")}  # fmt: skip
+    if cfg.sensors.noise is not None:  # the paper suite's noise is the plant's
+        keys |= {"plant.pose_noise": "sensors.noise", "plant.velocity_noise": "sensors.noise"}
+    with named(keys):
+        trims = nj.section_trims(vehicle, build_sections(cfg))
+        prob = build_problem(cfg, vehicle, blind, trims)
+        ref = build_reference(cfg, vehicle, blind)
+        nj.RecoverySupervisor(_nmpc(cfg, prob), build_lqr(cfg, prob, trims),
+                              enter=c.recovery.enter, leave=c.recovery.leave)  # fmt: skip
+        check_runner_arguments(c.budget, c.chunk, c.abort_policy)
+        nj.slowed_clock(c.slowdown)
+        build_initial_state(cfg, build_plant(cfg, vehicle, blind), ref)
+        for name, vector in cfg.current.cases.items():
+            with named({"plant.current": f"current.cases.{name}"}):
+                build_plant(cfg, vehicle, Case(name, tuple(vector), "blind"))
+        nj.Sensors(jnp.asarray(sensor_noise(cfg), dtype=float), suite=cfg.sensors.suite)
+        build_estimator(cfg, vehicle, Case("", (0.0, 0.0, 0.0), "estimated"))
+    return {"vehicle": vehicle, "problem": prob}
 
 
 def cases(cfg: TrackConfig) -> list[Case]:
@@ -559,31 +498,21 @@ def steps(cfg: TrackConfig, ref) -> int:
 
 def build_vehicle(vcfg: VehicleConfig):
     """The craft of `vehicle` (`craft: catamaran` → `nmpc_jax.Vehicle`, `otter` →
-    `nmpc_jax.Otter`), validated: a ValueError names `vehicle.<field>` and its allowed range."""
+    `nmpc_jax.Otter`), validated by the library: a ValueError names `vehicle.<field>` and its
+    allowed range."""
     kind = vcfg.craft
-    if kind not in CRAFT_FIELDS:
-        raise ValueError(f"vehicle.craft: unknown kind {kind!r}; allowed: {list(CRAFT_FIELDS)}")
+    need(kind in CRAFT_FIELDS, "vehicle.craft", f"unknown kind, allowed: {list(CRAFT_FIELDS)}",
+         kind)  # fmt: skip
     values = {k: v for k, v in dataclasses.asdict(vcfg).items() if k not in ("name", "craft")}
     own = CRAFT_FIELDS[kind]
     for name, value in values.items():
-        if name not in own and value is not None:
-            raise ValueError(
-                f"vehicle.{name}: not a parameter of craft {kind}; its fields are {list(own)}"
-            )
+        rule = f"not a parameter of craft {kind}; its fields are {list(own)}"
+        need(name in own or value is None, f"vehicle.{name}", rule, value)
     fields = {k: values[k] for k in own}
-    for name, value in fields.items():
-        if name == "strips":
-            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-                raise ValueError(f"vehicle.strips: must be an integer ≥ 1, got {value!r}")
-        elif not is_number(value):
-            raise ValueError(f"vehicle.{name}: must be a finite number, got {value!r}")
     if kind == "catamaran":
         return nj.vehicle_from_mapping(fields)
-    try:
-        return nj.Otter(**{k: (v if k == "strips" else float(v)) for k, v in fields.items()})
-    except ValueError as err:
-        message = str(err)
-        raise ValueError(message.replace("otter.", "vehicle.", 1)) from None
+    with named({"otter": "vehicle"}):
+        return nj.Otter(**fields)
 
 
 def load_weights_file(path, state_dim: int):
@@ -695,51 +624,24 @@ def bounds_names(integral: bool, vehicle) -> tuple[tuple[str, ...], tuple[str, .
     return state, inputs
 
 
-def _check_bounds(cfg: TrackConfig, vehicle) -> None:
-    """ValueError naming `bounds.state.<name>` / `bounds.input.<name>` for an unknown
-    component or a value that is not [lower ≤ upper, weight ≥ 0] (finite weight)."""
-    state_names, input_names = bounds_names(cfg.controller.integral, vehicle)
-    for part, names in (("state", state_names), ("input", input_names)):
-        entries = getattr(cfg.bounds, part)
-        if not isinstance(entries, dict):
-            raise ValueError(f"bounds.{part}: must be a mapping name → [lower, upper, weight]")
-        for name, value in entries.items():
-            key = f"bounds.{part}.{name}"
-            if name not in names:
-                raise ValueError(f"{key}: unknown component; allowed: {list(names)}")
-            ok = (
-                isinstance(value, (list, tuple))
-                and len(value) == 3
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-                and not any(math.isnan(float(v)) for v in value)
-            )
-            if not ok:
-                raise ValueError(f"{key}: must be [lower, upper, weight] (numbers), got {value!r}")
-            lo, hi, w = (float(v) for v in value)
-            if not lo <= hi:
-                raise ValueError(f"{key}: needs lower ≤ upper, got [{lo}, {hi}]")
-            if not (math.isfinite(w) and w >= 0):
-                raise ValueError(f"{key}: the weight must be a finite number ≥ 0, got {w}")
-
-
 def build_bounds(cfg: TrackConfig, vehicle):
     """`nmpc_jax.ocp.cost.Bounds` of the `bounds` section, or None when it names nothing (no F_S:
-    the same problem as without the section)."""
+    the same problem as without the section): unbounded and unweighted where not named. A
+    ValueError names `bounds.state.<name>` / `bounds.input.<name>` for an unknown component or
+    an entry that is not [lower, upper, weight] (the problem checks their values)."""
     if not cfg.bounds.state and not cfg.bounds.input:
         return None
-    _check_bounds(cfg, vehicle)
-    state_names, input_names = bounds_names(cfg.controller.integral, vehicle)
-
-    def box(entries, names):
-        """(lower, upper, weight) over `names`: unbounded and unweighted where not named."""
+    arrays = []
+    for part, names in zip(("state", "input"), bounds_names(cfg.controller.integral, vehicle)):
         n = len(names)
         lower, upper, weight = np.full(n, -np.inf), np.full(n, np.inf), np.zeros(n)
-        for name, (lo, hi, w) in entries.items():
+        for name, entry in getattr(cfg.bounds, part).items():
+            key = f"bounds.{part}.{name}"
+            need(name in names, key, f"unknown component, allowed: {list(names)}", name)
+            need(len(entry) == 3, key, "must be [lower, upper, weight]", entry)
             j = names.index(name)
-            lower[j], upper[j], weight[j] = lo, hi, w
-        return lower, upper, weight
-
-    arrays = (*box(cfg.bounds.state, state_names), *box(cfg.bounds.input, input_names))
+            lower[j], upper[j], weight[j] = entry
+        arrays += [lower, upper, weight]
     return nj.Bounds(*(jnp.asarray(a, dtype=float) for a in arrays))
 
 
@@ -827,25 +729,30 @@ def build_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
 
 def build_plant(cfg: TrackConfig, vehicle, case: Case):
     p = cfg.scenario.plant
-    true_vehicle = nj.perturb_vehicle(vehicle, p.mismatch) if p.mismatch > 0 else vehicle
+    true_vehicle = nj.perturb_vehicle(vehicle, p.mismatch) if p.mismatch != 0 else vehicle
     # the paper suite's noise is the plant's measurement noise (sensors.noise, if given)
-    noise = sensor_noise(cfg) if cfg.sensors.suite == "paper" else [0.0] * 6
+    pose, velocity = plant_noise(cfg) if cfg.sensors.suite == "paper" else ([0.0] * 3,) * 2
     return nj.Plant(
         true_vehicle,
         current=jnp.asarray(case.current, dtype=float),
         motor_time_constant=p.motor_time_constant,
-        pose_noise=jnp.asarray(noise[:3], dtype=float),
-        velocity_noise=jnp.asarray(noise[3:], dtype=float),
+        pose_noise=jnp.asarray(pose, dtype=float),
+        velocity_noise=jnp.asarray(velocity, dtype=float),
         substeps=p.substeps,
     )
 
 
+def plant_noise(cfg: TrackConfig) -> tuple[list[float], list[float]]:
+    """The std of the pose and of the velocity channels: `sensors.noise` split in two, or the
+    plant's pose_noise and velocity_noise."""
+    noise, p = cfg.sensors.noise, cfg.scenario.plant
+    return (p.pose_noise, p.velocity_noise) if noise is None else (noise[:3], noise[3:])
+
+
 def sensor_noise(cfg: TrackConfig) -> list[float]:
-    """The 6 channels' std: `sensors.noise`, or the plant's pose and velocity noise."""
-    if cfg.sensors.noise is not None:
-        return list(cfg.sensors.noise)
-    p = cfg.scenario.plant
-    return [*p.pose_noise, *p.velocity_noise]
+    """The 6 channels' std (`plant_noise`)."""
+    pose, velocity = plant_noise(cfg)
+    return [*pose, *velocity]
 
 
 def build_sensors(cfg: TrackConfig):

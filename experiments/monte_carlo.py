@@ -110,6 +110,7 @@ from nmpc_jax.analysis import plotting
 from nmpc_jax.extend import require
 from nmpc_jax.model import craft
 from nmpc_jax.model.catamaran import MODEL_COEFFICIENTS
+from nmpc_jax.ocp.problem import TERMINALS
 from nmpc_jax.sim.batch import Batched
 
 log = logging.getLogger(__name__)
@@ -240,9 +241,9 @@ def validate(cfg: MonteCarloConfig) -> None:
         o.controllers,
     )
     need(
-        o.estimated_terminal is None or o.estimated_terminal in config.TERMINALS,
+        o.estimated_terminal is None or o.estimated_terminal in TERMINALS,
         "estimated_terminal",
-        f"null (weights.terminal) or one of {list(config.TERMINALS)}",
+        f"null (weights.terminal) or one of {list(TERMINALS)}",
         o.estimated_terminal,
     )
     blind = [c for c in o.controllers if not kind(c).estimated]
