@@ -198,23 +198,15 @@ def validate(cfg: CompareGradientsConfig) -> None:
     def positive(key: str, x) -> None:
         need(is_number(x) and x > 0, key, "must be a finite number > 0", x)
 
-    positive("sample_time", cfg.sample_time)
     positive("control_scale", cfg.control_scale)
     positive("state_scale", cfg.state_scale)
     if cfg.fd_relative_step is not None:
         positive("fd_relative_step", cfg.fd_relative_step)
-    need(
-        len(cfg.predictor_current) == 3 and all(is_number(c) for c in cfg.predictor_current),
-        "predictor_current",
-        "must be 3 finite numbers [V_fx, V_fy, 0] in m/s",
-        cfg.predictor_current,
-    )
-    r = cfg.reference
-    for key in ("speed_1", "speed_2"):
-        positive(f"reference.{key}", getattr(r, key))
-    for key in ("yaw_rate_1_deg", "yaw_rate_2_deg"):
-        x = getattr(r, key)
-        need(is_number(x), f"reference.{key}", "must be a finite number", x)
+    # the problem checks sample_time and the current, the trims the reference's speeds and
+    # yaw rates
+    with config.named({"current": "predictor_current"}):
+        base_problem(cfg, cfg.integral[0])
+    reference_trims(craft(cfg), cfg.reference)
 
 
 def as_config(cfg: CompareGradientsConfig | DictConfig | dict) -> CompareGradientsConfig:

@@ -111,7 +111,7 @@ from nmpc_jax.extend import require
 from nmpc_jax.model import craft
 from nmpc_jax.model.catamaran import MODEL_COEFFICIENTS
 from nmpc_jax.ocp.problem import TERMINALS
-from nmpc_jax.sim.batch import Batched
+from nmpc_jax.sim.batch import Batched, check_batch_arguments
 
 log = logging.getLogger(__name__)
 
@@ -196,38 +196,31 @@ ConfigStore.instance().store(name="monte_carlo_schema", node=MonteCarloConfig)
 
 
 def validate(cfg: MonteCarloConfig) -> None:
-    """config.validate, then the campaign's own keys (ValueError naming the first bad one)."""
+    """config.validate, then the campaign's own keys (ValueError naming the first bad one); the
+    library checks its own options (the batched loop's, the plant's noise)."""
     # the campaign draws its currents (the `current` group is unused), so the track config's
     # rule "gnss needs mode estimated" is checked here per controller instead
     paper = dataclasses.replace(cfg.sensors, suite="paper")
-    config.validate(dataclasses.replace(cfg, sensors=paper))
+    vehicle = config.validate(dataclasses.replace(cfg, sensors=paper))["vehicle"]
+    nj.Sensors(suite=cfg.sensors.suite)
     o = cfg.monte_carlo
-    require(
-        cfg.sensors.suite in nj.SUITES,
-        "sensors.suite",
-        f"one of {list(nj.SUITES)}",
-        cfg.sensors.suite,
-    )
+    keys = {"chunk_size": "chunk_size", "vectorize": "vectorize", "stop_error": "lost_m",
+            "plant.pose_noise": "pose_noise", "plant.velocity_noise": "velocity_noise"}  # fmt: skip
+    with config.named({lib: f"monte_carlo.{key}" for lib, key in keys.items()}):
+        check_batch_arguments(o.chunk_size, vectorize=o.vectorize, stop_error=o.lost_m)
+        nj.Plant(vehicle, pose_noise=o.pose_noise, velocity_noise=o.velocity_noise)
 
     def need(ok, key, rule, got):
         require(ok, f"monte_carlo.{key}", rule, got)
 
-    def integer(value):
-        return isinstance(value, int) and not isinstance(value, bool)
-
     def interval(key, value, lo, hi=math.inf):
-        ok = (
-            isinstance(value, (list, tuple))
-            and len(value) == 2
-            and all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
-            and lo <= value[0] <= value[1] <= hi
-        )
-        need(ok, key, f"a range [low, high] with {lo} ≤ low ≤ high ≤ {hi}", value)
+        ok = len(value) == 2 and all(math.isfinite(v) for v in value)
+        need(ok and lo <= value[0] <= value[1] <= hi, key,
+             f"a range [low, high] with {lo} ≤ low ≤ high ≤ {hi}", value)  # fmt: skip
 
-    need(integer(o.runs) and o.runs >= 1, "runs", "must be an integer ≥ 1", o.runs)
-    need(integer(o.chunk_size) and o.chunk_size >= 1, "chunk_size", "an integer ≥ 1", o.chunk_size)
+    need(o.runs >= 1, "runs", "must be an integer ≥ 1", o.runs)
     need(
-        integer(o.vectorize) and o.vectorize >= 1 and o.chunk_size % o.vectorize == 0,
+        o.chunk_size % o.vectorize == 0,
         "vectorize",
         "an integer ≥ 1 dividing chunk_size (every vmapped group the same size)",
         o.vectorize,
@@ -265,14 +258,6 @@ def validate(cfg: MonteCarloConfig) -> None:
     interval("current_direction_deg", o.current_direction_deg, -360.0, 720.0)
     need(0 <= o.mismatch < 1, "mismatch", "must be in [0, 1)", o.mismatch)
     interval("motor_time_constant", o.motor_time_constant, 0.0)
-    for key in ("pose_noise", "velocity_noise"):
-        value = getattr(o, key)
-        need(
-            len(value) == 3 and all(math.isfinite(v) and v >= 0 for v in value),
-            key,
-            "a list of 3 standard deviations ≥ 0",
-            value,
-        )
     need(
         math.isfinite(o.initial_position_error_m) and o.initial_position_error_m >= 0,
         "initial_position_error_m",
@@ -292,22 +277,16 @@ def validate(cfg: MonteCarloConfig) -> None:
         f"null (never stop a run) or a finite error ≥ divergence_m = {o.divergence_m} m",
         o.lost_m,
     )
-    need(integer(o.worst) and o.worst >= 0, "worst", "must be an integer ≥ 0", o.worst)
+    need(o.worst >= 0, "worst", "must be an integer ≥ 0", o.worst)
+    need(o.histogram_bins >= 1, "histogram_bins", "must be an integer ≥ 1", o.histogram_bins)
     need(
-        integer(o.histogram_bins) and o.histogram_bins >= 1,
-        "histogram_bins",
-        "must be an integer ≥ 1",
-        o.histogram_bins,
-    )
-    need(
-        o.shard is None
-        or (len(o.shard) == 2 and all(map(integer, o.shard)) and 0 <= o.shard[0] < o.shard[1]),
+        o.shard is None or (len(o.shard) == 2 and 0 <= o.shard[0] < o.shard[1]),
         "shard",
         "null or [k, n] with integers 0 ≤ k < n (this process computes chunks j ≡ k mod n)",
         o.shard,
     )
     need(
-        o.replay is None or (integer(o.replay) and 0 <= o.replay < o.runs),
+        o.replay is None or 0 <= o.replay < o.runs,
         "replay",
         f"null or a run index in [0, runs = {o.runs})",
         o.replay,

@@ -41,7 +41,8 @@ from omegaconf import DictConfig
 import nmpc_jax as nj
 from experiments import common, config, track
 from nmpc_jax.analysis import plotting
-from nmpc_jax.extend import is_number
+from nmpc_jax.extend import require as need
+from nmpc_jax.sim.realtime import check_abort_policy, check_runner_arguments
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +65,8 @@ ConfigStore.instance().store(name="stress_schema", node=StressConfig)
 
 
 def validate(cfg: StressConfig) -> None:
-    """`config.validate` plus the study's own keys; ValueError naming the key."""
+    """`config.validate` plus the study's own keys (the runner checks each budget and policy);
+    ValueError naming the key."""
     config.validate(cfg)
     c, s = cfg.controller, cfg.stress
     if c.kind != "nmpc" or not c.realtime:
@@ -78,24 +80,14 @@ def validate(cfg: StressConfig) -> None:
             f"current.modes: the stress study flies the blind predictor only, [blind], got "
             f"{cfg.current.modes!r}"
         )
-    budgets = s.budgets
-    if not (
-        isinstance(budgets, (list, tuple))
-        and budgets
-        and all(is_number(b) and b >= 0 for b in budgets)
-    ):
-        raise ValueError(f"stress.budgets: a non-empty list of budgets ≥ 0 s, got {budgets!r}")
-    policies = s.policies
-    if not (
-        isinstance(policies, (list, tuple))
-        and policies
-        and all(isinstance(p, str) and p in nj.ABORT_POLICIES for p in policies)
-        and len(set(policies)) == len(policies)
-    ):
-        raise ValueError(
-            f"stress.policies: a non-empty list of distinct options from "
-            f"{list(nj.ABORT_POLICIES)}, got {policies!r}"
-        )
+    need(len(s.budgets) > 0, "stress.budgets", "a non-empty list of budgets", s.budgets)
+    need(len(s.policies) > 0 and len(set(s.policies)) == len(s.policies), "stress.policies",
+         "a non-empty list of distinct abort policies", s.policies)  # fmt: skip
+    with config.named({"budget": "stress.budgets", "abort_policy": "stress.policies"}):
+        for budget in s.budgets:
+            check_runner_arguments(budget, c.chunk, c.abort_policy)
+        for policy in s.policies:
+            check_abort_policy(policy)
 
 
 PAPER_CURRENT = (-0.1, 0.2, 0.0)  # conf/current/paper.yaml

@@ -36,6 +36,8 @@ from omegaconf import DictConfig
 import nmpc_jax as nj
 from experiments import common, config, track
 from nmpc_jax.analysis import plotting
+from nmpc_jax.extend import require as need
+from nmpc_jax.sim.batch import check_batch_arguments
 
 log = logging.getLogger(__name__)
 
@@ -69,24 +71,21 @@ class Run:
 
 
 def validate(cfg: SweepConfig) -> None:
-    config.validate(cfg)
+    """`config.validate` plus the sweep's own keys; the library checks the horizons (the
+    problem's) and the batched loop's options. ValueError naming the key."""
+    prob = config.validate(cfg)["problem"]
     s = cfg.sweep
-    if not s.weight_scales or not all(v > 0 for v in s.weight_scales):
-        raise ValueError(
-            f"sweep.weight_scales: a non-empty list of numbers > 0, got {s.weight_scales}"
-        )
-    if not s.initial_poses or not all(len(p) == 3 for p in s.initial_poses):
-        raise ValueError(
-            f"sweep.initial_poses: a non-empty list of [x, y, ψ_deg], got {s.initial_poses}"
-        )
-    if not all(isinstance(h, int) and h >= 1 for h in s.horizons):
-        raise ValueError(f"sweep.horizons: integers ≥ 1, got {s.horizons}")
-    if s.chunk_size < 1:
-        raise ValueError(f"sweep.chunk_size: must be an integer ≥ 1, got {s.chunk_size}")
-    if s.devices not in (None, "all"):
-        raise ValueError(f"sweep.devices: null or 'all', got {s.devices!r}")
-    if any(c.mode != "blind" for c in config.cases(cfg)):
-        raise ValueError("current.modes: the batched sweep shares one reference, so only [blind]")
+    ok = len(s.weight_scales) > 0 and all(v > 0 for v in s.weight_scales)
+    need(ok, "sweep.weight_scales", "a non-empty list of numbers > 0", s.weight_scales)
+    ok = len(s.initial_poses) > 0 and all(len(p) == 3 for p in s.initial_poses)
+    need(ok, "sweep.initial_poses", "a non-empty list of [x, y, ψ_deg]", s.initial_poses)
+    keys = {"horizon": "sweep.horizons"} | {k: f"sweep.{k}" for k in ("chunk_size", "devices")}
+    with config.named(keys):
+        for horizon in s.horizons:
+            prob.replace(horizon=horizon)
+        check_batch_arguments(s.chunk_size, s.devices)
+    need(all(c.mode == "blind" for c in config.cases(cfg)), "current.modes",
+         "the batched sweep shares one reference, so only [blind]", cfg.current.modes)  # fmt: skip
 
 
 def scaled_weights(cfg: SweepConfig, scale: float) -> config.WeightsConfig:

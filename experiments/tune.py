@@ -72,9 +72,8 @@ from experiments import checkpoints, common, config, track, tune_plots
 from experiments.checkpoints import TrainState
 from nmpc_jax.analysis import plotting
 from nmpc_jax.extend import require as need
-from nmpc_jax.learning.differentiable import MODES, DifferentiableNMPC, UnrolledOptions
+from nmpc_jax.learning.differentiable import DifferentiableNMPC, UnrolledOptions
 from nmpc_jax.learning.tuning import (
-    POSITION_TERMS,
     LossWeights,
     Scenarios,
     check_weights,
@@ -172,27 +171,13 @@ class NonFiniteGradient(ValueError):
 
 
 def validate(cfg: TuneConfig) -> None:
-    """Raise ValueError naming the first key out of range."""
-
-    need(cfg.sample_time > 0, "sample_time", "must be > 0 s", cfg.sample_time)
-    need(cfg.horizon >= 1, "horizon", "must be an integer ≥ 1", cfg.horizon)
+    """Raise ValueError naming the first key out of range: the types and the tuning's own rules
+    here; the library checks the rest as it builds the NMPC, its differentiable form, the loss
+    and each scenario's plant and initial state (`config.named` maps its keys to these)."""
+    config.check_types(cfg, TuneConfig)
     need(cfg.samples >= 1, "samples", "must be an integer ≥ 1", cfg.samples)
     need(cfg.steps >= 1, "steps", "must be an integer ≥ 1", cfg.steps)
-    need(cfg.gradient in MODES, "gradient", f"unknown option, allowed: {list(MODES)}",
-         cfg.gradient)  # fmt: skip
-    need(cfg.unrolled.iterations >= 1, "unrolled.iterations", "must be ≥ 1",
-         cfg.unrolled.iterations)  # fmt: skip
-    need(cfg.unrolled.trials >= 1, "unrolled.trials", "must be ≥ 1", cfg.unrolled.trials)
     need(cfg.clip > 0, "clip", "must be > 0", cfg.clip)
-    need(cfg.loss.heading >= 0, "loss.heading", "must be ≥ 0", cfg.loss.heading)
-    need(cfg.loss.effort >= 0, "loss.effort", "must be ≥ 0", cfg.loss.effort)
-    need(0 <= cfg.loss.settle < cfg.samples * cfg.sample_time, "loss.settle",
-         f"must be in [0, samples × sample_time = {cfg.samples * cfg.sample_time:g} s)",
-         cfg.loss.settle)  # fmt: skip
-    need(cfg.loss.position in POSITION_TERMS, "loss.position",
-         f"unknown option, allowed: {list(POSITION_TERMS)}", cfg.loss.position)  # fmt: skip
-    need(len(cfg.sections) >= 1, "sections", "the reference needs at least one section",
-         cfg.sections)  # fmt: skip
     need(len(cfg.train) >= 1, "train", "needs at least one scenario", cfg.train)
     need(len(cfg.heldout) + len(cfg.track_runs) >= 1, "heldout",
          "needs at least one scenario (or track_runs)", cfg.heldout)  # fmt: skip
@@ -200,10 +185,6 @@ def validate(cfg: TuneConfig) -> None:
          "must be a mapping with a _target_ (e.g. optax.adam)", cfg.optimizer)  # fmt: skip
     for group in ("train", "heldout"):
         for i, sc in enumerate(getattr(cfg, group)):
-            for key, size in (("current", 3), ("eta", 3), ("nu", 3)):
-                value = getattr(sc, key)
-                ok = len(value) == size and all(math.isfinite(float(v)) for v in value)
-                need(ok, f"{group}[{i}].{key}", f"must be {size} finite numbers", value)
             need(sc.mode in SCENARIO_MODES, f"{group}[{i}].mode",
                  f"unknown option, allowed: {list(SCENARIO_MODES)}", sc.mode)  # fmt: skip
             need(sc.sections is None or len(sc.sections) >= 1, f"{group}[{i}].sections",
@@ -216,6 +197,31 @@ def validate(cfg: TuneConfig) -> None:
     need(s.max_iterations >= 1, "solver.max_iterations", "must be ≥ 1", s.max_iterations)
     need(s.grad_tol >= 0, "solver.grad_tol", "must be ≥ 0", s.grad_tol)
     need(s.cost_tol >= 0, "solver.cost_tol", "must be ≥ 0", s.cost_tol)
+    tc, case = _track_view(cfg), config.Case("tune", (0.0, 0.0, 0.0), "blind")
+    # the library's keys that differ from this config's (its groups are flat)
+    keys = {
+        "mode": "gradient",
+        "controller.integral_limit": "integral_limit",
+        "controller.integral_gate": "integral_gate",
+        "weights.integral_scale": "weights.integral",
+        "weights.input_scale": "weights.input",
+    }
+    with config.named(keys):
+        vehicle = config.build_vehicle(cfg.vehicle)
+        trims = nj.section_trims(vehicle, config.build_sections(tc))
+        nmpc = config.build_nmpc(tc, config.build_problem(tc, vehicle, case, trims))
+        unrolled = UnrolledOptions(cfg.unrolled.iterations, cfg.unrolled.trials)
+        DifferentiableNMPC(nmpc, cfg.gradient, unrolled)
+        LossWeights(cfg.loss.heading, cfg.loss.effort, 0, cfg.loss.position)
+    need(0 <= cfg.loss.settle < cfg.samples * cfg.sample_time, "loss.settle",
+         f"must be in [0, samples × sample_time = {cfg.samples * cfg.sample_time:g} s)",
+         cfg.loss.settle)  # fmt: skip
+    for group in ("train", "heldout"):
+        for i, sc in enumerate(getattr(cfg, group)):
+            spec = ("plant.current", "current"), ("eta0", "eta"), ("nu0", "nu")
+            with config.named({lib: f"{group}[{i}].{key}" for lib, key in spec}):
+                plant = nj.Plant(vehicle, current=jnp.asarray(sc.current, dtype=float))
+                nj.plant_initial_state(plant, sc.eta, sc.nu, trims[0].n)
 
 
 def _track_view(cfg: TuneConfig, sections=None) -> config.TrackConfig:
