@@ -445,20 +445,20 @@ def check_library(cfg: TrackConfig) -> dict:
                  for j, name in enumerate(names) for x in ("lower", "upper", "weight")}  # fmt: skip
     if cfg.sensors.noise is not None:  # the paper suite's noise is the plant's
         keys |= {"plant.pose_noise": "sensors.noise", "plant.velocity_noise": "sensors.noise"}
-    with named(keys):
+    with named(keys):  # the cheap checks first, the weights' Riccati solves last
         trims = nj.section_trims(vehicle, build_sections(cfg))
-        prob = build_problem(cfg, vehicle, blind, trims)
-        ref = build_reference(cfg, vehicle, blind)
-        nj.RecoverySupervisor(_nmpc(cfg, prob), build_lqr(cfg, prob, trims),
-                              enter=c.recovery.enter, leave=c.recovery.leave)  # fmt: skip
         check_runner_arguments(c.budget, c.chunk, c.abort_policy)
         nj.slowed_clock(c.slowdown)
-        build_initial_state(cfg, build_plant(cfg, vehicle, blind), ref)
+        plant = build_plant(cfg, vehicle, blind)
         for name, vector in cfg.current.cases.items():
             with named({"plant.current": f"current.cases.{name}"}):
                 build_plant(cfg, vehicle, Case(name, tuple(vector), "blind"))
         nj.Sensors(jnp.asarray(sensor_noise(cfg), dtype=float), suite=cfg.sensors.suite)
         build_estimator(cfg, vehicle, Case("", (0.0, 0.0, 0.0), "estimated"))
+        prob = build_problem(cfg, vehicle, blind, trims)  # before the reference: its horizon
+        nj.RecoverySupervisor(_nmpc(cfg, prob), build_lqr(cfg, prob, trims),
+                              enter=c.recovery.enter, leave=c.recovery.leave)  # fmt: skip
+        build_initial_state(cfg, plant, build_reference(cfg, vehicle, blind))
     return {"vehicle": vehicle, "problem": prob}
 
 
