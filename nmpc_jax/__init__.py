@@ -8,7 +8,7 @@ documented surrogate, not identified DELFIMx data.
 from nmpc_jax.analysis.metrics import tracking_metrics
 from nmpc_jax.control.baseline import LQRState, LQRSwitching
 from nmpc_jax.control.controller import Abort, Controller, ControlOutput, Fallback
-from nmpc_jax.control.nmpc import NMPC, NMPCState, bfgs_solve
+from nmpc_jax.control.nmpc import NMPC, NMPCState
 from nmpc_jax.control.supervisor import Mode, RecoverySupervisor, SupervisorState
 from nmpc_jax.estimation.estimator import CurrentEKF, EKFState
 from nmpc_jax.estimation.online_reference import (
@@ -74,15 +74,18 @@ from nmpc_jax.sim.host import HostController, HostOutput, HostSolution, HostSolv
 from nmpc_jax.sim.plant import Plant, plant_step
 from nmpc_jax.sim.plant import initial_state as plant_initial_state
 from nmpc_jax.sim.realtime import ABORT_POLICIES, run_realtime, slowed_clock
-from nmpc_jax.solvers.bfgs import BFGSOptions, Result, Solution, result_name
+from nmpc_jax.solvers.bfgs import BFGSOptions, bfgs_solve
 from nmpc_jax.solvers.gauss_newton import GaussNewtonOptions, gauss_newton_solve
 from nmpc_jax.solvers.protocol import Solver
+from nmpc_jax.solvers.registry import SOLVERS, build_solver
 from nmpc_jax.solvers.riccati import riccati_direction
 from nmpc_jax.solvers.rti import RealTimeIteration
+from nmpc_jax.solvers.solution import Result, Solution, SolverStats, result_name
 
 __all__ = [
     "ABORT_POLICIES",
     "NMPC",
+    "SOLVERS",
     "SUITES",
     "Abort",
     "AwareStages",
@@ -115,6 +118,7 @@ __all__ = [
     "Sensors",
     "Solution",
     "Solver",
+    "SolverStats",
     "StageModel",
     "StageReference",
     "SupervisorState",
@@ -134,6 +138,7 @@ __all__ = [
     "box_penalty",
     "broadcast",
     "bryson_weights",
+    "build_solver",
     "closed_loop",
     "constant_reference",
     "current_aware_reference",

@@ -24,7 +24,7 @@ from nmpc_jax.model.trim import (
     check_converged,
     trim_arguments,
 )
-from nmpc_jax.solvers.bfgs import BFGSStats as SolverStats
+from nmpc_jax.solvers.solution import SolverStats
 
 __all__ = [
     "InfeasibleTrimError",

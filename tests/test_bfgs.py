@@ -12,14 +12,12 @@ from helpers import compile_count
 from nmpc_jax.solvers.bfgs import (
     BFGSOptions,
     BFGSState,
-    Result,
-    Solution,
     bfgs_init,
     bfgs_minimize,
     bfgs_run,
     bfgs_step,
-    result_name,
 )
+from nmpc_jax.solvers.solution import Result, Solution, result_name
 
 solve = jax.jit(bfgs_minimize, static_argnames="fun")
 TIGHT = BFGSOptions(cost_tol=0.0, grad_tol=1e-11, max_iterations=200)
@@ -279,7 +277,7 @@ def test_budgets_and_codes():
     assert int(sol.result) == Result.MAX_ITERATIONS and int(sol.iterations) == 3
     sol = solve(rosen, x0, None, BFGSOptions(cost_tol=0.0, max_evaluations=5))
     assert int(sol.result) == Result.MAX_EVALUATIONS and int(sol.stats.evaluations) == 5
-    assert int(sol.stats.linesearch_steps) == 4
+    assert int(sol.stats.linesearch_evaluations) == 4
     # Default cost_tol = 1e-2 (absolute): stops early, with a finite iterate of lower cost.
     sol = solve(rosen, x0, None, BFGSOptions())
     assert int(sol.result) == Result.CONVERGED and float(sol.cost) < 24.2
@@ -294,3 +292,45 @@ def test_budgets_and_codes():
     np.testing.assert_allclose(sol.x, [1.0, 1.0], rtol=1e-9, atol=0.0)
     assert result_name(Result.LINE_SEARCH_FAILED) == "LINE_SEARCH_FAILED"
     assert result_name(99) == "UNKNOWN(99)"
+
+
+@pytest.mark.parametrize(
+    "fields, key",
+    [
+        (dict(c2=2.0), "solver.c2"),
+        (dict(c1=0.95), "solver.c2"),  # c2 = 0.9 ≤ c1
+        (dict(c1=0.0), "solver.c1"),
+        (dict(c1=True), "solver.c1"),
+        (dict(cost_tol=-1e-3), "solver.cost_tol"),
+        (dict(grad_tol=float("nan")), "solver.grad_tol"),
+        (dict(max_iterations=0), "solver.max_iterations"),
+        (dict(max_evaluations=2.5), "solver.max_evaluations"),
+        (dict(max_linesearch_steps="5"), "solver.max_linesearch_steps"),
+        (dict(first_step=0.0), "solver.first_step"),
+        (dict(approx_wolfe=-1.0), "solver.approx_wolfe"),
+    ],
+)
+def test_options_check_their_fields(fields, key):
+    with pytest.raises(ValueError, match=f"^{key}: .*, got "):
+        BFGSOptions(**fields)
+    with pytest.raises(ValueError, match=f"^{key}: "):
+        BFGSOptions()._replace(**fields)
+
+
+def test_checked_options_still_trace():
+    """JAX rebuilds the options with tracers, arrays, None and placeholders: those pass
+    unchecked, so jit, vmap (its axis trees too) and tree_map keep working."""
+    A, b = spd_problem()
+    minimize = functools.partial(bfgs_minimize, quadratic)
+    direct = minimize(jnp.zeros(6), (A, b), TIGHT)
+    traced = jax.jit(lambda o: minimize(jnp.zeros(6), (A, b), o))(TIGHT)
+    np.testing.assert_array_equal(traced.x, direct.x)
+    batch = jax.tree_util.tree_map(lambda v: jnp.stack([jnp.asarray(v)] * 2), TIGHT)
+    lanes = jax.vmap(lambda o: minimize(jnp.zeros(6), (A, b), o))(batch)
+    np.testing.assert_allclose(lanes.x[1], direct.x, rtol=1e-12, atol=0.0)
+    # an axis tree of the options' own type: only cost_tol batched (0), the rest broadcast
+    axes = BFGSOptions(*[None] * len(BFGSOptions._fields))._replace(cost_tol=0)
+    tols = TIGHT._replace(cost_tol=jnp.array([0.0, 0.0]))
+    lanes = jax.vmap(lambda o: minimize(jnp.zeros(6), (A, b), o), in_axes=(axes,))(tols)
+    np.testing.assert_allclose(lanes.x[0], direct.x, rtol=1e-12, atol=0.0)
+    assert jax.tree_util.tree_map(lambda v: None, TIGHT) == (None,) * len(TIGHT)

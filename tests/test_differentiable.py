@@ -12,6 +12,7 @@ from helpers import random_case
 import nmpc_jax as nj
 from nmpc_jax.learning.differentiable import (
     DifferentiableNMPC,
+    ImplicitOptions,
     UnrolledOptions,
     implicit_solution,
     unrolled_run,
@@ -193,3 +194,21 @@ def test_bad_options_are_rejected():
         DifferentiableNMPC(nmpc, "unrolled", UnrolledOptions(iterations=0))
     with pytest.raises(ValueError, match="unrolled.shrink"):
         DifferentiableNMPC(nmpc, "unrolled", UnrolledOptions(shrink=1.5))
+
+
+@pytest.mark.parametrize(
+    "options, key",
+    [
+        (lambda: UnrolledOptions(trials=0), "unrolled.trials"),
+        (lambda: UnrolledOptions(expand=-1), "unrolled.expand"),
+        (lambda: UnrolledOptions(c1=1.0), "unrolled.c1"),
+        (lambda: UnrolledOptions(first_step=0.0), "unrolled.first_step"),
+        (lambda: UnrolledOptions(grad_tol=-1.0), "unrolled.grad_tol"),
+        (lambda: UnrolledOptions()._replace(cost_tol=float("nan")), "unrolled.cost_tol"),
+        (lambda: ImplicitOptions(tol=0.0), "implicit.tol"),
+        (lambda: ImplicitOptions(maxiter=0), "implicit.maxiter"),
+    ],
+)
+def test_unrolled_and_implicit_options_check_their_fields(options, key):
+    with pytest.raises(ValueError, match=f"^{key}: .*, got "):
+        options()

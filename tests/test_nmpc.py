@@ -16,6 +16,7 @@ from helpers import random_case
 
 import nmpc_jax as nj
 from nmpc_jax.control.controller import integrate_position_error
+from nmpc_jax.solvers import bfgs
 from nmpc_jax.solvers.bfgs import bfgs_minimize
 
 N = 8
@@ -111,8 +112,8 @@ def test_direct_bfgs_solve_compiles_once(prob, monkeypatch):
     reuses the executable — its Python body, which checks the shapes, is not run again —
     and `U` is the solution."""
     calls = []
-    check = nj.nmpc.check_shapes
-    monkeypatch.setattr(nj.nmpc, "check_shapes", lambda *a: calls.append(1) or check(*a))
+    check = bfgs.check_shapes
+    monkeypatch.setattr(bfgs, "check_shapes", lambda *a: calls.append(1) or check(*a))
     prob = prob.replace(horizon=3)  # a problem no other test compiled
     ref = nj.constant_reference(prob, nj.trim(prob.vehicle, 1.2, 0.0))
     x0 = jnp.zeros(prob.state_dim).at[4].set(1.0)
@@ -173,18 +174,18 @@ def test_unknown_gradient_raises(prob):
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [
-        (dict(options=nj.BFGSOptions(max_iterations=0)), r"max_iterations"),
-        (dict(tail="zero"), r"^controller\.tail: .*'zero'"),
-        (dict(gradient="fd"), r"^controller\.gradient: "),
-        (dict(integral_limit=-1.0), r"^controller\.integral_limit: "),
-        (dict(integral_limit=0.0), r"^controller\.integral_limit: "),
-        (dict(integral_gate=-2.0), r"^controller\.integral_gate: "),
+    [  # built inside the test: the options check themselves at construction
+        (lambda: dict(options=nj.BFGSOptions(max_iterations=0)), r"max_iterations"),
+        (lambda: dict(tail="zero"), r"^controller\.tail: .*'zero'"),
+        (lambda: dict(gradient="fd"), r"^controller\.gradient: "),
+        (lambda: dict(integral_limit=-1.0), r"^controller\.integral_limit: "),
+        (lambda: dict(integral_limit=0.0), r"^controller\.integral_limit: "),
+        (lambda: dict(integral_gate=-2.0), r"^controller\.integral_gate: "),
     ],
 )
 def test_bad_controller_options_raise(prob, kwargs, match):
     with pytest.raises(ValueError, match=match):
-        nj.NMPC(prob, **kwargs)
+        nj.NMPC(prob, **kwargs())
 
 
 # ----------------------------------------------------------------------------- the controller

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.control.controller import Abort
-from nmpc_jax.solvers.bfgs import Result
+from nmpc_jax.solvers.solution import Result
 
 
 def position_error(traj) -> np.ndarray:

@@ -51,7 +51,6 @@ not finite) and the integral state stay finite, so one bad step never poisons th
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -69,28 +68,12 @@ from nmpc_jax.model.saturation import saturate
 from nmpc_jax.ocp.objective import objective
 from nmpc_jax.ocp.problem import TrackingProblem
 from nmpc_jax.ocp.reference import Reference, horizon_window
-from nmpc_jax.ocp.rollout import check_shapes, stage_masks
-from nmpc_jax.solvers.bfgs import BFGSOptions, Result, bfgs_init, bfgs_run, bfgs_solution
+from nmpc_jax.ocp.rollout import stage_masks
+from nmpc_jax.solvers.bfgs import BFGSOptions
 from nmpc_jax.solvers.protocol import Solver
+from nmpc_jax.solvers.solution import Result
 
 TAILS = ("repeat", "trim")
-
-
-@functools.partial(jax.jit, static_argnames="gradient")
-def bfgs_solve(
-    prob: TrackingProblem, U0, x0, ref, options=BFGSOptions(), *, gradient="adjoint", H0=None
-):
-    """Minimise the horizon cost J̄(U) from U0: (N, 2) with BFGS and a strong-Wolfe line search.
-
-    gradient: "adjoint" (the Hamiltonian sweep, default) or "ad" (reverse-mode AD).
-    Returns `nmpc_jax.solvers.bfgs.Solution` with U = x = U*: (N, 2). Jitted (`gradient` is static,
-    the problem's static fields are part of its pytree structure): the first call with new shapes
-    compiles, later calls reuse the executable; it composes with an outer `jit`/`vmap`.
-    """
-    fun = objective(gradient)
-    check_shapes(prob, U0, x0, ref)
-    state = bfgs_init(fun, U0, (prob, x0, ref), H0)
-    return bfgs_solution(bfgs_run(fun, state, (prob, x0, ref), options))
 
 
 class NMPCState(NamedTuple):

@@ -52,7 +52,10 @@ from nmpc_jax.control.nmpc import NMPC, NMPCState
 from nmpc_jax.ocp.objective import objective
 from nmpc_jax.ocp.reference import Reference
 from nmpc_jax.ocp.rollout import cost_unchecked
-from nmpc_jax.solvers.bfgs import BFGSOptions, BFGSState, Result, inverse_update
+from nmpc_jax.solvers.bfgs import BFGSOptions, BFGSState, inverse_update
+from nmpc_jax.solvers.checks import CheckedOptions, integer, number
+from nmpc_jax.solvers.loop import gradient_converged
+from nmpc_jax.solvers.solution import Result
 
 MODES = ("unrolled", "implicit")
 
@@ -65,17 +68,7 @@ __all__ = [
 ]
 
 
-class UnrolledOptions(NamedTuple):
-    """Options of the unrolled solver (Python numbers: a hashable, static NamedTuple).
-
-    iterations: BFGS iterations (the outer `lax.scan` length); trials: line-search trials per
-    iteration (inner scan length), the steps a_0 β^(t − expand), t < trials (the first
-    `expand` of them longer than a_0); shrink: β, the trial step ratio; c1: the Armijo constant;
-    first_step: ‖a_0 d‖ while H is the unscaled identity (as `BFGSOptions.first_step`);
-    grad_tol, cost_tol: an iteration that starts with ‖g‖_∞ < grad_tol, or after a step with
-    |ΔJ̄| < cost_tol, leaves the state unchanged (the iterate is then frozen; 0 disables).
-    """
-
+class _UnrolledFields(NamedTuple):
     iterations: int = 20
     trials: int = 10
     expand: int = 0
@@ -87,12 +80,50 @@ class UnrolledOptions(NamedTuple):
     differentiate_hessian: bool = False
 
 
-class ImplicitOptions(NamedTuple):
-    """Conjugate gradients for ∇²_UU J̄ · w = v: relative tolerance `tol` on the residual and
-    at most `maxiter` iterations (None: 10 · 2N)."""
+class UnrolledOptions(CheckedOptions, _UnrolledFields):
+    """Options of the unrolled solver (Python numbers: a hashable, static NamedTuple).
 
+    iterations ≥ 1: BFGS iterations (the outer `lax.scan` length); trials ≥ 1: line-search
+    trials per iteration (inner scan length), the steps a_0 β^(t − expand), t < trials (the
+    first `expand` ≥ 0 of them longer than a_0); shrink: β in (0, 1), the trial step ratio;
+    c1 in (0, 1): the Armijo constant; first_step > 0: ‖a_0 d‖ while H is the unscaled identity
+    (as `BFGSOptions.first_step`); grad_tol, cost_tol ≥ 0: an iteration that starts with
+    ‖g‖_∞ < grad_tol (or g = 0, the gradient test of `nmpc_jax.solvers.loop`), or after a step
+    with |ΔJ̄| < cost_tol, leaves the state unchanged (the iterate is then frozen; 0 disables);
+    differentiate_hessian: a bool. Checked at construction, keyed "unrolled.<field>".
+    """
+
+    __slots__ = ()
+
+    def _check(self) -> None:
+        integer("unrolled.iterations", self.iterations, 1)
+        integer("unrolled.trials", self.trials, 1)
+        integer("unrolled.expand", self.expand, 0)
+        for name, rule, ok in (
+            ("shrink", "in (0, 1)", lambda v: 0 < v < 1),
+            ("c1", "in (0, 1)", lambda v: 0 < v < 1),
+            ("first_step", "> 0", lambda v: v > 0),
+            ("grad_tol", "≥ 0 (0: off)", lambda v: v >= 0),
+            ("cost_tol", "≥ 0 (0: off)", lambda v: v >= 0),
+        ):
+            number(f"unrolled.{name}", getattr(self, name), rule, ok)
+
+
+class _ImplicitFields(NamedTuple):
     tol: float = 1e-10
     maxiter: int | None = None
+
+
+class ImplicitOptions(CheckedOptions, _ImplicitFields):
+    """Conjugate gradients for ∇²_UU J̄ · w = v: relative tolerance `tol` > 0 on the residual
+    and at most `maxiter` ≥ 1 iterations (None: 10 · 2N). Checked at construction, keyed
+    "implicit.<field>"."""
+
+    __slots__ = ()
+
+    def _check(self) -> None:
+        number("implicit.tol", self.tol, "> 0", lambda v: v > 0)
+        integer("implicit.maxiter", self.maxiter, 1)
 
 
 def _safe_norm(v):
@@ -110,7 +141,8 @@ def _unrolled_iteration(fun, value, s: BFGSState, args, o: UnrolledOptions) -> B
     eye = jnp.eye(n, dtype=dtype)
     H_in = s.H if o.differentiate_hessian else lax.stop_gradient(s.H)
     gnorm = jnp.max(jnp.abs(gf))
-    active = ~s.done & ~(gnorm < o.grad_tol) & (gnorm > 0)
+    # not converged (`loop.gradient_converged`), and not NaN: NaN > 0 is false, NaN frozen too
+    active = ~s.done & ~gradient_converged(gf, o.grad_tol) & (gnorm > 0)
 
     d = -(H_in @ gf)
     dp = jnp.dot(d, gf)
@@ -152,7 +184,7 @@ def _unrolled_iteration(fun, value, s: BFGSState, args, o: UnrolledOptions) -> B
     failed = ~found
 
     small = found & (jnp.abs(f_new - s.f) < o.cost_tol)
-    converged = (jnp.max(jnp.abs(g_new)) < o.grad_tol) | small
+    converged = gradient_converged(g_new, o.grad_tol) | small
     new = BFGSState(
         x=x_new.reshape(shape),
         f=f_new,
@@ -160,7 +192,7 @@ def _unrolled_iteration(fun, value, s: BFGSState, args, o: UnrolledOptions) -> B
         H=H,
         iteration=s.iteration + 1,
         evaluations=s.evaluations + o.trials + 1,
-        linesearch_steps=s.linesearch_steps + o.trials,
+        linesearch_evaluations=s.linesearch_evaluations + o.trials,
         skipped_updates=s.skipped_updates + (found & ~curv_ok).astype(jnp.int32),
         f_prev=s.f,
         result=jnp.select(
@@ -181,8 +213,8 @@ def unrolled_run(fun, value, state: BFGSState, args, options: UnrolledOptions = 
 
     fun(x, args) -> (f, g) and value(x, args) -> f are static callables (e.g. the NMPC's
     objective and `rollout.cost_unchecked`); state: a `BFGSState` from `bfgs_init`. A state that
-    reaches ‖g‖_∞ < grad_tol is frozen; `result` is CONVERGED if ‖g‖_∞ < grad_tol at the end,
-    else MAX_ITERATIONS.
+    reaches ‖g‖_∞ < grad_tol (or g = 0) is frozen; `result` is CONVERGED if it is there at the
+    end (`nmpc_jax.solvers.loop.gradient_converged`), else that of the last iteration.
     """
 
     def body(s, _):
@@ -190,8 +222,7 @@ def unrolled_run(fun, value, state: BFGSState, args, options: UnrolledOptions = 
 
     state = state._replace(done=jnp.zeros((), bool))
     out, _ = lax.scan(body, state, None, length=options.iterations)
-    gnorm = jnp.max(jnp.abs(out.g))
-    code = jnp.where(gnorm < options.grad_tol, Result.CONVERGED, out.result)
+    code = jnp.where(gradient_converged(out.g, options.grad_tol), Result.CONVERGED, out.result)
     return out._replace(result=code.astype(jnp.int32), done=jnp.ones((), bool))
 
 
@@ -282,17 +313,7 @@ class DifferentiableNMPC:
                 f"nmpc_jax.BFGSOptions, got {type(self.nmpc.options).__name__}; "
                 f"'implicit' works with any solver"
             )
-        u = self.unrolled
-        for name in ("iterations", "trials"):
-            value = getattr(u, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"unrolled.{name}: must be an integer ≥ 1, got {value!r}")
-        if not 0 < u.shrink < 1:
-            raise ValueError(f"unrolled.shrink: must be in (0, 1), got {u.shrink}")
-        if not 0 < u.c1 < 1:
-            raise ValueError(f"unrolled.c1: must be in (0, 1), got {u.c1}")
-        if not self.implicit.tol > 0:
-            raise ValueError(f"implicit.tol: must be > 0, got {self.implicit.tol}")
+        # the unrolled and implicit options check themselves at construction
 
     @property
     def problem(self):

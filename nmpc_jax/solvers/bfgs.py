@@ -21,93 +21,44 @@ pass it as an ordinary (traced) argument -- it is a pytree, and every field, the
 included, may be a traced scalar, so changing options does not recompile -- or as a static
 argument (a NamedTuple of Python numbers is hashable; each distinct value compiles once).
 For ``vmap``, close over ``fun`` (``jax.vmap(functools.partial(bfgs_minimize, fun))``).
+
+The stop rule, the result codes and the bounded loop are those of every solver
+(`nmpc_jax.solvers.loop`, `nmpc_jax.solvers.solution`); `bfgs_solve` minimises the horizon
+cost J̄(U) of a tracking problem.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax import lax
 
+from nmpc_jax.ocp.objective import objective
+from nmpc_jax.ocp.problem import TrackingProblem
+from nmpc_jax.ocp.rollout import check_shapes
+from nmpc_jax.solvers import loop
+from nmpc_jax.solvers.checks import CheckedOptions, concrete, number
 from nmpc_jax.solvers.linesearch import ObjectiveFn, wolfe_line_search
+from nmpc_jax.solvers.solution import Result, Solution, SolverStats
 
 Array = jax.Array
 
 __all__ = [
     "BFGSOptions",
     "BFGSState",
-    "BFGSStats",
-    "Result",
-    "Solution",
     "bfgs_init",
     "bfgs_minimize",
     "bfgs_run",
     "bfgs_solution",
+    "bfgs_solve",
     "bfgs_step",
     "inverse_update",
-    "result_name",
 ]
 
 
-class Result:
-    """Integer result codes of :class:`BFGSState` / :class:`Solution` (``result`` field)."""
-
-    RUNNING = -1  #: not finished yet (only seen in intermediate states)
-    CONVERGED = 0  #: |f_j - f_{j-1}| < cost_tol or ||g||_inf < grad_tol (or g == 0)
-    MAX_ITERATIONS = 1  #: options.max_iterations iterations done
-    LINE_SEARCH_FAILED = 2  #: no decrease found even along steepest descent
-    NONFINITE = 3  #: f or g (or x) at the starting point is NaN/inf
-    MAX_EVALUATIONS = 4  #: options.max_evaluations calls of ``fun`` used
-    SKIPPED = 5  #: not solved: the closed loop had stopped the run (``stop_error``)
-
-
-_RESULT_NAMES = {v: k for k, v in vars(Result).items() if k.isupper()}
-
-
-def iteration_result(moved, failed, f_new, f_old, g_new, evaluations, iteration, o):
-    """The result code after one iteration of a descent solver (BFGS, Gauss–Newton), from
-    the options' stop rules: CONVERGED when it moved and |f_new − f_old| < cost_tol or
-    ‖g_new‖_∞ < grad_tol (or g = 0); LINE_SEARCH_FAILED when `failed` (within the evaluation
-    budget); MAX_EVALUATIONS, MAX_ITERATIONS when a budget is spent; RUNNING otherwise."""
-    gnorm = jnp.max(jnp.abs(g_new))
-    small = (jnp.abs(f_new - f_old) < o.cost_tol) | (gnorm < o.grad_tol) | (gnorm == 0)
-    out_eval = evaluations >= o.max_evaluations
-    return jnp.select(
-        [moved & small, failed & ~out_eval, out_eval, iteration >= o.max_iterations],
-        [
-            Result.CONVERGED,
-            Result.LINE_SEARCH_FAILED,
-            Result.MAX_EVALUATIONS,
-            Result.MAX_ITERATIONS,
-        ],
-        Result.RUNNING,
-    )
-
-
-def result_name(code: Any) -> str:
-    """Name of a result code (a Python int or a concrete scalar array), e.g. ``"CONVERGED"``."""
-    code = int(code)
-    return _RESULT_NAMES.get(code, f"UNKNOWN({code})")
-
-
-class BFGSOptions(NamedTuple):
-    """Solver options: a hashable NamedTuple (static use) and a pytree (traced use).
-
-    cost_tol: stop when ``|f_j - f_{j-1}| < cost_tol`` after a step (absolute; 0 disables).
-    grad_tol: stop when ``||g||_inf < grad_tol``.
-    max_iterations: maximum number of BFGS iterations.
-    max_evaluations: budget of calls of ``fun`` (initial evaluation and line search included).
-    c1, c2: strong-Wolfe constants.  max_linesearch_steps: evaluations per line search.
-    first_step: length ``||a d||`` of the first trial step while ``H`` is the unscaled identity
-      (start without ``H0``, or after a reset): trial ``a = min(1, first_step / ||g||_2)``.
-      Afterwards the unit quasi-Newton step ``a = 1`` is tried first.
-    approx_wolfe: roundoff allowance of the line search's approximate-Wolfe fallback, in units
-      of ``eps(dtype) |f|`` (``approx_tol = approx_wolfe * eps``); it lets the solver converge
-      to gradient accuracy when f differences drown in rounding error.  0: pure strong Wolfe.
-    """
-
+class _BFGSFields(NamedTuple):
     cost_tol: float = 1e-2
     grad_tol: float = 1e-8
     max_iterations: int = 100
@@ -117,6 +68,47 @@ class BFGSOptions(NamedTuple):
     max_linesearch_steps: int = 20
     first_step: float = 1.0
     approx_wolfe: float = 100.0
+
+
+class BFGSOptions(CheckedOptions, _BFGSFields):
+    """Solver options: a hashable NamedTuple (static use) and a pytree (traced use).
+
+    cost_tol ≥ 0: stop when ``|f_j - f_{j-1}| < cost_tol`` after a step (absolute; 0 disables).
+    grad_tol ≥ 0: stop when ``||g||_inf < grad_tol`` (or g = 0).
+    max_iterations ≥ 1: maximum number of BFGS iterations.
+    max_evaluations ≥ 1: budget of calls of ``fun`` (initial evaluation and line search
+      included; 1: the start's evaluation is the whole budget, no iteration runs).
+    c1, c2: strong-Wolfe constants, 0 < c1 < c2 < 1.  max_linesearch_steps ≥ 1: evaluations
+      per line search.
+    first_step > 0: length ``||a d||`` of the first trial step while ``H`` is the unscaled
+      identity (start without ``H0``, or after a reset): trial ``a = min(1, first_step /
+      ||g||_2)``.  Afterwards the unit quasi-Newton step ``a = 1`` is tried first.
+    approx_wolfe ≥ 0: roundoff allowance of the line search's approximate-Wolfe fallback, in
+      units of ``eps(dtype) |f|`` (``approx_tol = approx_wolfe * eps``); it lets the solver
+      converge to gradient accuracy when f differences drown in rounding error.  0: pure
+      strong Wolfe.
+
+    The fields are checked at construction (`nmpc_jax.solvers.checks`: concrete values only),
+    a bad one raising ValueError "solver.<field>: <rule>, got <value>".
+    """
+
+    __slots__ = ()
+
+    def _check(self) -> None:
+        loop.check_stop_rule(self)
+        wolfe = "(strong Wolfe: 0 < c1 < c2 < 1)"
+        number("solver.c1", self.c1, f"in (0, 1) {wolfe}", lambda v: 0 < v < 1)
+        c1 = self.c1 if concrete(self.c1) else 0
+        number("solver.c2", self.c2, f"in (c1 = {c1}, 1) {wolfe}", lambda v: c1 < v < 1)
+        number("solver.first_step", self.first_step, "> 0", lambda v: v > 0)
+        number("solver.approx_wolfe", self.approx_wolfe, "≥ 0 (0: pure strong Wolfe)",
+               lambda v: v >= 0)  # fmt: skip
+
+    @property
+    def fixed_iterations(self) -> bool:
+        """No convergence test: every solve runs max_iterations iterations
+        (`nmpc_jax.solvers.loop.fixed_iterations`)."""
+        return loop.fixed_iterations(self)
 
     # The solver interface (`nmpc_jax.solvers.protocol.Solver`): these options are the BFGS solver.
     def init(self, fun: ObjectiveFn, x0: Array, args: Any, H0: Array | None = None) -> BFGSState:
@@ -136,8 +128,9 @@ class BFGSState(NamedTuple):
     """Solver state (a pytree; under ``vmap`` every leaf gets a leading batch axis).
 
     x, g: shape of ``x0``; f, f_prev, step: ``()`` in the dtype of ``x0``; H: ``(n, n)``;
-    iteration, evaluations, linesearch_steps (calls of ``fun`` by line searches),
-    skipped_updates (curvature ``y.s`` too small), result: ``()`` int32; done: ``()`` bool;
+    iteration, evaluations, linesearch_evaluations (calls of ``fun`` by line searches),
+    skipped_updates (steps whose curvature ``y.s`` was too small for an update), result: ``()``
+    int32 (`nmpc_jax.Result`); done: ``()`` bool;
     step: last accepted line-search step; scale_pending: ``H`` is the unscaled identity and
     will be scaled by ``y.s / y.y`` (N&W eq. 6.20) before the next update.
     """
@@ -148,7 +141,7 @@ class BFGSState(NamedTuple):
     H: Array
     iteration: Array
     evaluations: Array
-    linesearch_steps: Array
+    linesearch_evaluations: Array
     skipped_updates: Array
     f_prev: Array
     result: Array
@@ -157,45 +150,9 @@ class BFGSState(NamedTuple):
     scale_pending: Array
 
 
-class BFGSStats(NamedTuple):
-    """Counters: calls of ``fun``, of which by line searches, and skipped BFGS updates."""
-
-    evaluations: Array
-    linesearch_steps: Array
-    skipped_updates: Array
-
-
-class Solution(NamedTuple):
-    """Result of :func:`bfgs_minimize`; ``x``, ``grad`` have the shape of ``x0``."""
-
-    x: Array
-    cost: Array
-    grad: Array
-    iterations: Array
-    result: Array
-    stats: BFGSStats
-    inverse_hessian: Array
-
-    @property
-    def U(self) -> Array:
-        """The minimiser under the tracking problem's name, U*: (N, 2) (the array ``x``)."""
-        return self.x
-
-
-def _i32(v):
-    return jnp.asarray(v, jnp.int32)
-
-
 def _evaluate(fun, x, args):
     f, g = fun(x, args)
     return jnp.asarray(f, x.dtype).reshape(()), jnp.asarray(g, x.dtype).reshape(x.shape)
-
-
-def _float_array(x0):
-    x0 = jnp.asarray(x0)
-    if not jnp.issubdtype(x0.dtype, jnp.floating):
-        x0 = x0.astype(jnp.asarray(1.0).dtype)
-    return x0
 
 
 def bfgs_init(fun: ObjectiveFn, x0: Array, args: Any, H0: Array | None = None) -> BFGSState:
@@ -206,27 +163,27 @@ def bfgs_init(fun: ObjectiveFn, x0: Array, args: Any, H0: Array | None = None) -
     solve for a warm start) is used as is.  A non-finite ``x0``, ``f`` or ``g`` gives a done state
     with code ``NONFINITE``.
     """
-    x0 = _float_array(x0)
+    x0 = loop.as_floating(x0)
     dtype, n = x0.dtype, x0.size
     f, g = _evaluate(fun, x0, args)
-    finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(x0))
+    result, done = loop.start_result(x0, f, g)
     if H0 is None:
         H, pending = jnp.eye(n, dtype=dtype), True
     else:
         H, pending = jnp.asarray(H0, dtype).reshape(n, n), False
-    zero = _i32(0)
+    zero = loop.int32(0)
     return BFGSState(
         x=x0,
         f=f,
         g=g,
         H=H,
         iteration=zero,
-        evaluations=_i32(1),
-        linesearch_steps=zero,
+        evaluations=loop.int32(1),
+        linesearch_evaluations=zero,
         skipped_updates=zero,
         f_prev=jnp.asarray(jnp.inf, dtype),
-        result=jnp.where(finite, Result.RUNNING, Result.NONFINITE).astype(jnp.int32),
-        done=~finite,
+        result=result,
+        done=done,
         step=jnp.zeros((), dtype),
         scale_pending=jnp.asarray(pending),
     )
@@ -303,7 +260,7 @@ def _iterate(fun, s: BFGSState, args, o: BFGSOptions) -> BFGSState:
 
     evaluations = s.evaluations + ls.evaluations
     iteration = s.iteration + 1
-    code = iteration_result(moved, failed, ls.f, s.f, ls.g, evaluations, iteration, o)
+    code = loop.iteration_result(moved, failed, ls.f, s.f, ls.g, evaluations, iteration, o)
     return BFGSState(
         x=ls.x.reshape(shape),
         f=ls.f,
@@ -311,7 +268,7 @@ def _iterate(fun, s: BFGSState, args, o: BFGSOptions) -> BFGSState:
         H=H,
         iteration=iteration,
         evaluations=evaluations,
-        linesearch_steps=s.linesearch_steps + ls.evaluations,
+        linesearch_evaluations=s.linesearch_evaluations + ls.evaluations,
         skipped_updates=s.skipped_updates + (moved & ~curv_ok).astype(jnp.int32),
         f_prev=s.f,
         result=code.astype(jnp.int32),
@@ -326,11 +283,11 @@ def _cast_options(options: BFGSOptions, dtype) -> BFGSOptions:
     return BFGSOptions(
         cost_tol=fl(options.cost_tol),
         grad_tol=fl(options.grad_tol),
-        max_iterations=_i32(options.max_iterations),
-        max_evaluations=_i32(options.max_evaluations),
+        max_iterations=loop.int32(options.max_iterations),
+        max_evaluations=loop.int32(options.max_evaluations),
         c1=fl(options.c1),
         c2=fl(options.c2),
-        max_linesearch_steps=_i32(options.max_linesearch_steps),
+        max_linesearch_steps=loop.int32(options.max_linesearch_steps),
         first_step=fl(options.first_step),
         approx_wolfe=fl(options.approx_wolfe),
     )
@@ -339,28 +296,16 @@ def _cast_options(options: BFGSOptions, dtype) -> BFGSOptions:
 def bfgs_step(
     fun: ObjectiveFn, state: BFGSState, args: Any, options: BFGSOptions = BFGSOptions()
 ) -> BFGSState:
-    """Advance by one iteration (identity on a done state).
-
-    Before stepping, a state whose ``||g||_inf < grad_tol`` (or ``g == 0``) is marked CONVERGED
-    and one whose iteration/evaluation budget is used up is marked accordingly, without calling
-    ``fun``.  After the step: CONVERGED if ``|f+ - f| < cost_tol`` or ``||g+||_inf < grad_tol``,
-    LINE_SEARCH_FAILED if no decrease was found along steepest descent (a failure with a BFGS
-    matrix first resets ``H`` to the identity and tries again next iteration), MAX_EVALUATIONS /
-    MAX_ITERATIONS when a budget runs out.  The returned iterate is always finite.
+    """Advance by one iteration (identity on a done state), with the stop rule of
+    `nmpc_jax.solvers.loop`: before stepping, a converged gradient or a spent budget marks the
+    state done without calling ``fun``; after it, CONVERGED if ``|f+ - f| < cost_tol`` or
+    ``||g+||_inf < grad_tol``, LINE_SEARCH_FAILED if no decrease was found along steepest
+    descent (a failure with a BFGS matrix first resets ``H`` to the identity and tries again
+    next iteration), MAX_EVALUATIONS / MAX_ITERATIONS when a budget runs out.  The returned
+    iterate is always finite.
     """
     o = _cast_options(options, state.x.dtype)
-    gnorm = jnp.max(jnp.abs(state.g))
-    converged = (gnorm < o.grad_tol) | (gnorm == 0)
-    out_eval = state.evaluations >= o.max_evaluations
-    out_iter = state.iteration >= o.max_iterations
-    stop = ~state.done & (converged | out_eval | out_iter)
-    code = jnp.select(
-        [converged, out_eval], [Result.CONVERGED, Result.MAX_EVALUATIONS], Result.MAX_ITERATIONS
-    ).astype(jnp.int32)
-    state = state._replace(
-        done=state.done | stop, result=jnp.where(stop, code, state.result).astype(jnp.int32)
-    )
-    return lax.cond(state.done, lambda s: s, lambda s: _iterate(fun, s, args, o), state)
+    return loop.guarded_step(lambda s: _iterate(fun, s, args, o), state, o)
 
 
 def bfgs_run(
@@ -370,28 +315,17 @@ def bfgs_run(
     options: BFGSOptions = BFGSOptions(),
     max_iterations: int | Array | None = None,
 ) -> BFGSState:
-    """Apply :func:`bfgs_step` until done, or at most ``max_iterations`` times (a bounded
-    ``lax.while_loop``; ``max_iterations`` may be traced).  ``bfgs_step`` is the identity on a
-    done state, so running ``k`` then ``k`` more iterations gives the state of ``2 k`` at once:
-    a real-time runner can advance the solver in jitted chunks and resume."""
-    limit = None if max_iterations is None else _i32(max_iterations)
-
-    def cond(c):
-        s, k = c
-        return ~s.done if limit is None else ~s.done & (k < limit)
-
-    def body(c):
-        s, k = c
-        return bfgs_step(fun, s, args, options), k + 1
-
-    return lax.while_loop(cond, body, (state, _i32(0)))[0]
+    """Apply :func:`bfgs_step` until done, or at most ``max_iterations`` times (the bounded,
+    resumable loop of `nmpc_jax.solvers.loop.run`; ``max_iterations`` may be traced)."""
+    return loop.run(lambda s: bfgs_step(fun, s, args, options), state, max_iterations)
 
 
 def bfgs_solution(state: BFGSState) -> Solution:
     """Package a state as a :class:`Solution`.  Iterates are finite by construction; a
-    non-finite ``x0`` (code NONFINITE) has its non-finite entries replaced by 0."""
-    x = jnp.where(jnp.isfinite(state.x), state.x, 0.0)
-    stats = BFGSStats(state.evaluations, state.linesearch_steps, state.skipped_updates)
+    non-finite ``x0`` (code NONFINITE) has its non-finite entries replaced by 0.
+    ``stats.safeguarded_iterations`` counts the skipped curvature updates."""
+    x = loop.finite_iterate(state.x)
+    stats = SolverStats(state.evaluations, state.linesearch_evaluations, state.skipped_updates)
     return Solution(x, state.f, state.g, state.iteration, state.result, stats, state.H)
 
 
@@ -409,3 +343,20 @@ def bfgs_minimize(
     """
     state = bfgs_init(fun, x0, args, H0)
     return bfgs_solution(bfgs_run(fun, state, args, options))
+
+
+@functools.partial(jax.jit, static_argnames="gradient")
+def bfgs_solve(
+    prob: TrackingProblem, U0, x0, ref, options=BFGSOptions(), *, gradient="adjoint", H0=None
+):
+    """Minimise the horizon cost J̄(U) from U0: (N, 2) with BFGS and a strong-Wolfe line search.
+
+    gradient: "adjoint" (the Hamiltonian sweep, default) or "ad" (reverse-mode AD).
+    Returns `nmpc_jax.Solution` with U = x = U*: (N, 2). Jitted (`gradient` is static, the
+    problem's static fields are part of its pytree structure): the first call with new shapes
+    compiles, later calls reuse the executable; it composes with an outer `jit`/`vmap`.
+    """
+    fun = objective(gradient)
+    check_shapes(prob, U0, x0, ref)
+    state = bfgs_init(fun, U0, (prob, x0, ref), H0)
+    return bfgs_solution(bfgs_run(fun, state, (prob, x0, ref), options))

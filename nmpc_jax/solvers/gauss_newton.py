@@ -12,20 +12,22 @@ a ← `shrink` · a, accepting the first a with J̄(U + a δU) ≤ J̄(U) + c1 a
 accuracy where differences of J̄ drown in rounding). The Gauss–Newton matrix is positive
 definite (R ≻ 0), so gᵀδU < 0; should δU still not be a finite descent direction (rounding,
 overflow) the iteration falls back to steepest descent with a first step of length
-`first_step` (counted in `stats.skipped_updates`). μ = `damping` ≥ 0 is a fixed
+`first_step` (counted in `stats.safeguarded_iterations`). μ = `damping` ≥ 0 is a fixed
 Levenberg–Marquardt term on the input block (0: plain Gauss–Newton).
 
 The inputs stay unconstrained (the intrinsic saturation n̄(n) is part of the dynamics).
 
-Stop rules and result codes as `nmpc_jax.solvers.bfgs`: CONVERGED when ‖g‖∞ < grad_tol (or g = 0),
-or after a step with |J̄_j − J̄_{j−1}| < cost_tol; LINE_SEARCH_FAILED when no trial is accepted
-(or the model at the accepted point is not finite: the iterate is then the last accepted
-one); MAX_ITERATIONS / MAX_EVALUATIONS (one evaluation: a linearisation, or a cost of a
-trial); NONFINITE when the cost or gradient at the start is not finite.
+The stop rule, result codes and loop of every solver (`nmpc_jax.solvers.loop`): CONVERGED
+when ‖g‖∞ < grad_tol (or g = 0), or after a step with |J̄_j − J̄_{j−1}| < cost_tol;
+LINE_SEARCH_FAILED when no trial is accepted (or the model at the accepted point is not
+finite: the iterate is then the last accepted one); MAX_ITERATIONS / MAX_EVALUATIONS (one
+evaluation: a linearisation, or a cost of a trial); NONFINITE when the cost or gradient at the
+start is not finite.
 
-Real-time iteration (acados's SQP-RTI): `GaussNewtonOptions(max_iterations=k, cost_tol=0,
-grad_tol=0)` runs exactly k iterations per sample (fewer only where g = 0 or a line search
-fails), warm-started by the NMPC's shift; `GaussNewtonOptions.real_time(k)` builds it.
+Real-time iteration (acados's SQP-RTI): `GaussNewtonOptions.real_time(k)` (max_iterations = k,
+cost_tol = grad_tol = 0: `nmpc_jax.solvers.loop.real_time_options`) runs exactly k iterations
+per sample (fewer only where g = 0 or a line search fails), warm-started by the NMPC's shift;
+`nmpc_jax.RealTimeIteration` runs the same iterations without the last linearisation.
 
 The state carries the model at its iterate (`StageModel`, a few N n_x² numbers): each
 iteration costs one linearisation and (usually) one cost evaluation. The solver is generic in
@@ -47,8 +49,10 @@ from jax import lax
 from nmpc_jax.ocp.objective import model_objective, value_objective
 from nmpc_jax.ocp.rollout import check_shapes
 from nmpc_jax.ocp.stage_model import StageModel
-from nmpc_jax.solvers.bfgs import BFGSStats, Result, Solution, iteration_result
+from nmpc_jax.solvers import loop
+from nmpc_jax.solvers.checks import CheckedOptions, number
 from nmpc_jax.solvers.riccati import riccati_direction
+from nmpc_jax.solvers.solution import Result, Solution, SolverStats
 
 Array = jax.Array
 
@@ -63,19 +67,7 @@ __all__ = [
 ]
 
 
-class GaussNewtonOptions(NamedTuple):
-    """Options of the Gauss–Newton solver: a hashable NamedTuple (static use) and a pytree
-    (traced use: new numbers never recompile).
-
-    cost_tol, grad_tol, max_iterations, max_evaluations: the stop rules and budgets of
-    `BFGSOptions` (the paper's |ΔJ̄| < 1e-2 by default). c1: the Armijo constant; shrink: the
-    backtracking ratio in (0, 1); max_linesearch_steps: cost evaluations per line search;
-    damping: μ ≥ 0 on the input block; first_step: ‖a d‖ of the first trial of a
-    steepest-descent fallback; approx_armijo: the rounding allowance in units of eps · |J̄|;
-    input_curvature: κ ≥ 0, the weight of the saturation/thrust curvature on the x_n block
-    (`nmpc_jax.ocp.linearisation`; 0: the plain generalised Gauss–Newton matrix).
-    """
-
+class _GaussNewtonFields(NamedTuple):
     cost_tol: float = 1e-2
     grad_tol: float = 1e-8
     max_iterations: int = 100
@@ -88,11 +80,49 @@ class GaussNewtonOptions(NamedTuple):
     approx_armijo: float = 100.0
     input_curvature: float = 1.0
 
+
+class GaussNewtonOptions(CheckedOptions, _GaussNewtonFields):
+    """Options of the Gauss–Newton solver: a hashable NamedTuple (static use) and a pytree
+    (traced use: new numbers never recompile).
+
+    cost_tol, grad_tol, max_iterations, max_evaluations: the stop rules and budgets of
+    `BFGSOptions` (the paper's |ΔJ̄| < 1e-2 by default). c1 in (0, 1): the Armijo constant;
+    shrink: the backtracking ratio in (0, 1); max_linesearch_steps ≥ 1: cost evaluations per
+    line search; damping: μ ≥ 0 on the input block; first_step > 0: ‖a d‖ of the first trial
+    of a steepest-descent fallback; approx_armijo ≥ 0: the rounding allowance in units of
+    eps · |J̄|; input_curvature: κ ≥ 0, the weight of the saturation/thrust curvature on the
+    x_n block (`nmpc_jax.ocp.linearisation`; 0: the plain generalised Gauss–Newton matrix).
+
+    The fields are checked at construction (`nmpc_jax.solvers.checks`: concrete values only),
+    a bad one raising ValueError "solver.<field>: <rule>, got <value>".
+    """
+
+    __slots__ = ()
+
+    def _check(self) -> None:
+        loop.check_stop_rule(self)
+        for name, rule, ok in (
+            ("c1", "in (0, 1)", lambda v: 0 < v < 1),
+            ("shrink", "in (0, 1)", lambda v: 0 < v < 1),
+            ("damping", "≥ 0", lambda v: v >= 0),
+            ("first_step", "> 0", lambda v: v > 0),
+            ("approx_armijo", "≥ 0 (0: plain Armijo)", lambda v: v >= 0),
+            ("input_curvature", "≥ 0 (0: plain Gauss–Newton)", lambda v: v >= 0),
+        ):
+            number(f"solver.{name}", getattr(self, name), rule, ok)
+
     @classmethod
     def real_time(cls, iterations_per_sample: int = 1, **kwargs) -> GaussNewtonOptions:
         """The real-time iteration: exactly `iterations_per_sample` iterations per solve, no
-        convergence test (cost_tol = grad_tol = 0)."""
-        return cls(max_iterations=iterations_per_sample, cost_tol=0.0, grad_tol=0.0, **kwargs)
+        convergence test (`nmpc_jax.solvers.loop.real_time_options`); kwargs: the other
+        fields."""
+        return loop.real_time_options(cls(**kwargs), iterations_per_sample)
+
+    @property
+    def fixed_iterations(self) -> bool:
+        """No convergence test: every solve runs max_iterations iterations
+        (`nmpc_jax.solvers.loop.fixed_iterations`)."""
+        return loop.fixed_iterations(self)
 
     def model(self):
         """The tracking model `model(U, args) -> (J̄, ∂J̄/∂U, StageModel)` with these options' κ."""
@@ -116,8 +146,8 @@ class GaussNewtonState(NamedTuple):
     """Solver state (a pytree; under ``vmap`` every leaf gets a leading batch axis).
 
     x, g: shape of ``x0``; f, f_prev, step: ``()``; model: the `StageModel` at x;
-    iteration, evaluations, linesearch_steps (cost evaluations by line searches), fallbacks
-    (steepest-descent iterations), result: ``()`` int32; done: ``()`` bool.
+    iteration, evaluations, linesearch_evaluations (cost evaluations by line searches),
+    fallbacks (steepest-descent iterations), result: ``()`` int32; done: ``()`` bool.
     """
 
     x: Array
@@ -126,16 +156,12 @@ class GaussNewtonState(NamedTuple):
     model: StageModel
     iteration: Array
     evaluations: Array
-    linesearch_steps: Array
+    linesearch_evaluations: Array
     fallbacks: Array
     f_prev: Array
     result: Array
     done: Array
     step: Array
-
-
-def _i32(v):
-    return jnp.asarray(v, jnp.int32)
 
 
 def _evaluate(model, x, args):
@@ -148,11 +174,11 @@ def _cast(o: GaussNewtonOptions, dtype) -> GaussNewtonOptions:
     return GaussNewtonOptions(
         cost_tol=fl(o.cost_tol),
         grad_tol=fl(o.grad_tol),
-        max_iterations=_i32(o.max_iterations),
-        max_evaluations=_i32(o.max_evaluations),
+        max_iterations=loop.int32(o.max_iterations),
+        max_evaluations=loop.int32(o.max_evaluations),
         c1=fl(o.c1),
         shrink=fl(o.shrink),
-        max_linesearch_steps=_i32(o.max_linesearch_steps),
+        max_linesearch_steps=loop.int32(o.max_linesearch_steps),
         damping=fl(o.damping),
         first_step=fl(o.first_step),
         approx_armijo=fl(o.approx_armijo),
@@ -163,24 +189,22 @@ def _cast(o: GaussNewtonOptions, dtype) -> GaussNewtonOptions:
 def gauss_newton_init(model, x0: Array, args: Any) -> GaussNewtonState:
     """Linearise at ``x0`` and build the initial state (a non-finite ``x0``, cost or gradient
     gives a done state with code NONFINITE)."""
-    x0 = jnp.asarray(x0)
-    if not jnp.issubdtype(x0.dtype, jnp.floating):
-        x0 = x0.astype(jnp.asarray(1.0).dtype)
+    x0 = loop.as_floating(x0)
     f, g, m = _evaluate(model, x0, args)
-    finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(x0))
-    zero = _i32(0)
+    result, done = loop.start_result(x0, f, g)
+    zero = loop.int32(0)
     return GaussNewtonState(
         x=x0,
         f=f,
         g=g,
         model=m,
         iteration=zero,
-        evaluations=_i32(1),
-        linesearch_steps=zero,
+        evaluations=loop.int32(1),
+        linesearch_evaluations=zero,
         fallbacks=zero,
         f_prev=jnp.asarray(jnp.inf, x0.dtype),
-        result=jnp.where(finite, Result.RUNNING, Result.NONFINITE).astype(jnp.int32),
-        done=~finite,
+        result=result,
+        done=done,
         step=jnp.zeros((), x0.dtype),
     )
 
@@ -212,7 +236,7 @@ def _iterate(model, value, s: GaussNewtonState, args, o: GaussNewtonOptions, lin
         ok = jnp.isfinite(f_t) & (f_t <= s.f + o.c1 * a * dp + allowance)
         return jnp.where(ok, a, o.shrink * a), t + 1, ok, f_t
 
-    start = (a0, _i32(0), jnp.asarray(False), s.f)
+    start = (a0, loop.int32(0), jnp.asarray(False), s.f)
     a, trials, found, f_trial = lax.while_loop(cond, body, start)
     x_new = jnp.where(found, s.x + a * d, s.x)
     if linearise:
@@ -224,7 +248,7 @@ def _iterate(model, value, s: GaussNewtonState, args, o: GaussNewtonOptions, lin
     moved = found & jnp.isfinite(f_new) & jnp.all(jnp.isfinite(g_new))
 
     iteration = s.iteration + 1
-    code = iteration_result(moved, ~moved, f_new, s.f, g_new, evaluations, iteration, o)
+    code = loop.iteration_result(moved, ~moved, f_new, s.f, g_new, evaluations, iteration, o)
     if not linearise:  # a stale model cannot be stepped from: the state is done
         code = jnp.where(code == Result.RUNNING, Result.MAX_ITERATIONS, code)
     keep = lambda new, old: jnp.where(moved, new, old)  # noqa: E731
@@ -236,7 +260,7 @@ def _iterate(model, value, s: GaussNewtonState, args, o: GaussNewtonOptions, lin
         model=m_new,
         iteration=iteration,
         evaluations=evaluations,
-        linesearch_steps=s.linesearch_steps + trials,
+        linesearch_evaluations=s.linesearch_evaluations + trials,
         fallbacks=s.fallbacks + (~descent).astype(jnp.int32),
         f_prev=s.f,
         result=code.astype(jnp.int32),
@@ -253,26 +277,13 @@ def gauss_newton_step(
     options: GaussNewtonOptions = GaussNewtonOptions(),
     linearise: bool = True,
 ) -> GaussNewtonState:
-    """Advance by one iteration (identity on a done state). Before stepping, a state with
-    ‖g‖∞ < grad_tol (or g = 0) is marked CONVERGED and one whose budget is used up is marked
-    MAX_EVALUATIONS / MAX_ITERATIONS, without evaluating anything. linearise=False (static):
-    no linearisation at the new iterate (`_iterate`); only for a step after which the state
-    is done (its g and model are then stale)."""
+    """Advance by one iteration (identity on a done state), with the stop rule of
+    `nmpc_jax.solvers.loop`: before stepping, a converged gradient or a spent budget marks the
+    state done without evaluating anything. linearise=False (static): no linearisation at the
+    new iterate (`_iterate`); only for a step after which the state is done (its g and model
+    are then stale)."""
     o = _cast(options, state.x.dtype)
-    gnorm = jnp.max(jnp.abs(state.g))
-    converged = (gnorm < o.grad_tol) | (gnorm == 0)
-    out_eval = state.evaluations >= o.max_evaluations
-    out_iter = state.iteration >= o.max_iterations
-    stop = ~state.done & (converged | out_eval | out_iter)
-    code = jnp.select(
-        [converged, out_eval], [Result.CONVERGED, Result.MAX_EVALUATIONS], Result.MAX_ITERATIONS
-    ).astype(jnp.int32)
-    state = state._replace(
-        done=state.done | stop, result=jnp.where(stop, code, state.result).astype(jnp.int32)
-    )
-    return lax.cond(
-        state.done, lambda s: s, lambda s: _iterate(model, value, s, args, o, linearise), state
-    )
+    return loop.guarded_step(lambda s: _iterate(model, value, s, args, o, linearise), state, o)
 
 
 def gauss_newton_run(
@@ -283,27 +294,18 @@ def gauss_newton_run(
     options: GaussNewtonOptions = GaussNewtonOptions(),
     max_iterations=None,
 ) -> GaussNewtonState:
-    """Apply `gauss_newton_step` until done, or at most ``max_iterations`` times (a bounded
-    `lax.while_loop`, ``max_iterations`` may be traced); resumable, as `bfgs_run`."""
-    limit = None if max_iterations is None else _i32(max_iterations)
-
-    def cond(c):
-        s, k = c
-        return ~s.done if limit is None else ~s.done & (k < limit)
-
-    def body(c):
-        s, k = c
-        return gauss_newton_step(model, value, s, args, options), k + 1
-
-    return lax.while_loop(cond, body, (state, _i32(0)))[0]
+    """Apply `gauss_newton_step` until done, or at most ``max_iterations`` times (the bounded,
+    resumable loop of `nmpc_jax.solvers.loop.run`; ``max_iterations`` may be traced)."""
+    step = lambda s: gauss_newton_step(model, value, s, args, options)  # noqa: E731
+    return loop.run(step, state, max_iterations)
 
 
 def gauss_newton_solution(state: GaussNewtonState) -> Solution:
     """The state as a `Solution`. Gauss–Newton keeps no quasi-Newton matrix: its
-    ``inverse_hessian`` is the identity (n, n); ``stats.skipped_updates`` counts the
+    ``inverse_hessian`` is the identity (n, n); ``stats.safeguarded_iterations`` counts the
     steepest-descent fallbacks. A non-finite ``x0`` has its non-finite entries replaced by 0."""
-    x = jnp.where(jnp.isfinite(state.x), state.x, 0.0)
-    stats = BFGSStats(state.evaluations, state.linesearch_steps, state.fallbacks)
+    x = loop.finite_iterate(state.x)
+    stats = SolverStats(state.evaluations, state.linesearch_evaluations, state.fallbacks)
     eye = jnp.eye(x.size, dtype=x.dtype)
     return Solution(x, state.f, state.g, state.iteration, state.result, stats, eye)
 
@@ -311,8 +313,7 @@ def gauss_newton_solution(state: GaussNewtonState) -> Solution:
 @jax.jit
 def gauss_newton_solve(prob, U0, x0, ref, options: GaussNewtonOptions = GaussNewtonOptions()):
     """Minimise the horizon cost J̄(U) from U0: (N, 2) by Gauss–Newton with a Riccati step and
-    an Armijo line search. Returns `nmpc_jax.solvers.bfgs.Solution` with U = x = U*: (N, 2), the
-    same
+    an Armijo line search. Returns `nmpc_jax.Solution` with U = x = U*: (N, 2), the same
     fields and result codes as `bfgs_solve`. Jitted; composes with an outer `jit`/`vmap`."""
     check_shapes(prob, U0, x0, ref)
     args = (prob, x0, ref)

@@ -27,11 +27,10 @@ import dataclasses
 from typing import Any
 
 import jax
-import numpy as np
 
+from nmpc_jax._util.checks import require
 from nmpc_jax._util.pytree import frozen_pytree, static
 from nmpc_jax.ocp.objective import value_objective
-from nmpc_jax.solvers.bfgs import Solution
 from nmpc_jax.solvers.gauss_newton import (
     GaussNewtonOptions,
     GaussNewtonState,
@@ -40,6 +39,8 @@ from nmpc_jax.solvers.gauss_newton import (
     gauss_newton_solution,
     gauss_newton_step,
 )
+from nmpc_jax.solvers.loop import real_time_options
+from nmpc_jax.solvers.solution import Solution
 
 __all__ = ["RealTimeIteration"]
 
@@ -50,32 +51,36 @@ class RealTimeIteration:
     """The real-time iteration (module docstring), a `nmpc_jax.solvers.protocol.Solver`.
 
     options: the Gauss–Newton line search, damping and curvature weight (its stop rules and
-    budgets are replaced: max_iterations = k, cost_tol = grad_tol = 0); iterations_per_sample:
-    k ≥ 1 (static: the steps are unrolled)."""
+    budgets are replaced by the real-time rule, `nmpc_jax.solvers.loop.real_time_options`:
+    max_iterations = k, cost_tol = grad_tol = 0); iterations_per_sample: k, an integer ≥ 1
+    (static: the steps are unrolled)."""
 
     options: GaussNewtonOptions = GaussNewtonOptions()
     iterations_per_sample: int = static(1)
 
     def __post_init__(self):
-        k = self.iterations_per_sample
-        if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)) or k < 1:
-            raise ValueError(f"solver.iterations_per_sample: must be an integer ≥ 1, got {k!r}")
-        object.__setattr__(self, "iterations_per_sample", int(k))
-        if not isinstance(self.options, GaussNewtonOptions):
-            raise ValueError(
-                f"options: expected nmpc_jax.GaussNewtonOptions, got {type(self.options)}"
-            )
+        require(
+            isinstance(self.options, GaussNewtonOptions),
+            "options",
+            "expected nmpc_jax.GaussNewtonOptions",
+            type(self.options),
+        )
+        self.real_time_options()  # checks k (the real-time rule's check)
+        object.__setattr__(self, "iterations_per_sample", int(self.iterations_per_sample))
 
     @property
     def max_iterations(self) -> int:
         """k, the iterations of every solve (the NMPC's budget check reads it)."""
         return self.iterations_per_sample
 
+    @property
+    def fixed_iterations(self) -> bool:
+        """True: every solve runs k iterations (its MAX_ITERATIONS is no budget hit)."""
+        return True
+
     def real_time_options(self) -> GaussNewtonOptions:
         """The Gauss–Newton options of k iterations without a convergence test."""
-        return GaussNewtonOptions(*self.options)._replace(
-            max_iterations=self.iterations_per_sample, cost_tol=0.0, grad_tol=0.0
-        )
+        return real_time_options(GaussNewtonOptions(*self.options), self.iterations_per_sample)
 
     def init(self, fun, x0: jax.Array, args: Any, H0=None) -> GaussNewtonState:
         """`gauss_newton_init` (one linearisation at the warm start ``x0``)."""
