@@ -12,9 +12,10 @@ per-step figures over the steps whose solves ran): its stored errors are censore
 Per controller: quantiles of the mean and max error, in which a lost run counts as an infinite
 error (it is worse than every run that was not lost, by how much is not simulated), as does a
 non-finite one; the divergence, lost and non-finite fractions, result-code totals, budget
-hits (MAX_ITERATIONS + MAX_EVALUATIONS steps), fallback totals and the worst runs (largest
-max error, lost ones first) with their keys and replay commands. An infinite quantile shows as
-inf in summary.md and as null in metrics.json (JSON has no infinity).
+hits and solve failures (`nmpc_jax.analysis.metrics.budget_hit_codes`, `SOLVE_FAILURES`),
+fallback totals and the worst runs (largest max error, lost ones first) with their keys and
+replay commands. An infinite quantile shows as inf in summary.md and as null in metrics.json
+(JSON has no infinity).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import numpy as np
 import nmpc_jax as nj
 from experiments import config
 from nmpc_jax.analysis import plotting
+from nmpc_jax.analysis.metrics import SOLVE_FAILURES, budget_hit_codes
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
 N_CODES = 6  # nmpc_jax.Result codes 0 … 5 (5: SKIPPED, the steps after a run was lost)
@@ -234,11 +236,8 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
                       f"monte_carlo.replay={i}",
         })  # fmt: skip
     steps = int(runs["result_counts"][0].sum())
-    # a solver of a set number of iterations per sample (solver=rti) ends every solve at
-    # MAX_ITERATIONS by design: only its evaluation budget counts
-    budget = [nj.Result.MAX_EVALUATIONS]
-    if not config.fixed_iterations(cfg):
-        budget.append(nj.Result.MAX_ITERATIONS)
+    budget = list(budget_hit_codes(config.fixed_iterations(cfg)))
+    failures = list(SOLVE_FAILURES)
     hits_per_run = runs["result_counts"][:, budget].sum(axis=1)
     censored = lambda key: np.where(lost, np.inf, runs[key])  # noqa: E731
     return {
@@ -267,6 +266,7 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
         "result_codes": {nj.result_name(c): int(codes[c]) for c in range(N_CODES)},
         "budget_hits": int(codes[budget].sum()),
         "runs_with_budget_hits": int(np.sum(hits_per_run > 0)),
+        "solve_failures": int(codes[failures].sum()),
         "fallbacks": {"shifted": int(falls[1]), "trim": int(falls[2])},
         "runs_with_fallbacks": int(np.sum(runs["fallback_counts"][:, 1:].sum(axis=1) > 0)),
         "iterations_mean": float(runs["iterations_mean"].mean()),

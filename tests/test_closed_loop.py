@@ -44,6 +44,7 @@ METRIC_KEYS = {
     "iterations_mean",
     "iterations_max",
     "budget_hits",
+    "solve_failures",
 }
 TIMING_KEYS = {"solve_time_mean_s", "solve_time_median_s", "solve_time_p99_s", "solve_time_max_s",
                "aborts", "aborts_kept"}  # fmt: skip
@@ -217,6 +218,11 @@ def test_tracking_metrics_of_the_nmpc(traj):
     assert m["position_error_max_m"] == pytest.approx(float(e.max()), rel=1e-12)
     assert m["position_error_mean_m"] == pytest.approx(float(e.mean()), rel=1e-12)
     assert m["iterations_max"] == int(np.max(traj.iterations))
-    assert m["budget_hits"] == int(np.sum(np.asarray(traj.result) != nj.Result.CONVERGED))
+    result = np.asarray(traj.result)
+    R = nj.Result
+    assert m["budget_hits"] == int(np.sum(np.isin(result, (R.MAX_ITERATIONS, R.MAX_EVALUATIONS))))
+    assert m["solve_failures"] == int(np.sum(np.isin(result, (R.LINE_SEARCH_FAILED, R.NONFINITE))))
+    assert m["budget_hits"] + m["solve_failures"] == int(np.sum(result != R.CONVERGED))
     no_solver = nj.tracking_metrics(traj, TS, solver=False)
-    assert set(no_solver) == METRIC_KEYS - {"iterations_mean", "iterations_max", "budget_hits"}
+    solver_keys = {"iterations_mean", "iterations_max", "budget_hits", "solve_failures"}
+    assert set(no_solver) == METRIC_KEYS - solver_keys

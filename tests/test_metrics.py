@@ -86,3 +86,15 @@ def test_a_fixed_iteration_solver_ends_at_max_iterations_without_a_budget_hit():
     traj = record(result=np.array([R.MAX_ITERATIONS, R.MAX_EVALUATIONS, R.MAX_ITERATIONS]))
     assert nj.tracking_metrics(traj, 0.2)["budget_hits"] == 3
     assert nj.tracking_metrics(traj, 0.2, fixed_iterations=True)["budget_hits"] == 1
+
+
+def test_a_failed_solve_is_no_budget_hit():
+    """A budget hit ran out of its budget; LINE_SEARCH_FAILED and NONFINITE are failures,
+    counted apart; CONVERGED and SKIPPED are neither (`budget_hit_codes`)."""
+    R = nj.Result
+    traj = record(result=np.array([R.LINE_SEARCH_FAILED, R.NONFINITE, R.MAX_EVALUATIONS]))
+    m = nj.tracking_metrics(traj, 0.2)
+    assert (m["budget_hits"], m["solve_failures"]) == (1, 2)
+    traj = record(result=np.array([R.CONVERGED, R.SKIPPED, R.MAX_ITERATIONS]))
+    m = nj.tracking_metrics(traj, 0.2)
+    assert (m["budget_hits"], m["solve_failures"]) == (1, 0)

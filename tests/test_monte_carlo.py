@@ -60,6 +60,10 @@ def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
         assert s["compute_s"] > 0 and len(s["divergence_by_current_speed"]) == 6, name
         assert s["nonfinite_runs"] == 0 and s["fallbacks"] == {"shifted": 0, "trim": 0}, name
         assert sum(s["result_codes"].values()) == 5 * 10, name
+        # the one budget-hit rule of the metrics (BFGS: MAX_ITERATIONS and MAX_EVALUATIONS)
+        codes = s["result_codes"]
+        assert s["budget_hits"] == codes["MAX_ITERATIONS"] + codes["MAX_EVALUATIONS"], name
+        assert s["solve_failures"] == codes["LINE_SEARCH_FAILED"] + codes["NONFINITE"], name
         # lost runs first (the earliest loss first), then the largest max error
         assert [(w["run"], w["lost"]) for w in s["worst"]] == [(4, True), (3, True), (1, False)]
         assert [w["lost_at_s"] for w in s["worst"]] == [0.2, pytest.approx(1.4), None]

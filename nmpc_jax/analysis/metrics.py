@@ -9,11 +9,11 @@ Definitions (per run of K samples, t_k = k T_s):
 - control effort: the RMS over samples of ‖n_cmd,k − n_c,k+1‖ [rad/s], the commanded modes'
   distance from the trim input of the sample they act on (a steady trim costs nothing);
 - control variation: the mean of ‖n_cmd,k − n_cmd,k−1‖ [rad/s] (how much the actuators move);
-- solver statistics over the steps: iterations, budget hits (any result other than CONVERGED,
-  not counting SKIPPED: the steps a recovery supervisor's feedback law was in charge; with
-  `fixed_iterations`, a solver that runs a set number of iterations per sample, the real-time
-  iteration, not counting MAX_ITERATIONS either: that is how every one of its solves ends),
-  and, where the steps were timed (the wall-clock runner), the wall time per step, the aborts
+- solver statistics over the steps: iterations, `budget_hits` (solves that ran out of their
+  budget: MAX_EVALUATIONS, and MAX_ITERATIONS unless the solver runs a fixed number of
+  iterations per sample, `budget_hit_codes`), `solve_failures` (LINE_SEARCH_FAILED or
+  NONFINITE, `SOLVE_FAILURES`), and, where the steps were timed (the wall-clock runner), the
+  wall time per step, the aborts
   (steps whose solve the runner aborted at its budget, `Trajectory.abort` ≠ 0) and
   `aborts_kept` (those of them that sent the previous command again, `Abort.KEEP`);
 - current estimate (runs with an estimator, `Trajectory.estimate`): the RMS over the samples
@@ -37,6 +37,28 @@ import numpy as np
 
 from nmpc_jax.control.controller import Abort
 from nmpc_jax.solvers.solution import Result
+
+#: the result codes of a solve that failed: no decrease found (LINE_SEARCH_FAILED; its iterate
+#: is the last accepted one) or a start that is not finite (NONFINITE; the controller falls
+#: back, `Trajectory.fallback`)
+SOLVE_FAILURES = (Result.LINE_SEARCH_FAILED, Result.NONFINITE)
+
+
+def budget_hit_codes(fixed_iterations: bool = False) -> tuple[int, ...]:
+    """The result codes of a budget hit, a solve that ran out of its budget before its stop
+    test was met: MAX_EVALUATIONS, and MAX_ITERATIONS unless the solver runs a fixed number of
+    iterations per solve (`fixed_iterations`, e.g. `nmpc_jax.RealTimeIteration`: every one of
+    its solves ends at MAX_ITERATIONS by design). A wall-clock abort ends at MAX_ITERATIONS
+    too, and counts (the time budget ran out).
+
+    Not budget hits: CONVERGED; SKIPPED (no solve ran: the closed loop had stopped the run, or
+    a recovery supervisor's feedback law was in charge);
+    LINE_SEARCH_FAILED and NONFINITE, which are failures (`SOLVE_FAILURES`, counted apart as
+    `solve_failures`): a larger budget would not have changed them, and counting them as budget
+    hits would let a failing solver pass for a slow one."""
+    if fixed_iterations:
+        return (Result.MAX_EVALUATIONS,)
+    return (Result.MAX_ITERATIONS, Result.MAX_EVALUATIONS)
 
 
 def position_error(traj) -> np.ndarray:
@@ -65,8 +87,8 @@ def tracking_metrics(
     `current_estimate_error_rms_after_30s_mps` (module docstring). `vehicle`: the craft whose
     `invalid_commands` define the validity violations (default: the catamaran's rule
     |n_d| > n_c; the Otter's is a propeller outside [n_min, n_max]). `fixed_iterations`: the
-    solver runs a set number of iterations per sample (`nmpc_jax.RealTimeIteration`), so
-    MAX_ITERATIONS is no budget hit."""
+    solver runs a set number of iterations per sample (its `fixed_iterations`, e.g.
+    `nmpc_jax.RealTimeIteration`), so MAX_ITERATIONS is no budget hit (`budget_hit_codes`)."""
     stopped = np.asarray(traj.stopped, bool)
     live = ~stopped  # the steps whose solves ran
     k_s = int(np.argmax(stopped)) if stopped.any() else None
@@ -102,13 +124,11 @@ def tracking_metrics(
     if solver and cmd.shape[0] > 0:
         it = np.asarray(traj.iterations)[live]
         res = np.asarray(traj.result)[live]
-        planned = [Result.CONVERGED, Result.SKIPPED]
-        if fixed_iterations:
-            planned.append(Result.MAX_ITERATIONS)
         out.update(
             iterations_mean=float(it.mean()),
             iterations_max=int(it.max()),
-            budget_hits=int(np.sum(~np.isin(res, planned))),
+            budget_hits=int(np.sum(np.isin(res, budget_hit_codes(fixed_iterations)))),
+            solve_failures=int(np.sum(np.isin(res, SOLVE_FAILURES))),
         )
         times = np.asarray(traj.solve_time)[live]
         if np.all(np.isfinite(times)):
