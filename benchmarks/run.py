@@ -152,29 +152,25 @@ def _paper_solve_problem(nmpc, ref, s0):
 
 
 def _options(solver: str, iterations_per_sample=None):
-    """(the NMPC's options, the options of a cold solve, the jitted solve) of `solver` (the
-    defaults: the paper's stop rule |ΔJ̄| < 1e-2), with `iterations_per_sample` the real-time
-    iteration. solver "rti": `nj.RealTimeIteration` (no linearisation after its last step;
-    its cold solves are those of `GaussNewtonOptions.real_time`, the same iterates)."""
+    """(the NMPC's solver, the options of a cold solve, the jitted cold solve) of `solver`, a
+    name of `nj.SOLVERS` (the defaults: the paper's stop rule |ΔJ̄| < 1e-2), with
+    `iterations_per_sample` its real-time iteration (`nj.build_solver`). "rti":
+    `nj.RealTimeIteration` (no linearisation after its last step; its cold solves are those
+    of its `real_time_options`, the same iterates); "gauss_newton" with iterations_per_sample:
+    `GaussNewtonOptions.real_time(k)` through the Gauss–Newton loop, which linearises after
+    its last step (what the real-time iteration is measured against)."""
     import jax
 
     import nmpc_jax as nj
 
-    base = {
-        "bfgs": nj.BFGSOptions,
-        "gauss_newton": nj.GaussNewtonOptions,
-        "rti": nj.GaussNewtonOptions,
-    }
-    options = base[solver]()
-    if solver == "rti" and iterations_per_sample is None:
-        iterations_per_sample = 1
-    if iterations_per_sample is not None:
-        options = options._replace(max_iterations=iterations_per_sample, cost_tol=0.0,
-                                   grad_tol=0.0)  # fmt: skip
-    solve = nj.bfgs_solve if solver == "bfgs" else nj.gauss_newton_solve
-    nmpc_options = options
-    if solver == "rti":
-        nmpc_options = nj.RealTimeIteration(options, iterations_per_sample)
+    if solver == "gauss_newton" and iterations_per_sample is not None:
+        nmpc_options = nj.GaussNewtonOptions.real_time(iterations_per_sample)
+    else:
+        nmpc_options = nj.build_solver(solver, iterations_per_sample)
+    options = nmpc_options
+    if isinstance(nmpc_options, nj.RealTimeIteration):
+        options = nmpc_options.real_time_options()
+    solve = nj.bfgs_solve if isinstance(options, nj.BFGSOptions) else nj.gauss_newton_solve
     return nmpc_options, options, jax.jit(lambda prob, U, x, w, o: solve(prob, U, x, w, o))
 
 

@@ -87,16 +87,13 @@ CRAFT_FIELDS = {
 }
 
 
-# The solvers of `controller.solver` and their options classes.
-SOLVERS = {"bfgs": nj.BFGSOptions, "gauss_newton": nj.GaussNewtonOptions}
-
-
 def _solver_fields():
-    """(name, type, field) of every options class's fields, each name once (the shared stop
-    rules and budgets first, as `BFGSOptions` orders them), then `iterations_per_sample`."""
+    """(name, type, field) of the fields of every options class of the solvers of
+    `controller.solver` (`nmpc_jax.SOLVERS`), each name once (the shared stop rules and budgets
+    first, as `BFGSOptions` orders them), then `iterations_per_sample`."""
     fields, seen = [], set()
-    for options in SOLVERS.values():
-        for name, default in options()._asdict().items():
+    for kind in nj.SOLVERS.values():
+        for name, default in kind.options()._asdict().items():
             if name not in seen:
                 seen.add(name)
                 fields.append((name, type(default), dataclasses.field(default=default)))
@@ -107,8 +104,8 @@ def _solver_fields():
 # `nmpc_jax.BFGSOptions` and `nmpc_jax.GaussNewtonOptions` as one structured config: their
 # fields, types and defaults, read from the options classes (the paper's stop rule
 # |ΔJ̄| < cost_tol, the budget, the line search); each solver reads the fields it has.
-# iterations_per_sample (null: off): the real-time iteration, exactly that many iterations
-# per sample (max_iterations = iterations_per_sample, cost_tol = grad_tol = 0).
+# iterations_per_sample (null: off; controller.solver=rti: 1): the real-time iteration of
+# that many iterations per sample (`nmpc_jax.build_solver`).
 SolverConfig = dataclasses.make_dataclass("SolverConfig", _solver_fields())
 SolverConfig.__doc__ = (
     "The fields of `nmpc_jax.BFGSOptions` and `nmpc_jax.GaussNewtonOptions`, and "
@@ -132,7 +129,7 @@ class ControllerConfig:
     kind: str = "nmpc"  # nmpc | lqr (the LQR gain-switching controller alone)
     horizon: int = 30  # N
     integral: bool = True  # integral action on the position error
-    solver: str = "bfgs"  # bfgs | gauss_newton (the options: the `solver` group)
+    solver: str = "bfgs"  # bfgs | gauss_newton | rti (the options: the `solver` group)
     gradient: str = "adjoint"  # adjoint | ad
     tail: str = "repeat"  # last warm-start entry: repeat | trim
     keep_hessian: bool = False  # warm start the BFGS matrix too (shifted)
@@ -365,7 +362,7 @@ def validate(cfg: TrackConfig) -> None:
     integer("controller.horizon", c.horizon, 1)
     for key in ("integral", "keep_hessian", "frozen", "realtime", "baseline"):
         flag(f"controller.{key}", getattr(c, key))
-    choice("controller.solver", c.solver, SOLVERS)
+    choice("controller.solver", c.solver, nj.SOLVERS)
     choice("controller.gradient", c.gradient, GRADIENTS)
     choice("controller.tail", c.tail, TAILS)
     _check_bounds(cfg, vehicle)
@@ -395,28 +392,12 @@ def validate(cfg: TrackConfig) -> None:
         f"in (0, controller.recovery.enter = {c.recovery.enter}) m",
         lambda v: 0 < v < c.recovery.enter,
     )
-    s = cfg.solver
-    integer("solver.max_iterations", s.max_iterations, 1)
-    integer("solver.max_evaluations", s.max_evaluations, 2)
-    number("solver.cost_tol", s.cost_tol, "≥ 0", lambda v: v >= 0)
-    number("solver.grad_tol", s.grad_tol, "≥ 0", lambda v: v >= 0)
-    number("solver.c1", s.c1, "in (0, 1) (strong Wolfe: 0 < c1 < c2 < 1)", lambda v: 0 < v < 1)
-    number("solver.c2", s.c2, f"in (c1 = {s.c1}, 1) (strong Wolfe)", lambda v: s.c1 < v < 1)
-    integer("solver.max_linesearch_steps", s.max_linesearch_steps, 1)
-    number("solver.first_step", s.first_step, "> 0", lambda v: v > 0)
-    number("solver.approx_wolfe", s.approx_wolfe, "≥ 0 (0: pure strong Wolfe)", lambda v: v >= 0)
-    number("solver.shrink", s.shrink, "in (0, 1)", lambda v: 0 < v < 1)
-    number("solver.damping", s.damping, "≥ 0", lambda v: v >= 0)
-    number("solver.approx_armijo", s.approx_armijo, "≥ 0 (0: plain Armijo)", lambda v: v >= 0)
-    number("solver.input_curvature", s.input_curvature, "≥ 0 (0: plain Gauss–Newton)",
-           lambda v: v >= 0)  # fmt: skip
-    need(
-        s.iterations_per_sample is None
-        or (is_int(s.iterations_per_sample) and s.iterations_per_sample >= 1),
-        "solver.iterations_per_sample",
-        "must be an integer ≥ 1 or null (off)",
-        s.iterations_per_sample,
-    )
+    # every solver's fields, whichever controller.solver picks: the library checks them
+    for name in nj.SOLVERS:
+        _build_solver(cfg, name)
+    # an experiment's budget allows an iteration (the library's max_evaluations = 1, the
+    # start's evaluation alone, is a zero budget)
+    integer("solver.max_evaluations", cfg.solver.max_evaluations, 2)
     w = cfg.weights
     for key, size in (("nu", 3), ("eta", 3), ("integral", 2), ("delay", 2), ("input", 2)):
         vector(f"weights.{key}", getattr(w, key), size, lambda v: v > 0, "scales must be > 0")
@@ -743,32 +724,19 @@ def build_bounds(cfg: TrackConfig, vehicle):
     return nj.Bounds(*(jnp.asarray(a, dtype=float) for a in arrays))
 
 
-def fixed_iterations(cfg: TrackConfig) -> bool:
-    """Whether the NMPC's solver runs a set number of iterations per sample
-    (`solver.iterations_per_sample`, e.g. `solver=rti`): each of its solves ends at
-    MAX_ITERATIONS by design, which the metrics then do not count as a budget hit."""
-    return cfg.solver.iterations_per_sample is not None
-
-
 def build_options(cfg: TrackConfig):
-    """The options of `controller.solver` from the `solver` fields it has; with
-    `solver.iterations_per_sample` = k the real-time iteration (k iterations, no
-    convergence test): for gauss_newton a `nmpc_jax.RealTimeIteration`, for bfgs its
-    options with that budget."""
-    name = cfg.controller.solver
-    if name not in SOLVERS:
-        raise ValueError(f"controller.solver: unknown option {name!r}, allowed: {list(SOLVERS)}")
-    options = SOLVERS[name]
+    """The solver of `controller.solver` (`nmpc_jax.build_solver`) from the `solver` fields
+    its options have; with `solver.iterations_per_sample` = k its real-time iteration (k
+    iterations, no convergence test). Its `fixed_iterations` tells the metrics whether
+    MAX_ITERATIONS is a budget hit. A bad value raises the library's ValueError, keyed
+    `solver.<field>`."""
+    return _build_solver(cfg, cfg.controller.solver)
+
+
+def _build_solver(cfg: TrackConfig, name: str):
     values = dataclasses.asdict(cfg.solver)
-    built = options(**{k: values[k] for k in options._fields})
-    k = values["iterations_per_sample"]
-    if k is None:
-        return built
-    built = built._replace(max_iterations=k, cost_tol=0.0, grad_tol=0.0)
-    if name == "gauss_newton":
-        # the real-time iteration without the linearisation after its last step
-        return nj.RealTimeIteration(built, iterations_per_sample=k)
-    return built
+    fields = nj.SOLVERS[name].options._fields if name in nj.SOLVERS else ()
+    return nj.build_solver(name, values["iterations_per_sample"], **{k: values[k] for k in fields})
 
 
 def build_nmpc(cfg: TrackConfig, prob, trims=None):

@@ -236,7 +236,7 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
                       f"monte_carlo.replay={i}",
         })  # fmt: skip
     steps = int(runs["result_counts"][0].sum())
-    budget = list(budget_hit_codes(config.fixed_iterations(cfg)))
+    budget = list(budget_hit_codes(config.build_options(cfg).fixed_iterations))
     failures = list(SOLVE_FAILURES)
     hits_per_run = runs["result_counts"][:, budget].sum(axis=1)
     censored = lambda key: np.where(lost, np.inf, runs[key])  # noqa: E731

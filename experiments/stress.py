@@ -140,6 +140,7 @@ def simulate_case(cfg: StressConfig, case: config.Case) -> list[dict]:
     s0 = config.build_initial_state(cfg, plant, ref)
     trims = nj.section_trims(vehicle, config.build_sections(cfg))
     controller = config.build_nmpc(cfg, config.build_problem(cfg, vehicle, case, trims), trims)
+    fixed = config.build_options(cfg).fixed_iterations  # for the budget hits
     key = jax.random.PRNGKey(cfg.seed)
     steps = config.steps(cfg, ref)
     c = cfg.controller
@@ -155,7 +156,7 @@ def simulate_case(cfg: StressConfig, case: config.Case) -> list[dict]:
             traj = nj.run_realtime(controller, plant, ref, s0, key, steps=steps, **timed)
             wall = time.perf_counter() - t0
             m = nj.tracking_metrics(traj, cfg.sample_time, vehicle=vehicle,
-                                    fixed_iterations=config.fixed_iterations(cfg))  # fmt: skip
+                                    fixed_iterations=fixed)  # fmt: skip
             rows.append({
                 "case": case.name, "policy": policy, "budget_ms": 1e3 * budget,
                 "slowdown": c.slowdown, **m, "steps": steps, "run_wall_s": wall,

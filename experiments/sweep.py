@@ -158,11 +158,12 @@ def sweep(cfg: SweepConfig, runs: list[Run], kind: str) -> tuple[list[dict], flo
         devices=cfg.sweep.devices, progress=progress,
     )  # fmt: skip
     wall = time.perf_counter() - t0
+    fixed = config.build_options(cfg).fixed_iterations  # for the budget hits
     rows = []
     for k, r in enumerate(runs):
         one = jax.tree_util.tree_map(lambda a, k=k: a[k], traj)
         m = nj.tracking_metrics(one, cfg.sample_time, solver=kind == "nmpc", vehicle=vehicle,
-                                fixed_iterations=config.fixed_iterations(cfg))  # fmt: skip
+                                fixed_iterations=fixed)  # fmt: skip
         vx, vy = r.case.current[0], r.case.current[1]
         rows.append({
             "controller": kind, "case": r.case.name, "current_speed": math.hypot(vx, vy),

@@ -68,7 +68,7 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
         log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
         metrics = nj.tracking_metrics(
             traj, cfg.sample_time, solver=name == "nmpc", current=case.current, vehicle=vehicle,
-            fixed_iterations=config.fixed_iterations(cfg))  # fmt: skip
+            fixed_iterations=config.build_options(cfg).fixed_iterations)  # fmt: skip
         out[name] = (traj, metrics)
     return out
 

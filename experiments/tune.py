@@ -378,7 +378,7 @@ def evaluate(parts: dict, weights, cfg: TuneConfig, loss: LossWeights) -> dict:
                     cfg.sample_time,
                     solver=name == "nmpc",
                     vehicle=parts["vehicle"],
-                    fixed_iterations=config.fixed_iterations(cfg),
+                    fixed_iterations=nmpc.options.fixed_iterations,
                 )
             )
         keys = [k for k, v in metrics[0].items() if isinstance(v, (int, float))]

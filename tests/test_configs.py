@@ -168,7 +168,8 @@ def test_gauss_newton_solver_and_real_time_iteration(config):
     assert bfgs_rti == nj.BFGSOptions(max_iterations=3, cost_tol=0.0, grad_tol=0.0)
     for override, match in [
         ("controller.solver=newton",
-         r"^controller.solver: unknown option, allowed: \['bfgs', 'gauss_newton'\], got 'newton'"),
+         r"^controller.solver: unknown option, allowed: \['bfgs', 'gauss_newton', 'rti'\], "
+         r"got 'newton'"),
         ("solver.iterations_per_sample=0", "^solver.iterations_per_sample: must be an integer"),
         ("solver.shrink=1.0", r"^solver.shrink: must be a finite number in \(0, 1\)"),
         ("solver.damping=-1", "^solver.damping:"),
