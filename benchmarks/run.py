@@ -193,6 +193,7 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     import numpy as np
 
     import nmpc_jax as nj
+    from nmpc_jax.analysis.metrics import budget_hit_codes
     from nmpc_jax.sim.plant import measure, plant_step
     from nmpc_jax.sim.realtime import device_leaves
 
@@ -204,6 +205,7 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     if keep_hessian:  # warm start the BFGS matrix too (controller.keep_hessian=true)
         nmpc = dataclasses.replace(nmpc, keep_hessian=True)
     options, solve_options, solve = _options(solver, iterations_per_sample)
+    fixed = options.fixed_iterations  # whether MAX_ITERATIONS is a budget hit
     nmpc = dataclasses.replace(nmpc, options=_cast(options, dtype))
     solve_options = _cast(solve_options, dtype)
     available = ref.time.shape[0] - 1 - horizon
@@ -291,7 +293,7 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
         "ms_warm": _stats_ms(st[10:]),
         "loop_ms_per_step": 1e3 * total / steps,
         "iterations_mean": float(np.asarray(rt.iterations).mean()),
-        "budget_hits": int(np.sum(np.asarray(rt.result) != nj.Result.CONVERGED)),
+        "budget_hits": int(np.sum(np.isin(np.asarray(rt.result), budget_hit_codes(fixed)))),
         "chunk": chunk,
     }
 
