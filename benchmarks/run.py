@@ -152,29 +152,25 @@ def _paper_solve_problem(nmpc, ref, s0):
 
 
 def _options(solver: str, iterations_per_sample=None):
-    """(the NMPC's options, the options of a cold solve, the jitted solve) of `solver` (the
-    defaults: the paper's stop rule |ΔJ̄| < 1e-2), with `iterations_per_sample` the real-time
-    iteration. solver "rti": `nj.RealTimeIteration` (no linearisation after its last step;
-    its cold solves are those of `GaussNewtonOptions.real_time`, the same iterates)."""
+    """(the NMPC's solver, the options of a cold solve, the jitted cold solve) of `solver`, a
+    name of `nj.SOLVERS` (the defaults: the paper's stop rule |ΔJ̄| < 1e-2), with
+    `iterations_per_sample` its real-time iteration (`nj.build_solver`). "rti":
+    `nj.RealTimeIteration` (no linearisation after its last step; its cold solves are those
+    of its `real_time_options`, the same iterates); "gauss_newton" with iterations_per_sample:
+    `GaussNewtonOptions.real_time(k)` through the Gauss–Newton loop, which linearises after
+    its last step (what the real-time iteration is measured against)."""
     import jax
 
     import nmpc_jax as nj
 
-    base = {
-        "bfgs": nj.BFGSOptions,
-        "gauss_newton": nj.GaussNewtonOptions,
-        "rti": nj.GaussNewtonOptions,
-    }
-    options = base[solver]()
-    if solver == "rti" and iterations_per_sample is None:
-        iterations_per_sample = 1
-    if iterations_per_sample is not None:
-        options = options._replace(max_iterations=iterations_per_sample, cost_tol=0.0,
-                                   grad_tol=0.0)  # fmt: skip
-    solve = nj.bfgs_solve if solver == "bfgs" else nj.gauss_newton_solve
-    nmpc_options = options
-    if solver == "rti":
-        nmpc_options = nj.RealTimeIteration(options, iterations_per_sample)
+    if solver == "gauss_newton" and iterations_per_sample is not None:
+        nmpc_options = nj.GaussNewtonOptions.real_time(iterations_per_sample)
+    else:
+        nmpc_options = nj.build_solver(solver, iterations_per_sample)
+    options = nmpc_options
+    if isinstance(nmpc_options, nj.RealTimeIteration):
+        options = nmpc_options.real_time_options()
+    solve = nj.bfgs_solve if isinstance(options, nj.BFGSOptions) else nj.gauss_newton_solve
     return nmpc_options, options, jax.jit(lambda prob, U, x, w, o: solve(prob, U, x, w, o))
 
 
@@ -197,6 +193,7 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     import numpy as np
 
     import nmpc_jax as nj
+    from nmpc_jax.analysis.metrics import budget_hit_codes
     from nmpc_jax.sim.plant import measure, plant_step
     from nmpc_jax.sim.realtime import device_leaves
 
@@ -208,6 +205,7 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     if keep_hessian:  # warm start the BFGS matrix too (controller.keep_hessian=true)
         nmpc = dataclasses.replace(nmpc, keep_hessian=True)
     options, solve_options, solve = _options(solver, iterations_per_sample)
+    fixed = options.fixed_iterations  # whether MAX_ITERATIONS is a budget hit
     nmpc = dataclasses.replace(nmpc, options=_cast(options, dtype))
     solve_options = _cast(solve_options, dtype)
     available = ref.time.shape[0] - 1 - horizon
@@ -295,7 +293,7 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
         "ms_warm": _stats_ms(st[10:]),
         "loop_ms_per_step": 1e3 * total / steps,
         "iterations_mean": float(np.asarray(rt.iterations).mean()),
-        "budget_hits": int(np.sum(np.asarray(rt.result) != nj.Result.CONVERGED)),
+        "budget_hits": int(np.sum(np.isin(np.asarray(rt.result), budget_hit_codes(fixed)))),
         "chunk": chunk,
     }
 

@@ -14,7 +14,7 @@ from nmpc_jax.control.controller import (
     Fallback,
     PhasedController,
 )
-from nmpc_jax.control.nmpc import NMPC, NMPCState, bfgs_solve
+from nmpc_jax.control.nmpc import NMPC, NMPCState
 from nmpc_jax.control.supervisor import Mode, RecoverySupervisor, SupervisorState
 from nmpc_jax.estimation.estimator import CurrentEKF, EKFState
 from nmpc_jax.estimation.online_reference import (
@@ -82,15 +82,18 @@ from nmpc_jax.sim.host import HostController, HostOutput, HostSolution, HostSolv
 from nmpc_jax.sim.plant import Plant, plant_step
 from nmpc_jax.sim.plant import initial_state as plant_initial_state
 from nmpc_jax.sim.realtime import ABORT_POLICIES, run_realtime, slowed_clock
-from nmpc_jax.solvers.bfgs import BFGSOptions, Result, Solution, result_name
+from nmpc_jax.solvers.bfgs import BFGSOptions, bfgs_solve
 from nmpc_jax.solvers.gauss_newton import GaussNewtonOptions, gauss_newton_solve
 from nmpc_jax.solvers.protocol import Solver
+from nmpc_jax.solvers.registry import SOLVERS, build_solver
 from nmpc_jax.solvers.riccati import riccati_direction
 from nmpc_jax.solvers.rti import RealTimeIteration
+from nmpc_jax.solvers.solution import Result, Solution, SolverStats, result_name
 
 __all__ = [
     "ABORT_POLICIES",
     "NMPC",
+    "SOLVERS",
     "SUITES",
     "Abort",
     "AwareStages",
@@ -124,6 +127,7 @@ __all__ = [
     "Sensors",
     "Solution",
     "Solver",
+    "SolverStats",
     "StageModel",
     "StageReference",
     "SupervisorState",
@@ -143,6 +147,7 @@ __all__ = [
     "box_penalty",
     "broadcast",
     "bryson_weights",
+    "build_solver",
     "closed_loop",
     "constant_reference",
     "current_aware_reference",
