@@ -233,9 +233,10 @@ def test_resume_budget_nonfinite_and_no_recompile():
     whole = run(state, 6)
     np.testing.assert_array_equal(half.x, whole.x)
     assert int(half.iteration) == 6 and not bool(half.done)
-    np.testing.assert_array_equal(
-        gauss_newton_run(model, value_objective, state, args, GN_TIGHT, 6).x, whole.x
-    )
+    # the same iterations run eagerly, op by op: another program, which may round differently
+    # where XLA fuses (by one ulp on an AVX2 CPU)
+    eager = gauss_newton_run(model, value_objective, state, args, GN_TIGHT, 6)
+    np.testing.assert_allclose(eager.x, whole.x, rtol=1e-13, atol=0)
     # the real-time iteration: exactly k iterations, a budget hit
     rti = nj.gauss_newton_solve(prob, U0, x0, ref, nj.GaussNewtonOptions.real_time(2))
     assert int(rti.iterations) == 2 and int(rti.result) == nj.Result.MAX_ITERATIONS

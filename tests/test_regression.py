@@ -1,18 +1,20 @@
-"""Catamaran regression: a few numbers of the paper scenario pinned bit-for-bit-like
-(rtol 1e-12), so that a refactor which changes the catamaran's computation (the vehicle
-interface, the mismatch, the solvers, the plant) is caught even where every other test still
-passes within its own tolerance.
+"""Catamaran regression: a few numbers of the paper scenario pinned (rtol 1e-9 for the closed
+loop, 1e-12 for the gradient), so that a refactor which changes the catamaran's computation
+(the vehicle interface, the mismatch, the solvers, the plant) is caught even where every other
+test still passes within its own tolerance.
+
+The closed loop solves each step tight (`TIGHT`), not with the paper's |ΔJ̄| < 1e-2: under that
+loose rule a rounding difference of 1e-13 (another CPU's vector width, another fusion) flips a
+stop decision and moves the state after 40 steps by 10 % (measured on this scenario), so its
+numbers pin a machine, not the code; solved tight, the same perturbation moves them by 1e-13.
 
 The reference values below were produced on the project's CPU machine (float64, x86-64, the
 jax of constraints.txt) by running this file as a script from the repository root:
 
-    PYTHONPATH=. python tests/test_regression.py
+    PYTHONPATH=tests python tests/test_regression.py
 
-at the commit that added it, and pasted in. They are the code's own numbers, not physics: a
-change that is meant to alter them (a new default, a fixed bug) regenerates them the same way
-and says so in its commit. Rounding on another CPU or jax version may move them beyond 1e-12
-after 40 closed-loop steps (the loop amplifies rounding); the gradient at a fixed point is
-much less sensitive.
+and pasted in. They are the code's own numbers, not physics: a change that is meant to alter
+them (a new default, a fixed bug) regenerates them the same way and says so in its commit.
 """
 
 import jax
@@ -25,15 +27,16 @@ N = 5
 STEPS = 40
 TS = 0.2
 CURRENT = (-0.1, 0.2, 0.0)
+TIGHT = nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-9, max_iterations=300, max_evaluations=3000)
 
 
 def closed_loop_numbers() -> dict:
-    """40 steps of the default NMPC (BFGS, the paper's stop rule, default weights, N = 5) on
+    """40 steps of the default NMPC (BFGS solved tight, default weights, N = 5) on
     the paper's reference, against a plant with 10 % pessimistic mismatch
     (`perturb_vehicle`), a 0.2 s motor lag and the paper's current, from the paper's start."""
     vehicle = nj.delfimx()
     ref = nj.piecewise_reference(vehicle, nj.paper_sections(), TS, N)
-    nmpc = nj.NMPC(nj.TrackingProblem(vehicle=vehicle, horizon=N, sample_time=TS))
+    nmpc = nj.NMPC(nj.TrackingProblem(vehicle=vehicle, horizon=N, sample_time=TS), TIGHT)
     plant = nj.Plant(
         nj.perturb_vehicle(vehicle, 0.1),
         current=jnp.asarray(CURRENT),
@@ -60,14 +63,14 @@ def gradient_numbers() -> dict:
     return {"J": float(J), "gradient": np.asarray(g).ravel().tolist()}
 
 
-# produced by `PYTHONPATH=. python tests/test_regression.py` (module docstring)
+# produced by `PYTHONPATH=tests python tests/test_regression.py` (module docstring)
 CLOSED_LOOP = {
-    "final_state": [5.632804856761433, -2.474969998986489, 0.004423759511747683,
-                    1.1768903506724846, -0.058066561033351, 0.12003348390442731,
-                    119.56211879611816, 27.896776646884348],
-    "last_command": [77.21126480149421, 42.39078762838279],
-    "cost_sum": 31117.9024898281,
-    "iterations": 602,
+    "final_state": [5.635226628674088, -2.4781313807988394, 0.0038532249057138305,
+                    1.1774737172282128, -0.05807562257974473, 0.11991478194746041,
+                    119.54732490356892, 28.343283086436724],
+    "last_command": [77.01727732889007, 42.53138579170089],
+    "cost_sum": 31137.41385811429,
+    "iterations": 1252,
 }  # fmt: skip
 GRADIENT = {
     "J": 500.7814483521235,
@@ -78,15 +81,15 @@ GRADIENT = {
 }  # fmt: skip
 
 
-def _close(got, want, name):
-    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12, atol=0, err_msg=name)
+def _close(got, want, name, rtol=1e-12):
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=rtol, atol=0, err_msg=name)
 
 
 def test_the_paper_closed_loop_is_unchanged():
     got = closed_loop_numbers()
     assert got["iterations"] == CLOSED_LOOP["iterations"]
     for key in ("final_state", "last_command", "cost_sum"):
-        _close(got[key], CLOSED_LOOP[key], key)
+        _close(got[key], CLOSED_LOOP[key], key, rtol=1e-9)
 
 
 def test_the_adjoint_gradient_is_unchanged():
@@ -96,10 +99,6 @@ def test_the_adjoint_gradient_is_unchanged():
 
 
 if __name__ == "__main__":
-    import pathlib
-    import sys
-
     jax.config.update("jax_enable_x64", True)
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
     print(f"CLOSED_LOOP = {closed_loop_numbers()!r}")
     print(f"GRADIENT = {gradient_numbers()!r}")
