@@ -238,3 +238,30 @@ __all__ += [
     "weights_from_params",
     "with_weights",
 ]
+
+# Paths of lines and arcs and the progress rule (spec §11).
+from nmpc_jax.ocp.path import (  # noqa: E402
+    Path,
+    PathPoint,
+    Projection,
+    cross_track_error,
+    line_arc_path,
+    nearest_point,
+    path_from_sections,
+    progress,
+    progress_step,
+    waypoint_path,
+)
+
+__all__ += [
+    "Path",
+    "PathPoint",
+    "Projection",
+    "cross_track_error",
+    "line_arc_path",
+    "nearest_point",
+    "path_from_sections",
+    "progress",
+    "progress_step",
+    "waypoint_path",
+]
