@@ -239,7 +239,8 @@ __all__ += [
     "with_weights",
 ]
 
-# Paths of lines and arcs and the progress rule (spec §11).
+# Paths of lines and arcs, the progress rule and the path-following metrics (spec §11).
+from nmpc_jax.analysis.path_metrics import path_metrics  # noqa: E402
 from nmpc_jax.ocp.path import (  # noqa: E402
     Path,
     PathPoint,
@@ -261,6 +262,7 @@ __all__ += [
     "line_arc_path",
     "nearest_point",
     "path_from_sections",
+    "path_metrics",
     "progress",
     "progress_step",
     "waypoint_path",
