@@ -8,6 +8,11 @@ penalty F_S for state and input bounds.
 with h(a) = max(a, 0). For finite bounds h(|a − a_center| − a_range) equals
 max(a − a_upper, 0) + max(a_lower − a, 0), the form used here: it also admits infinite bounds
 (an unbounded component) without NaN.
+
+A problem whose bounded quantities are not its error states themselves passes `offset`: the
+state box then bounds z = x + offset (the path-following problem bounds the absolute progress
+s = s̄_i + s_e and path speed v_s = V_i + v_e, `nmpc_jax.ocp.path_problem`). The input
+dimension n_u is that of the problem (2 for tracking).
 """
 
 from __future__ import annotations
@@ -20,8 +25,8 @@ import numpy as np
 
 
 class Weights(NamedTuple):
-    """Q: (n_x, n_x) stage state weight, R: (2, 2) input weight, P: (n_x, n_x) terminal weight;
-    all symmetric positive definite."""
+    """Q: (n_x, n_x) stage state weight, R: (n_u, n_u) input weight (n_u = 2 for tracking),
+    P: (n_x, n_x) terminal weight; all symmetric positive definite."""
 
     Q: jax.Array
     R: jax.Array
@@ -29,7 +34,7 @@ class Weights(NamedTuple):
 
 
 class Bounds(NamedTuple):
-    """Box bounds for the penalty F_S. state_*: (n_x,), input_*: (2,); weights w ≥ 0.
+    """Box bounds for the penalty F_S. state_*: (n_x,), input_*: (n_u,); weights w ≥ 0.
 
     Use ±inf for an unbounded component (its penalty is then identically zero).
     """
@@ -48,24 +53,27 @@ def box_penalty(a, lower, upper, weight):
     return 0.5 * jnp.sum(weight * excess**2), weight * excess
 
 
-def stage_cost(weights: Weights, bounds: Bounds | None, x, u):
-    """L̄(x, u) = ½ (xᵀQx + uᵀRu) + F_S(x, u) and its gradients ((n_x,), (2,))."""
+def stage_cost(weights: Weights, bounds: Bounds | None, x, u, offset=None):
+    """L̄(x, u) = ½ (xᵀQx + uᵀRu) + F_S(x + offset, u) and its gradients ((n_x,), (n_u,));
+    offset: (n_x,) or None (zero)."""
     qx, ru = weights.Q @ x, weights.R @ u
     value = 0.5 * (x @ qx + u @ ru)
     if bounds is None:
         return value, qx, ru
-    px, gx = box_penalty(x, bounds.state_lower, bounds.state_upper, bounds.state_weight)
+    z = x if offset is None else x + offset
+    px, gx = box_penalty(z, bounds.state_lower, bounds.state_upper, bounds.state_weight)
     pu, gu = box_penalty(u, bounds.input_lower, bounds.input_upper, bounds.input_weight)
     return value + px + pu, qx + gx, ru + gu
 
 
-def terminal_cost(weights: Weights, bounds: Bounds | None, x):
-    """F̄(x) = ½ xᵀPx + F_S(x, 0) and its gradient (n_x,)."""
+def terminal_cost(weights: Weights, bounds: Bounds | None, x, offset=None):
+    """F̄(x) = ½ xᵀPx + F_S(x + offset, 0) and its gradient (n_x,)."""
     px = weights.P @ x
     value = 0.5 * (x @ px)
     if bounds is None:
         return value, px
-    pen, grad = box_penalty(x, bounds.state_lower, bounds.state_upper, bounds.state_weight)
+    z = x if offset is None else x + offset
+    pen, grad = box_penalty(z, bounds.state_lower, bounds.state_upper, bounds.state_weight)
     zero_u = jnp.zeros_like(bounds.input_lower)
     pen_u, _ = box_penalty(zero_u, bounds.input_lower, bounds.input_upper, bounds.input_weight)
     return value + pen + pen_u, px + grad
@@ -78,21 +86,23 @@ def box_penalty_curvature(a, lower, upper, weight):
     return jnp.where(outside, weight, jnp.zeros_like(weight))
 
 
-def stage_cost_hessians(weights: Weights, bounds: Bounds | None, x, u):
-    """∇²_xx L̄ = Q + diag(w_x [x outside]): (n_x, n_x) and ∇²_uu L̄ = R + diag(w_u [u
-    outside]): (2, 2): the exact Hessians of the convex outer terms (no x–u coupling)."""
+def stage_cost_hessians(weights: Weights, bounds: Bounds | None, x, u, offset=None):
+    """∇²_xx L̄ = Q + diag(w_x [x + offset outside]): (n_x, n_x) and ∇²_uu L̄ = R + diag(w_u
+    [u outside]): (n_u, n_u): the exact Hessians of the convex outer terms (no x–u coupling)."""
     if bounds is None:
         return weights.Q, weights.R
-    cx = box_penalty_curvature(x, bounds.state_lower, bounds.state_upper, bounds.state_weight)
+    z = x if offset is None else x + offset
+    cx = box_penalty_curvature(z, bounds.state_lower, bounds.state_upper, bounds.state_weight)
     cu = box_penalty_curvature(u, bounds.input_lower, bounds.input_upper, bounds.input_weight)
     return weights.Q + jnp.diag(cx), weights.R + jnp.diag(cu)
 
 
-def terminal_cost_hessian(weights: Weights, bounds: Bounds | None, x):
-    """∇²F̄(x) = P + diag(w_x [x outside]): (n_x, n_x)."""
+def terminal_cost_hessian(weights: Weights, bounds: Bounds | None, x, offset=None):
+    """∇²F̄(x) = P + diag(w_x [x + offset outside]): (n_x, n_x)."""
     if bounds is None:
         return weights.P
-    cx = box_penalty_curvature(x, bounds.state_lower, bounds.state_upper, bounds.state_weight)
+    z = x if offset is None else x + offset
+    cx = box_penalty_curvature(z, bounds.state_lower, bounds.state_upper, bounds.state_weight)
     return weights.P + jnp.diag(cx)
 
 
@@ -123,9 +133,9 @@ def check_spd(name: str, matrix, size: int) -> np.ndarray:
     return a
 
 
-def check_bounds(bounds: Bounds, state_dim: int) -> None:
+def check_bounds(bounds: Bounds, state_dim: int, input_dim: int = 2) -> None:
     """Validate shapes, order and weights of a Bounds with concrete values."""
-    for field, size in (("state", state_dim), ("input", 2)):
+    for field, size in (("state", state_dim), ("input", input_dim)):
         lower = np.asarray(getattr(bounds, f"{field}_lower"), dtype=float)
         upper = np.asarray(getattr(bounds, f"{field}_upper"), dtype=float)
         weight = np.asarray(getattr(bounds, f"{field}_weight"), dtype=float)
@@ -145,10 +155,11 @@ def check_bounds(bounds: Bounds, state_dim: int) -> None:
             raise ValueError(f"bounds.{field}_weight: must be finite and ≥ 0, got {weight}")
 
 
-def unbounded(state_dim: int) -> Bounds:
+def unbounded(state_dim: int, input_dim: int = 2) -> Bounds:
     """A Bounds with every component unbounded (F_S ≡ 0), a start for setting a few entries."""
     inf = np.full(state_dim, np.inf)
+    inf_u = np.full(input_dim, np.inf)
     return Bounds(
         jnp.asarray(-inf), jnp.asarray(inf), jnp.zeros(state_dim),
-        jnp.asarray(-np.full(2, np.inf)), jnp.asarray(np.full(2, np.inf)), jnp.zeros(2),
+        jnp.asarray(-inf_u), jnp.asarray(inf_u), jnp.zeros(input_dim),
     )  # fmt: skip

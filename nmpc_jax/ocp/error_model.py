@@ -60,7 +60,7 @@ def tracking_error(eta, nu_r, eta_c, nu_c):
     return nu_r - nu_c, eta_e
 
 
-def _rotate_transpose(psi, w):
+def rotate_transpose(psi, w):
     """J(ψ)ᵀ w and d/dψ [J(ψ)ᵀ w], for w: (3,)."""
     c, s = jnp.cos(psi), jnp.sin(psi)
     value = jnp.stack([c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]])
@@ -69,15 +69,27 @@ def _rotate_transpose(psi, w):
 
 
 def error_step(
-    vehicle: Vehicle, sample_time, current, integral: bool, x, u, ref: StageReference, ref_next
+    vehicle: Vehicle,
+    sample_time,
+    current,
+    integral: bool,
+    x,
+    u,
+    ref: StageReference,
+    ref_next,
+    target=None,
 ):
-    """x_{i+1} = f(x_i, u_i): (n_x,); ref is the stage-i trim, ref_next the stage-(i+1) one."""
+    """x_{i+1} = f(x_i, u_i): (n_x,); ref is the stage-i trim, ref_next the stage-(i+1) one.
+
+    target: (3,) the velocity of the reference pose in its own frame, J(ψ_c)ᵀ η̇_c, where it
+    is not the trim velocity ref.nu (None: ref.nu, the tracking problem's trim trajectory;
+    the path-following problem's virtual target, `nmpc_jax.ocp.path_model`)."""
     nu_e, eta_e, x_n = x[0:3], x[3:6], x[-2:]
     nu_r = nu_e + ref.nu
     n_bar = saturate(vehicle, ref.n + x_n)
     acc = body_acceleration(vehicle, nu_r, n_bar)
-    rot_c, _ = _rotate_transpose(eta_e[2], ref.nu)
-    rot_f, _ = _rotate_transpose(eta_e[2] + ref.psi, current)
+    rot_c, _ = rotate_transpose(eta_e[2], ref.nu if target is None else target)
+    rot_f, _ = rotate_transpose(eta_e[2] + ref.psi, current)
     r = nu_r[2]
     skew = jnp.stack([-r * eta_e[1], r * eta_e[0], jnp.zeros_like(r)])
     eta_dot = nu_r - rot_c - skew + rot_f
@@ -89,10 +101,11 @@ def error_step(
 
 
 def error_step_jacobian(
-    vehicle: Vehicle, sample_time, current, integral: bool, x, ref: StageReference
+    vehicle: Vehicle, sample_time, current, integral: bool, x, ref: StageReference, target=None
 ):
-    """A = ∂f/∂x: (n_x, n_x), derived by hand. (∂f/∂u = [0; I₂] is constant: u only enters
-    the delay state.)
+    """A = ∂f/∂x: (n_x, n_x), derived by hand (target as in `error_step`: ν_c in the ∂/∂ψ_e
+    column is then the target's velocity). (∂f/∂u = [0; I₂] is constant: u only enters the
+    delay state.)
 
     Blocks, with T = T_s, a = ν̇_r, ψ_e the heading error and r = ν_c,3 + ν_e,3:
       ∂ν_e'/∂ν_e = I + T ∂a/∂ν_r,          ∂ν_e'/∂x_n = T ∂a/∂n̄ · ∂n̄/∂n
@@ -106,8 +119,8 @@ def error_step_jacobian(
     nu_r = nu_e + ref.nu
     n_bar, dsat = saturate_with_jacobian(vehicle, ref.n + x_n)
     a_nu, a_n = body_acceleration_jacobians(vehicle, nu_r, n_bar)
-    _, drot_c = _rotate_transpose(eta_e[2], ref.nu)
-    _, drot_f = _rotate_transpose(eta_e[2] + ref.psi, current)
+    _, drot_c = rotate_transpose(eta_e[2], ref.nu if target is None else target)
+    _, drot_f = rotate_transpose(eta_e[2] + ref.psi, current)
     r = nu_r[2]
     eye3 = jnp.eye(3, dtype=dtype)
     zero = jnp.zeros_like(r)
