@@ -4,17 +4,19 @@ With H_i = L̄_i + λ_{i+1}ᵀ f(x_i, u_i), the multipliers chosen as
 
     λ_N = ∂F̄_N/∂x_N,   λ_i = ∂H_i/∂x_i = ∂L̄_i/∂x_i + A_iᵀ λ_{i+1}   (i = N−1, …, 1)
 
-make ∂J̄/∂u_i = ∂H_i/∂u_i = ∂L̄_i/∂u_i + B_iᵀ λ_{i+1}. Here A_i = ∂f/∂x comes from the
-hand-derived Jacobians of `error_model.error_step_jacobian`, and B_i = ∂f/∂u = [0; I₂] (u_i
-only enters the delay state), so ∂H_i/∂u_i = R u_i + ∂F_S/∂u_i + λ_{i+1}[x_n]. No automatic
-differentiation is involved: this is the independent check on `jax.grad` of the rollout.
+make ∂J̄/∂u_i = ∂H_i/∂u_i = ∂L̄_i/∂u_i + B_iᵀ λ_{i+1}, for any horizon problem
+(`nmpc_jax.ocp.horizon.HorizonProblem`): A_i = ∂f/∂x are its hand-derived Jacobians
+(`state_jacobians`; tracking: `error_model.error_step_jacobian`) and B_iᵀ λ_{i+1} its
+`costate_input` (tracking: B_i = ∂f/∂u = [0; I₂], u_i only enters the delay state, so
+∂H_i/∂u_i = R u_i + ∂F_S/∂u_i + λ_{i+1}[x_n]). No automatic differentiation is involved:
+this is the independent check on `jax.grad` of the rollout.
 
 Evaluation order (for speed on a CPU, where every small XLA operation inside a loop costs
 about as much as its arithmetic): the forward rollout is one scan; then the stage gradients
 ∂L̄_i/∂x_i, ∂L̄_i/∂u_i and the Jacobians A_i: (N, n_x, n_x) of all stages are computed at
 once, vectorised over the stages (they depend on X only, not on λ); the reverse scan is left
 with the linear recursion λ_i = ∂L̄_i/∂x_i + A_iᵀ λ_{i+1} alone. The gradient rows are then
-∂L̄_i/∂u_i + λ_{i+1}[x_n] for all i at once.
+∂L̄_i/∂u_i + B_iᵀ λ_{i+1} for all i at once.
 
 Padded horizon (`prob.active_horizon` = N_a): with the stage masks w_i = [i < N_a] and the
 terminal indicator t_i = [i = N_a] (i = 0 … N), J̄ = Σ_i w_i L̄_i + Σ_i t_i F̄(x_i) and
@@ -33,21 +35,15 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from nmpc_jax.ocp.cost import stage_cost, terminal_cost
-from nmpc_jax.ocp.error_model import StageReference, error_step_jacobian
-from nmpc_jax.ocp.problem import TrackingProblem
+from nmpc_jax.ocp.horizon import HorizonProblem
 from nmpc_jax.ocp.rollout import check_shapes, rollout_unchecked, stage_masks, stage_pairs
 
 
-def stage_derivatives(prob: TrackingProblem, X, U, ref: StageReference):
-    """(∂L̄_i/∂x_i: (N, n_x), ∂L̄_i/∂u_i: (N, 2), A_i: (N, n_x, n_x)) at x_i = X[i], i < N."""
+def stage_derivatives(prob: HorizonProblem, X, U, ref):
+    """(∂L̄_i/∂x_i: (N, n_x), ∂L̄_i/∂u_i: (N, n_u), A_i: (N, n_x, n_x)) at x_i = X[i], i < N."""
     now, _ = stage_pairs(ref)
-    _, dl_dx, dl_du = jax.vmap(stage_cost, in_axes=(None, None, 0, 0))(
-        prob.weights, prob.bounds, X[:-1], U
-    )
-    jac = jax.vmap(error_step_jacobian, in_axes=(None, None, None, None, 0, 0))
-    A = jac(prob.vehicle, prob.sample_time, prob.current, prob.integral, X[:-1], now)
-    return dl_dx, dl_du, A
+    _, dl_dx, dl_du = prob.stage_costs(X, U, ref)
+    return dl_dx, dl_du, prob.state_jacobians(X, now)
 
 
 def _sweep(lam_n, forcing, A):
@@ -62,41 +58,42 @@ def _sweep(lam_n, forcing, A):
     return lam_next  # row i holds λ_{i+1}
 
 
-def adjoint_unchecked(prob: TrackingProblem, U, x0, ref: StageReference):
-    """(J̄, ∂J̄/∂U: (N, 2)) by the sweep, without the shape checks or the `jit` of
+def adjoint_unchecked(prob: HorizonProblem, U, x0, ref):
+    """(J̄, ∂J̄/∂U: (N, n_u)) by the sweep, without the shape checks or the `jit` of
     `adjoint_value_and_gradient`: the building block inside other traced code (the solvers)."""
     if prob.active_horizon is not None:
         return _masked_adjoint(prob, U, x0, ref)
     X, cost = rollout_unchecked(prob, U, x0, ref)
-    _, lam_n = terminal_cost(prob.weights, prob.bounds, X[-1])
+    _, lam_n = prob.terminal_cost(X[-1], ref)
     dl_dx, dl_du, A = stage_derivatives(prob, X, U, ref)
     lam_next = _sweep(lam_n, dl_dx, A)
-    return cost, dl_du + lam_next[:, -2:]
+    return cost, dl_du + prob.costate_input(lam_next)
 
 
-def _masked_adjoint(prob: TrackingProblem, U, x0, ref: StageReference):
+def _masked_adjoint(prob: HorizonProblem, U, x0, ref):
     X, cost = rollout_unchecked(prob, U, x0, ref)
     index, w, active = stage_masks(prob)
     t = index == active  # t_i for i < N; t_N = [N_a = N]
     # ∂F̄/∂x at x_{N_a} = x_N (the rollout holds the state past N_a)
-    _, dF = terminal_cost(prob.weights, prob.bounds, X[-1])
+    _, dF = prob.terminal_cost(X[-1], ref)
     zero = jnp.zeros_like(dF)
     lam_n = jnp.where(active == prob.horizon, dF, zero)
     dl_dx, dl_du, A = stage_derivatives(prob, X, U, ref)
     forcing = jnp.where(w[:, None], dl_dx, zero) + jnp.where(t[:, None], dF, zero)
     lam_next = _sweep(lam_n, forcing, A)
-    return cost, jnp.where(w[:, None], dl_du, jnp.zeros_like(dl_du)) + lam_next[:, -2:]
+    masked = jnp.where(w[:, None], dl_du, jnp.zeros_like(dl_du))
+    return cost, masked + prob.costate_input(lam_next)
 
 
 @jax.jit
-def adjoint_value_and_gradient(prob: TrackingProblem, U, x0, ref: StageReference):
-    """(J̄, ∂J̄/∂U: (N, 2)) from one forward rollout and the backward Hamiltonian sweep
+def adjoint_value_and_gradient(prob: HorizonProblem, U, x0, ref):
+    """(J̄, ∂J̄/∂U: (N, n_u)) from one forward rollout and the backward Hamiltonian sweep
     (padded problem: the masked sweep, rows i ≥ N_a zero)."""
     check_shapes(prob, U, x0, ref)
     return adjoint_unchecked(prob, U, x0, ref)
 
 
 @jax.jit
-def adjoint_gradient(prob: TrackingProblem, U, x0, ref: StageReference):
-    """∂J̄/∂U: (N, 2), the Hamiltonian sweep."""
+def adjoint_gradient(prob: HorizonProblem, U, x0, ref):
+    """∂J̄/∂U: (N, n_u), the Hamiltonian sweep."""
     return adjoint_value_and_gradient(prob, U, x0, ref)[1]

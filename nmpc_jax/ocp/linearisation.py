@@ -1,10 +1,11 @@
-"""The tracking problem's local model for a Gauss–Newton step
-(`nmpc_jax.ocp.stage_model.StageModel`).
+"""A horizon problem's local model for a Gauss–Newton step
+(`nmpc_jax.ocp.stage_model.StageModel`), for any `nmpc_jax.ocp.horizon.HorizonProblem`.
 
-At (U, x0, ref), with X the rollout: A_i = ∂f/∂x from the hand-derived Jacobians of
-`error_model.error_step_jacobian` (the ones the adjoint sweep uses), B_i = ∂f/∂u = [0; I₂]
-(u_i enters the delay state only), the stage gradients g^x_i = ∂L̄_i/∂x_i, g^u_i = ∂L̄_i/∂u_i,
-g^N = ∂F̄/∂x_N, and the Hessians of the convex outer terms,
+At (U, x0, ref), with X the rollout: A_i = ∂f/∂x from the problem's hand-derived Jacobians
+(the ones the adjoint sweep uses; tracking: `error_model.error_step_jacobian`), B_i = ∂f/∂u
+(tracking: [0; I₂], u_i enters the delay state only; path following: also T_s on the path
+speed), the stage gradients g^x_i = ∂L̄_i/∂x_i, g^u_i = ∂L̄_i/∂u_i, g^N = ∂F̄/∂x_N, and the
+Hessians of the convex outer terms,
 
     H^xx_i = Q + diag(w_x [x_i outside its box]) + κ C_i⁺,   H^uu_i = R + diag(w_u [u_i outside]),
     H^N = P + diag(w_x [x_N outside]),
@@ -22,8 +23,10 @@ adds, on the x_n block only, the positive semidefinite part of
 
 the exact second derivative of the costate-weighted dynamics in the two inputs (λ from the
 costate sweep of the same model; ν̇_r is additively separable in ν_r and n̄, so the ν–x_n
-cross terms vanish). Projecting onto the PSD cone keeps every H^xx_i ⪰ 0 and the step a
-descent direction. The decision variables U stay unconstrained.
+cross terms vanish; x_n = x[j : j + 2], j the problem's `delay_index`, enters the velocity
+rows only, with the same stage trims ν_c,i, n_c,i in either problem). Projecting
+onto the PSD cone keeps every H^xx_i ⪰ 0 and the step a descent direction. The decision
+variables U stay unconstrained.
 
 Padded horizon (`prob.active_horizon` = N_a): the rollout holds the state past N_a
 (x_{i+1} = x_i), so the model of stages i ≥ N_a is A_i = I, B_i = 0, H^xx_i = 0, g^x_i = 0,
@@ -40,13 +43,11 @@ import jax.numpy as jnp
 from nmpc_jax.model.catamaran import body_acceleration_jacobians
 from nmpc_jax.model.saturation import saturate_with_jacobian
 from nmpc_jax.ocp.adjoint import stage_derivatives
-from nmpc_jax.ocp.cost import stage_cost_hessians, terminal_cost, terminal_cost_hessian
-from nmpc_jax.ocp.error_model import StageReference
-from nmpc_jax.ocp.problem import TrackingProblem
+from nmpc_jax.ocp.horizon import HorizonProblem
 from nmpc_jax.ocp.rollout import rollout_unchecked, stage_masks, stage_pairs
 from nmpc_jax.ocp.stage_model import StageModel, costate_gradient
 
-__all__ = ["input_curvature", "psd_part_2x2", "tracking_model"]
+__all__ = ["horizon_model", "input_curvature", "psd_part_2x2", "tracking_model"]
 
 
 def psd_part_2x2(H):
@@ -65,10 +66,11 @@ def psd_part_2x2(H):
     return jnp.where(mixed[..., None, None], rank1, out)
 
 
-def input_curvature(prob: TrackingProblem, x, ref: StageReference, lam_next):
+def input_curvature(prob: HorizonProblem, x, ref, lam_next):
     """C = ∂²/∂x_n² [λ_{i+1,ν}ᵀ T_s ν̇_r(ν_r, n̄(n_c + x_n))]: (2, 2) at the stage state x:
-    (n_x,), the stage trim `ref` and the costate λ_{i+1}: (n_x,); forward-mode AD of the
-    hand-derived first derivative T_s λ_νᵀ ∂ν̇_r/∂n̄ · ∂n̄/∂n."""
+    (n_x,), the stage window `ref` (its trim ν_c, n_c) and the costate λ_{i+1}: (n_x,);
+    forward-mode AD of the hand-derived first derivative T_s λ_νᵀ ∂ν̇_r/∂n̄ · ∂n̄/∂n."""
+    j = prob.delay_index
     nu_r = x[0:3] + ref.nu
 
     def slope(x_n):
@@ -76,26 +78,24 @@ def input_curvature(prob: TrackingProblem, x, ref: StageReference, lam_next):
         _, a_n = body_acceleration_jacobians(prob.vehicle, nu_r, n_bar)
         return prob.sample_time * (lam_next[0:3] @ a_n @ dsat)
 
-    H = jax.jacfwd(slope)(x[-2:])
+    H = jax.jacfwd(slope)(x[j : j + 2])
     return 0.5 * (H + H.T)
 
 
-def tracking_model(prob: TrackingProblem, U, x0, ref: StageReference, input_curvature_weight=1.0):
-    """(J̄: (), ∂J̄/∂U: (N, 2), StageModel) at U: (N, 2) from one rollout (module docstring;
-    `input_curvature_weight` is κ). No shape checks and no `jit`: the building block inside
-    traced code (the solver)."""
+def horizon_model(prob: HorizonProblem, U, x0, ref, input_curvature_weight=1.0):
+    """(J̄: (), ∂J̄/∂U: (N, n_u), StageModel) at U: (N, n_u) from one rollout (module
+    docstring; `input_curvature_weight` is κ). No shape checks and no `jit`: the building
+    block inside traced code (the solver)."""
     X, cost = rollout_unchecked(prob, U, x0, ref)
     n, nx, nu = prob.horizon, prob.state_dim, prob.input_dim
     dtype = X.dtype
     gx, gu, A = stage_derivatives(prob, X, U, ref)
-    Hxx, Huu = jax.vmap(stage_cost_hessians, in_axes=(None, None, 0, 0))(
-        prob.weights, prob.bounds, X[:-1], U
-    )
+    Hxx, Huu = prob.stage_cost_hessians(X, U, ref)
     Hxx = jnp.broadcast_to(Hxx, (n, nx, nx)).astype(dtype)
     Huu = jnp.broadcast_to(Huu, (n, nu, nu)).astype(dtype)
-    _, gN = terminal_cost(prob.weights, prob.bounds, X[-1])
-    HN = terminal_cost_hessian(prob.weights, prob.bounds, X[-1]).astype(dtype)
-    B = jnp.zeros((n, nx, nu), dtype).at[:, nx - nu :, :].set(jnp.eye(nu, dtype=dtype))
+    _, gN = prob.terminal_cost(X[-1], ref)
+    HN = prob.terminal_cost_hessian(X[-1], ref).astype(dtype)
+    B = prob.input_jacobians(dtype)
     w = None
     if prob.active_horizon is not None:
         _, w, _ = stage_masks(prob)
@@ -113,5 +113,10 @@ def tracking_model(prob: TrackingProblem, U, x0, ref: StageReference, input_curv
     C = jnp.asarray(input_curvature_weight, dtype) * psd_part_2x2(C)
     if w is not None:
         C = jnp.where(w[:, None, None], C, jnp.zeros_like(C))
-    Hxx = Hxx.at[:, nx - nu :, nx - nu :].add(C)
+    j = prob.delay_index
+    Hxx = Hxx.at[:, j : j + 2, j : j + 2].add(C)
     return cost, grad, model._replace(Hxx=Hxx)
+
+
+#: the tracking problem's name for `horizon_model` (it serves every horizon problem)
+tracking_model = horizon_model

@@ -1,8 +1,9 @@
 """The horizon cost as a solver's objective.
 
-An objective is `fun(U, args) -> (J̄, ∂J̄/∂U)` with U: (N, 2), args = (problem, x0, window): the
-signature every solver of this package minimises (`nmpc_jax.solvers.protocol`). Two gradients of the
-same cost:
+An objective is `fun(U, args) -> (J̄, ∂J̄/∂U)` with U: (N, n_u), args = (problem, x0, window),
+the problem any horizon problem (`nmpc_jax.ocp.horizon.HorizonProblem`: tracking, path
+following): the signature every solver of this package minimises (`nmpc_jax.solvers.protocol`).
+Two gradients of the same cost:
 
     adjoint   the explicit Hamiltonian (adjoint) sweep on hand-derived Jacobians (default)
     ad        reverse-mode AD through the rollout's `lax.scan`
@@ -19,7 +20,7 @@ from __future__ import annotations
 import jax
 
 from nmpc_jax.ocp.adjoint import adjoint_unchecked
-from nmpc_jax.ocp.linearisation import tracking_model
+from nmpc_jax.ocp.linearisation import horizon_model
 from nmpc_jax.ocp.rollout import cost_unchecked
 
 
@@ -36,10 +37,10 @@ def ad_objective(U, args):
 
 
 def model_objective(U, args, input_curvature=1.0):
-    """(J̄, ∂J̄/∂U, StageModel) at U (`linearisation.tracking_model`, κ = input_curvature);
+    """(J̄, ∂J̄/∂U, StageModel) at U (`linearisation.horizon_model`, κ = input_curvature);
     args = (problem, x0, window)."""
     prob, x0, ref = args
-    return tracking_model(prob, U, x0, ref, input_curvature)
+    return horizon_model(prob, U, x0, ref, input_curvature)
 
 
 def value_objective(U, args):

@@ -15,6 +15,11 @@ so stages i ≥ N_a contribute nothing and their entries of U get a zero gradien
 compiled program then serves every N_a ≤ N (a new value, or a batch of them under `vmap`,
 does not recompile). `active_horizon=None` (default) is the plain problem of length N, with
 exactly the code it had before padding existed.
+
+`TrackingProblem` is a horizon problem (`nmpc_jax.ocp.horizon.HorizonProblem`): its methods
+give the rollout, the cost, the adjoint sweep and the Gauss–Newton model their stage rows,
+step, Jacobians and costs; `check_problem_structure` and `check_problem_numbers` are the
+checks every horizon problem shares.
 """
 
 from __future__ import annotations
@@ -28,7 +33,9 @@ import numpy as np
 
 from nmpc_jax._util.pytree import frozen_pytree, static
 from nmpc_jax.model.craft import Craft, is_craft
+from nmpc_jax.ocp import cost
 from nmpc_jax.ocp.cost import Bounds, Weights, check_bounds, check_spd
+from nmpc_jax.ocp.error_model import StageReference, error_step, error_step_jacobian
 from nmpc_jax.ocp.error_model import state_dim as _state_dim
 
 INPUT_DIM = 2
@@ -106,8 +113,59 @@ def default_weights(
     return bryson_weights(integral, vehicle=vehicle, sample_time=sample_time)
 
 
-def _is_concrete(tree) -> bool:
+def is_concrete(tree) -> bool:
+    """No leaf of `tree` is a tracer (its numbers can be checked)."""
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
+
+
+def check_problem_structure(problem) -> None:
+    """The static fields every horizon problem has: horizon (an integer ≥ 1) and integral (a
+    bool), normalised to int and bool, and vehicle (a craft with the error model's 2 inputs)."""
+    horizon = problem.horizon
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
+        raise ValueError(f"horizon: must be an integer ≥ 1, got {horizon!r}")
+    if horizon < 1:
+        raise ValueError(f"horizon: must be an integer ≥ 1, got {horizon}")
+    object.__setattr__(problem, "horizon", int(horizon))
+    if not isinstance(problem.integral, (bool, np.bool_)):
+        raise ValueError(f"integral: must be True or False, got {problem.integral!r}")
+    object.__setattr__(problem, "integral", bool(problem.integral))
+    vehicle = problem.vehicle
+    if not is_craft(vehicle):
+        raise ValueError(
+            f"vehicle: expected a craft (nmpc_jax.model.craft.Craft: nmpc_jax.Vehicle, "
+            f"nmpc_jax.Otter, …), got {type(vehicle)}"
+        )
+    if vehicle.input_dim != INPUT_DIM:
+        raise ValueError(
+            f"vehicle.input_dim: the error model has {INPUT_DIM} inputs, the craft "
+            f"{type(vehicle).__name__} has {vehicle.input_dim}"
+        )
+
+
+def check_problem_numbers(problem) -> None:
+    """The numbers every horizon problem has, concrete: the vehicle's, sample_time > 0, the
+    weights (Q, P: (n_x, n_x), R: (n_u, n_u), symmetric positive definite), the bounds (or
+    None) and active_horizon (or None); normalised to arrays."""
+    problem.vehicle.validate()
+    ts = problem.sample_time
+    if not (np.ndim(ts) == 0 and math.isfinite(float(ts)) and float(ts) > 0.0):
+        raise ValueError(f"sample_time: must be a finite number > 0 s, got {ts!r}")
+    weights, nx, nu = problem.weights, problem.state_dim, problem.input_dim
+    if not isinstance(weights, Weights):
+        raise ValueError(f"weights: expected nmpc_jax.Weights(Q, R, P), got {weights!r}")
+    check_spd("weights.Q", weights.Q, nx)
+    check_spd("weights.R", weights.R, nu)
+    check_spd("weights.P", weights.P, nx)
+    object.__setattr__(problem, "weights", Weights(*(jnp.asarray(w) for w in weights)))
+    if problem.bounds is not None:
+        if not isinstance(problem.bounds, Bounds):
+            raise ValueError(f"bounds: expected nmpc_jax.Bounds or None, got {problem.bounds!r}")
+        check_bounds(problem.bounds, nx, nu)
+        object.__setattr__(problem, "bounds", Bounds(*(jnp.asarray(b) for b in problem.bounds)))
+    if problem.active_horizon is not None:
+        active = _check_active(problem.active_horizon, problem.horizon)
+        object.__setattr__(problem, "active_horizon", active)
 
 
 @frozen_pytree
@@ -136,58 +194,22 @@ class TrackingProblem:
     active_horizon: jax.Array | None = None
 
     def __post_init__(self):
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)):
-            raise ValueError(f"horizon: must be an integer ≥ 1, got {self.horizon!r}")
-        if self.horizon < 1:
-            raise ValueError(f"horizon: must be an integer ≥ 1, got {self.horizon}")
-        object.__setattr__(self, "horizon", int(self.horizon))
-        if not isinstance(self.integral, (bool, np.bool_)):
-            raise ValueError(f"integral: must be True or False, got {self.integral!r}")
-        object.__setattr__(self, "integral", bool(self.integral))
-        if not is_craft(self.vehicle):
-            raise ValueError(
-                f"vehicle: expected a craft (nmpc_jax.model.craft.Craft: nmpc_jax.Vehicle, "
-                f"nmpc_jax.Otter, …), got {type(self.vehicle)}"
-            )
-        if self.vehicle.input_dim != INPUT_DIM:
-            raise ValueError(
-                f"vehicle.input_dim: the error model has {INPUT_DIM} inputs, the craft "
-                f"{type(self.vehicle).__name__} has {self.vehicle.input_dim}"
-            )
-        nx = self.state_dim
+        check_problem_structure(self)
         if self.weights is None:
-            vehicle = self.vehicle if _is_concrete(self.vehicle) else None
+            vehicle = self.vehicle if is_concrete(self.vehicle) else None
             weights = default_weights(self.integral, vehicle, float(self.sample_time))
             object.__setattr__(self, "weights", weights)
         if self.current is None:
             object.__setattr__(self, "current", jnp.zeros(3))
-        if not _is_concrete(self):
+        if not is_concrete(self):
             return
-        self.vehicle.validate()
-        ts = self.sample_time
-        if not (np.ndim(ts) == 0 and math.isfinite(float(ts)) and float(ts) > 0.0):
-            raise ValueError(f"sample_time: must be a finite number > 0 s, got {ts!r}")
-        if not isinstance(self.weights, Weights):
-            raise ValueError(f"weights: expected nmpc_jax.Weights(Q, R, P), got {self.weights!r}")
-        check_spd("weights.Q", self.weights.Q, nx)
-        check_spd("weights.R", self.weights.R, INPUT_DIM)
-        check_spd("weights.P", self.weights.P, nx)
-        object.__setattr__(self, "weights", Weights(*(jnp.asarray(w) for w in self.weights)))
-        if self.bounds is not None:
-            if not isinstance(self.bounds, Bounds):
-                raise ValueError(f"bounds: expected nmpc_jax.Bounds or None, got {self.bounds!r}")
-            check_bounds(self.bounds, nx)
-            object.__setattr__(self, "bounds", Bounds(*(jnp.asarray(b) for b in self.bounds)))
+        check_problem_numbers(self)
         current = np.asarray(self.current, dtype=float)
         if current.shape != (3,) or not np.all(np.isfinite(current)):
             raise ValueError(
                 f"current: expected a finite (3,) vector [V_fx, V_fy, 0], got {current}"
             )
         object.__setattr__(self, "current", jnp.asarray(self.current))
-        if self.active_horizon is not None:
-            object.__setattr__(
-                self, "active_horizon", _check_active(self.active_horizon, self.horizon)
-            )
 
     @property
     def state_dim(self) -> int:
@@ -200,6 +222,83 @@ class TrackingProblem:
     def replace(self, **changes) -> TrackingProblem:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+    # The horizon-problem interface (`nmpc_jax.ocp.horizon.HorizonProblem`); the window is a
+    # StageReference of N + 1 stages.
+    @property
+    def delay_index(self) -> int:
+        """x_n = x[n_x − 2 :], the last entries."""
+        return self.state_dim - INPUT_DIM
+
+    def check_shapes(self, U, x0, ref: StageReference) -> None:
+        """Raise ValueError naming the argument whose shape does not fit the problem."""
+        n, nx = self.horizon, self.state_dim
+        if U.shape != (n, 2):
+            raise ValueError(f"U: expected shape (horizon, 2) = ({n}, 2), got {U.shape}")
+        if x0.shape != (nx,):
+            raise ValueError(f"x0: expected shape (state_dim,) = ({nx},), got {x0.shape}")
+        want = {"nu": (n + 1, 3), "n": (n + 1, 2), "psi": (n + 1,)}
+        for field, shape in want.items():
+            got = getattr(ref, field).shape
+            if got != shape:
+                raise ValueError(
+                    f"ref.{field}: expected shape {shape} (horizon + 1 stages), got {got}"
+                )
+
+    def step(self, x, u, ref_i: StageReference, ref_next: StageReference):
+        """x_{i+1} = f(x_i, u_i) (`error_model.error_step`)."""
+        return error_step(
+            self.vehicle, self.sample_time, self.current, self.integral, x, u, ref_i, ref_next
+        )
+
+    def stage_rows(self, U, ref: StageReference):
+        """(N, 11) rows [u_i, ν_c,i, n_c,i, ψ_c,i, ν_c,i+1]: everything stage i of the rollout
+        reads, in one array, so that the scan slices one input per stage instead of seven."""
+        return jnp.concatenate(
+            [U, ref.nu[:-1], ref.n[:-1], ref.psi[:-1, None], ref.nu[1:]], axis=1, dtype=U.dtype
+        )
+
+    def row_step(self, x, row):
+        """`step` on one row of `stage_rows`."""
+        u = row[0:2]
+        r_i = StageReference(nu=row[2:5], n=row[5:7], psi=row[7])
+        r_next = StageReference(nu=row[8:11], n=row[5:7], psi=row[7])  # f reads ν_c,i+1 only
+        return self.step(x, u, r_i, r_next)
+
+    def state_jacobians(self, X, now: StageReference):
+        """A_i: (N, n_x, n_x) at x_i = X[i] and the stage trims `now` (N stages, i < N)
+        (`error_model.error_step_jacobian`)."""
+        jac = jax.vmap(error_step_jacobian, in_axes=(None, None, None, None, 0, 0))
+        return jac(self.vehicle, self.sample_time, self.current, self.integral, X[:-1], now)
+
+    def input_jacobians(self, dtype):
+        """B_i = [0; I₂]: (N, n_x, 2), u_i enters the delay state only."""
+        n, nx, nu = self.horizon, self.state_dim, self.input_dim
+        return jnp.zeros((n, nx, nu), dtype).at[:, nx - nu :, :].set(jnp.eye(nu, dtype=dtype))
+
+    def costate_input(self, lam_next):
+        """B_iᵀ λ_{i+1} = λ_{i+1}[x_n]: (N, 2)."""
+        return lam_next[:, -2:]
+
+    def stage_costs(self, X, U, ref):
+        """(L̄_i: (N,), ∂L̄_i/∂x_i: (N, n_x), ∂L̄_i/∂u_i: (N, 2)) (`cost.stage_cost`)."""
+        return jax.vmap(cost.stage_cost, in_axes=(None, None, 0, 0))(
+            self.weights, self.bounds, X[:-1], U
+        )
+
+    def terminal_cost(self, x, ref):
+        """(F̄(x_N), ∂F̄/∂x_N) (`cost.terminal_cost`)."""
+        return cost.terminal_cost(self.weights, self.bounds, x)
+
+    def stage_cost_hessians(self, X, U, ref):
+        """(∇²_xx L̄_i, ∇²_uu L̄_i) (`cost.stage_cost_hessians`)."""
+        return jax.vmap(cost.stage_cost_hessians, in_axes=(None, None, 0, 0))(
+            self.weights, self.bounds, X[:-1], U
+        )
+
+    def terminal_cost_hessian(self, x, ref):
+        """∇²F̄(x_N) (`cost.terminal_cost_hessian`)."""
+        return cost.terminal_cost_hessian(self.weights, self.bounds, x)
 
 
 def _check_active(value, horizon: int) -> jax.Array:

@@ -30,9 +30,10 @@ fails), warm-started by the NMPC's shift; `GaussNewtonOptions.real_time(k)` buil
 The state carries the model at its iterate (`StageModel`, a few N n_x² numbers): each
 iteration costs one linearisation and (usually) one cost evaluation. The solver is generic in
 the model: `model(x, args) -> (f, g, StageModel)` and `value(x, args) -> f` are static
-callables; `GaussNewtonOptions` (the `nmpc_jax.Solver` the NMPC drives) uses the tracking
-problem's (`objective.model_objective`, `objective.value_objective`) and does not call the
-objective `fun` it is handed (its gradient is the adjoint sweep of the same model).
+callables; `GaussNewtonOptions` (the `nmpc_jax.Solver` the NMPC drives) uses the horizon
+problem's (`objective.model_objective`, `objective.value_objective`: the tracking or the
+path-following problem) and does not call the objective `fun` it is handed (its gradient is
+the adjoint sweep of the same model).
 """
 
 from __future__ import annotations
@@ -310,10 +311,10 @@ def gauss_newton_solution(state: GaussNewtonState) -> Solution:
 
 @jax.jit
 def gauss_newton_solve(prob, U0, x0, ref, options: GaussNewtonOptions = GaussNewtonOptions()):
-    """Minimise the horizon cost J̄(U) from U0: (N, 2) by Gauss–Newton with a Riccati step and
-    an Armijo line search. Returns `nmpc_jax.solvers.bfgs.Solution` with U = x = U*: (N, 2), the
-    same
-    fields and result codes as `bfgs_solve`. Jitted; composes with an outer `jit`/`vmap`."""
+    """Minimise the horizon cost J̄(U) of any horizon problem from U0: (N, n_u) by
+    Gauss–Newton with a Riccati step and an Armijo line search. Returns
+    `nmpc_jax.solvers.bfgs.Solution` with U = x = U*: (N, n_u), the same fields and result
+    codes as `bfgs_solve`. Jitted; composes with an outer `jit`/`vmap`."""
     check_shapes(prob, U0, x0, ref)
     args = (prob, x0, ref)
     options = GaussNewtonOptions(*options)
