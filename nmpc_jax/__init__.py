@@ -267,3 +267,41 @@ __all__ += [
     "progress_step",
     "waypoint_path",
 ]
+
+# The horizon-problem interface and the path-following problem: a virtual target with a timing
+# law chosen by the optimiser, the paper's error space about it.
+from nmpc_jax.ocp.horizon import HorizonProblem  # noqa: E402
+from nmpc_jax.ocp.linearisation import horizon_model  # noqa: E402
+from nmpc_jax.ocp.path_model import (  # noqa: E402
+    PathStages,
+    path_error,
+    path_input_jacobian,
+    path_state_dim,
+    path_step,
+    path_step_jacobian,
+)
+from nmpc_jax.ocp.path_problem import (  # noqa: E402
+    PATH_SCALES,
+    PathFollowingProblem,
+    default_path_weights,
+    path_weights,
+)
+from nmpc_jax.ocp.path_window import WaterTrims, path_window, water_trims  # noqa: E402
+
+__all__ += [
+    "PATH_SCALES",
+    "HorizonProblem",
+    "PathFollowingProblem",
+    "PathStages",
+    "WaterTrims",
+    "default_path_weights",
+    "horizon_model",
+    "path_error",
+    "path_input_jacobian",
+    "path_state_dim",
+    "path_step",
+    "path_step_jacobian",
+    "path_weights",
+    "path_window",
+    "water_trims",
+]
