@@ -217,6 +217,19 @@ from nmpc_jax.learning.tuning import (
     with_weights,
 )
 
+# Waves (spec §10): sea states, the spectrum, a realisation, the WF motion and the drift force.
+from nmpc_jax.model.waves import (
+    SEA_STATES,
+    SeaState,
+    WaveComponents,
+    jonswap,
+    sea_state,
+    wave_components,
+    wave_drift,
+    wave_elevation,
+    wave_motion,
+)
+
 __all__ += [
     "DifferentiableNMPC",
     "ImplicitOptions",
@@ -237,4 +250,16 @@ __all__ += [
     "weight_params",
     "weights_from_params",
     "with_weights",
+]
+
+__all__ += [
+    "SEA_STATES",
+    "SeaState",
+    "WaveComponents",
+    "jonswap",
+    "sea_state",
+    "wave_components",
+    "wave_drift",
+    "wave_elevation",
+    "wave_motion",
 ]
