@@ -3,9 +3,15 @@
 A reproduction of Guerreiro, Silvestre, Cunha and Pascoal, "Trajectory Tracking Nonlinear
 Model Predictive Control for Autonomous Surface Craft". The default vehicle `delfimx()` is a
 documented surrogate, not identified DELFIMx data.
+
+The one public API (`import nmpc_jax as nj`): every name a user needs, re-exported from the
+layers that define them, bottom up `_util` < `model` (the crafts, waves) < `ocp` (the horizon
+problems, references, paths) < `solvers` < `estimation` < `control` < `sim` < `learning` <
+`analysis` (the README's map). What an extension is built from is in `nmpc_jax.extend`.
 """
 
 from nmpc_jax.analysis.metrics import heading_error, position_error, tracking_metrics
+from nmpc_jax.analysis.path_metrics import path_metrics
 from nmpc_jax.control.baseline import LQRState, LQRSwitching
 from nmpc_jax.control.controller import (
     Abort,
@@ -23,6 +29,26 @@ from nmpc_jax.estimation.online_reference import (
     current_aware_stages,
 )
 from nmpc_jax.estimation.sensors import SUITES, Sensors, measurement_model
+from nmpc_jax.learning.differentiable import (
+    DifferentiableNMPC,
+    ImplicitOptions,
+    UnrolledOptions,
+    implicit_solution,
+    unrolled_run,
+)
+from nmpc_jax.learning.identification import fit, model_controller, model_plant, prediction_error
+from nmpc_jax.learning.tuning import (
+    LossWeights,
+    Scenarios,
+    WeightBasis,
+    WeightParams,
+    check_weights,
+    closed_loop_objective,
+    tracking_loss,
+    weight_params,
+    weights_from_params,
+    with_weights,
+)
 from nmpc_jax.model.catamaran.dynamics import propeller_modes, propeller_speeds
 from nmpc_jax.model.catamaran.parameters import (
     Vehicle,
@@ -52,6 +78,17 @@ from nmpc_jax.model.otter.parameters import Otter, otter
 from nmpc_jax.model.saturation import smooth_saturation
 from nmpc_jax.model.trim import InfeasibleTrimError, Trim
 from nmpc_jax.model.vector_field import plant_vector_field, rotation
+from nmpc_jax.model.waves import (
+    SEA_STATES,
+    SeaState,
+    WaveComponents,
+    jonswap,
+    sea_state,
+    wave_components,
+    wave_drift,
+    wave_elevation,
+    wave_motion,
+)
 from nmpc_jax.ocp.adjoint import adjoint_gradient, adjoint_value_and_gradient
 from nmpc_jax.ocp.cost import Bounds, Weights, box_penalty, stage_cost, terminal_cost, unbounded
 from nmpc_jax.ocp.error_model import (
@@ -62,8 +99,36 @@ from nmpc_jax.ocp.error_model import (
     tracking_error,
     wrap_angle,
 )
-from nmpc_jax.ocp.linearisation import tracking_model
+from nmpc_jax.ocp.horizon import HorizonProblem
+from nmpc_jax.ocp.linearisation import horizon_model, tracking_model
 from nmpc_jax.ocp.lqr import linearize, lqr_gain, solve_dare, trim_gain
+from nmpc_jax.ocp.path import (
+    Path,
+    PathPoint,
+    Projection,
+    cross_track_error,
+    line_arc_path,
+    nearest_point,
+    path_from_sections,
+    progress,
+    progress_step,
+    waypoint_path,
+)
+from nmpc_jax.ocp.path_model import (
+    PathStages,
+    path_error,
+    path_input_jacobian,
+    path_state_dim,
+    path_step,
+    path_step_jacobian,
+)
+from nmpc_jax.ocp.path_problem import (
+    PATH_SCALES,
+    PathFollowingProblem,
+    default_path_weights,
+    path_weights,
+)
+from nmpc_jax.ocp.path_window import WaterTrims, path_window, water_trims
 from nmpc_jax.ocp.problem import TrackingProblem, bryson_weights, default_weights
 from nmpc_jax.ocp.reference import (
     Reference,
@@ -93,6 +158,8 @@ from nmpc_jax.solvers.solution import Result, Solution, SolverStats, result_name
 __all__ = [
     "ABORT_POLICIES",
     "NMPC",
+    "PATH_SCALES",
+    "SEA_STATES",
     "SOLVERS",
     "SUITES",
     "Abort",
@@ -104,25 +171,36 @@ __all__ = [
     "Controller",
     "Craft",
     "CurrentEKF",
+    "DifferentiableNMPC",
     "EKFState",
     "Fallback",
     "GaussNewtonOptions",
+    "HorizonProblem",
     "HostController",
     "HostOutput",
     "HostSolution",
     "HostSolver",
+    "ImplicitOptions",
     "InfeasibleTrimError",
     "LQRState",
     "LQRSwitching",
+    "LossWeights",
     "Mode",
     "NMPCState",
     "Otter",
+    "Path",
+    "PathFollowingProblem",
+    "PathPoint",
+    "PathStages",
     "PhasedController",
     "Plant",
+    "Projection",
     "RealTimeIteration",
     "RecoverySupervisor",
     "Reference",
     "Result",
+    "Scenarios",
+    "SeaState",
     "Section",
     "Sensors",
     "Solution",
@@ -134,7 +212,12 @@ __all__ = [
     "TrackingProblem",
     "Trajectory",
     "Trim",
+    "UnrolledOptions",
     "Vehicle",
+    "WaterTrims",
+    "WaveComponents",
+    "WeightBasis",
+    "WeightParams",
     "Weights",
     "actuator_command",
     "ad_gradient",
@@ -148,36 +231,60 @@ __all__ = [
     "broadcast",
     "bryson_weights",
     "build_solver",
+    "check_weights",
     "closed_loop",
+    "closed_loop_objective",
     "constant_reference",
+    "cross_track_error",
     "current_aware_reference",
     "current_aware_stages",
+    "default_path_weights",
     "default_weights",
     "delfimx",
     "delfimx_v1",
     "error_step",
     "error_step_jacobian",
+    "fit",
     "gauss_newton_solve",
     "heading_error",
     "horizon_cost",
+    "horizon_model",
     "horizon_window",
+    "implicit_solution",
     "is_craft",
+    "jonswap",
+    "line_arc_path",
     "linearize",
     "load_vehicle",
     "lqr_gain",
     "measurement_model",
+    "model_controller",
+    "model_plant",
+    "nearest_point",
     "otter",
     "otter_forces",
     "otter_mass_matrix",
     "otter_propeller_rate",
     "otter_trim_surge",
     "paper_sections",
+    "path_error",
+    "path_from_sections",
+    "path_input_jacobian",
+    "path_metrics",
+    "path_state_dim",
+    "path_step",
+    "path_step_jacobian",
+    "path_weights",
+    "path_window",
     "perturb_vehicle",
     "piecewise_reference",
     "plant_initial_state",
     "plant_step",
     "plant_vector_field",
     "position_error",
+    "prediction_error",
+    "progress",
+    "progress_step",
     "propeller_modes",
     "propeller_speeds",
     "result_name",
@@ -187,6 +294,7 @@ __all__ = [
     "run_realtime",
     "saturate",
     "saturate_with_jacobian",
+    "sea_state",
     "section_trims",
     "slowed_clock",
     "smooth_saturation",
@@ -196,148 +304,23 @@ __all__ = [
     "state_dim",
     "terminal_cost",
     "tracking_error",
+    "tracking_loss",
     "tracking_metrics",
     "tracking_model",
     "trim",
     "trim_gain",
     "trim_unchecked",
     "unbounded",
-    "vehicle_from_mapping",
-    "wrap_angle",
-]
-
-# Differentiable solves, weight tuning and identification.
-from nmpc_jax.learning.differentiable import (
-    DifferentiableNMPC,
-    ImplicitOptions,
-    UnrolledOptions,
-    implicit_solution,
-    unrolled_run,
-)
-from nmpc_jax.learning.identification import fit, model_controller, model_plant, prediction_error
-from nmpc_jax.learning.tuning import (
-    LossWeights,
-    Scenarios,
-    WeightBasis,
-    WeightParams,
-    check_weights,
-    closed_loop_objective,
-    tracking_loss,
-    weight_params,
-    weights_from_params,
-    with_weights,
-)
-
-# Waves (spec §10): sea states, the spectrum, a realisation, the WF motion and the drift force.
-from nmpc_jax.model.waves import (
-    SEA_STATES,
-    SeaState,
-    WaveComponents,
-    jonswap,
-    sea_state,
-    wave_components,
-    wave_drift,
-    wave_elevation,
-    wave_motion,
-)
-
-__all__ += [
-    "DifferentiableNMPC",
-    "ImplicitOptions",
-    "LossWeights",
-    "Scenarios",
-    "UnrolledOptions",
-    "WeightBasis",
-    "WeightParams",
-    "check_weights",
-    "closed_loop_objective",
-    "fit",
-    "implicit_solution",
-    "model_controller",
-    "model_plant",
-    "prediction_error",
-    "tracking_loss",
     "unrolled_run",
-    "weight_params",
-    "weights_from_params",
-    "with_weights",
-]
-
-# Paths of lines and arcs, the progress rule and the path-following metrics (spec §11).
-from nmpc_jax.analysis.path_metrics import path_metrics  # noqa: E402
-from nmpc_jax.ocp.path import (  # noqa: E402
-    Path,
-    PathPoint,
-    Projection,
-    cross_track_error,
-    line_arc_path,
-    nearest_point,
-    path_from_sections,
-    progress,
-    progress_step,
-    waypoint_path,
-)
-
-__all__ += [
-    "Path",
-    "PathPoint",
-    "Projection",
-    "cross_track_error",
-    "line_arc_path",
-    "nearest_point",
-    "path_from_sections",
-    "path_metrics",
-    "progress",
-    "progress_step",
-    "waypoint_path",
-]
-
-# The horizon-problem interface and the path-following problem: a virtual target with a timing
-# law chosen by the optimiser, the paper's error space about it.
-from nmpc_jax.ocp.horizon import HorizonProblem  # noqa: E402
-from nmpc_jax.ocp.linearisation import horizon_model  # noqa: E402
-from nmpc_jax.ocp.path_model import (  # noqa: E402
-    PathStages,
-    path_error,
-    path_input_jacobian,
-    path_state_dim,
-    path_step,
-    path_step_jacobian,
-)
-from nmpc_jax.ocp.path_problem import (  # noqa: E402
-    PATH_SCALES,
-    PathFollowingProblem,
-    default_path_weights,
-    path_weights,
-)
-from nmpc_jax.ocp.path_window import WaterTrims, path_window, water_trims  # noqa: E402
-
-__all__ += [
-    "PATH_SCALES",
-    "HorizonProblem",
-    "PathFollowingProblem",
-    "PathStages",
-    "WaterTrims",
-    "default_path_weights",
-    "horizon_model",
-    "path_error",
-    "path_input_jacobian",
-    "path_state_dim",
-    "path_step",
-    "path_step_jacobian",
-    "path_weights",
-    "path_window",
+    "vehicle_from_mapping",
     "water_trims",
-]
-
-__all__ += [
-    "SEA_STATES",
-    "SeaState",
-    "WaveComponents",
-    "jonswap",
-    "sea_state",
     "wave_components",
     "wave_drift",
     "wave_elevation",
     "wave_motion",
+    "waypoint_path",
+    "weight_params",
+    "weights_from_params",
+    "with_weights",
+    "wrap_angle",
 ]
