@@ -37,7 +37,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from nmpc_jax.model.craft import project_trim, trim_unchecked
+from nmpc_jax.ocp.path_window import water_trims
 from nmpc_jax.ocp.reference import Reference
 
 
@@ -61,20 +61,14 @@ def current_aware_stages(vehicle, eta, nu, current) -> AwareStages:
     psi = eta[:, 2]
     c, s = jnp.cos(psi), jnp.sin(psi)
     ground = jnp.stack([c * nu[:, 0] - s * nu[:, 1], s * nu[:, 0] + c * nu[:, 1]], axis=1)
-    w = ground - vf
-    w_dot = nu[:, 2:3] * jnp.stack([-ground[:, 1], ground[:, 0]], axis=1)
-    speed = jnp.hypot(w[:, 0], w[:, 1])
-    rate = (w[:, 0] * w_dot[:, 1] - w[:, 1] * w_dot[:, 0]) / speed**2
-    trims, diag = jax.vmap(lambda V, r: trim_unchecked(vehicle, V, r))(speed, rate)
-    n, feasible = project_trim(vehicle, trims, diag)
-    beta = jnp.arctan2(trims.nu[:, 1], trims.nu[:, 0])
-    heading = jnp.arctan2(w[:, 1], w[:, 0]) - beta
-    heading = heading + 2 * jnp.pi * jnp.round((psi - heading) / (2 * jnp.pi))
+    ground_rate = nu[:, 2:3] * jnp.stack([-ground[:, 1], ground[:, 0]], axis=1)
+    trims = water_trims(vehicle, ground, ground_rate, vf)
+    heading = trims.heading + 2 * jnp.pi * jnp.round((psi - trims.heading) / (2 * jnp.pi))
     return AwareStages(
         eta=jnp.concatenate([eta[:, :2], heading[:, None]], axis=1),
         nu=trims.nu,
-        n=n,
-        feasible=feasible,
+        n=trims.n,
+        feasible=trims.feasible,
     )
 
 
