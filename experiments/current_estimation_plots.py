@@ -21,6 +21,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import yaml
 
+from nmpc_jax.estimation.estimator import CURRENT
+
 
 def load(run_dir: pathlib.Path, case: str):
     data = np.load(run_dir / "trajectories.npz")
@@ -38,7 +40,7 @@ def load(run_dir: pathlib.Path, case: str):
             rec["recovering"] = data[prefix + "fallback"] == 3  # nmpc_jax.Fallback.RECOVERY
         if prefix + "estimate" in data:
             est = data[prefix + "estimate"]
-            rec["miss"] = np.linalg.norm(est[:, 6:8] - current[:2], axis=1)
+            rec["miss"] = np.linalg.norm(est[:, CURRENT] - current[:2], axis=1)
         out[ctrl] = rec
     return out
 

@@ -28,7 +28,8 @@ import numpy as np
 import nmpc_jax as nj
 from experiments import config
 from nmpc_jax.analysis import plotting
-from nmpc_jax.analysis.metrics import SOLVE_FAILURES, budget_hit_codes
+from nmpc_jax.analysis.metrics import SOLVE_FAILURES, budget_hit_codes, settle_index
+from nmpc_jax.estimation.estimator import CURRENT
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
 N_CODES = 6  # nmpc_jax.Result codes 0 … 5 (5: SKIPPED, the steps after a run was lost)
@@ -64,7 +65,7 @@ def run_metrics(
     # samples 0 … k_s are the run's record (all K + 1 for a run never stopped)
     last = np.where(lost, stop_step, K)
     record = np.arange(K + 1)[None, :] <= last[:, None]  # (B, K + 1)
-    settle = min(int(round(30.0 / sample_time)), K)
+    settle = settle_index(30.0, sample_time, K + 1)
     fields = (traj.state, traj.measured, traj.command, traj.decided, traj.applied, traj.cost)
     bad = np.zeros(B, dtype=bool)
     for a in fields:
@@ -83,7 +84,7 @@ def run_metrics(
     effort = np.where(live, np.sum((cmd - trim_next) ** 2, axis=-1), 0.0).sum(axis=1) / n_live
     extra = {}
     if getattr(traj, "estimate", None) is not None and current is not None:
-        miss = np.asarray(traj.estimate)[..., 6:8] - np.asarray(current)[:, None, :2]
+        miss = np.asarray(traj.estimate)[..., CURRENT] - np.asarray(current)[:, None, :2]
         sq = np.sum(miss**2, axis=-1)  # (B, K): samples 0 … K − 1 (the filter runs at each)
         sq = np.where(np.isfinite(sq), sq, np.inf)
         # a run without samples after 30 s (a short or early-lost run): its whole record

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.control.controller import Abort
+from nmpc_jax.estimation.estimator import CURRENT
 from nmpc_jax.model.craft import invalid_commands
 from nmpc_jax.solvers.solution import Result
 
@@ -60,6 +61,12 @@ def budget_hit_codes(fixed_iterations: bool = False) -> tuple[int, ...]:
     if fixed_iterations:
         return (Result.MAX_EVALUATIONS,)
     return (Result.MAX_ITERATIONS, Result.MAX_EVALUATIONS)
+
+
+def settle_index(settle_time: float, sample_time: float, samples: int) -> int:
+    """The first sample of the `_after_30s` figures: the one at t = settle_time, or the last of
+    a record of `samples` samples that ends sooner."""
+    return min(int(round(settle_time / sample_time)), samples - 1)
 
 
 def position_error(traj) -> np.ndarray:
@@ -97,7 +104,7 @@ def tracking_metrics(
     h = heading_error(traj)[: e.size]
     cmd = np.asarray(traj.command)[live]
     trim_next = np.asarray(traj.trim_n)[1:][live]
-    settle = min(int(round(settle_time / sample_time)), e.size - 1)
+    settle = settle_index(settle_time, sample_time, e.size)
     if vehicle is None:
         invalid = np.abs(cmd[:, 1]) > cmd[:, 0]
     else:
@@ -118,7 +125,7 @@ def tracking_metrics(
         "stopped_at_s": None if k_s is None else float(np.asarray(traj.time)[k_s]),
     }
     if getattr(traj, "estimate", None) is not None and current is not None:
-        est = np.asarray(traj.estimate)[: e.size - 1, 6:8]
+        est = np.asarray(traj.estimate)[: e.size - 1, CURRENT]
         miss = np.linalg.norm(est - np.asarray(current, float)[:2], axis=1)[settle:]
         out["current_estimate_error_rms_after_30s_mps"] = float(np.sqrt(_mean(miss**2)))
         out["estimate_updates_skipped"] = int(np.sum(np.asarray(traj.skipped)[live]))

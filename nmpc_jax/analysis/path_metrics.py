@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax._util.checks import is_number, require
+from nmpc_jax.analysis.metrics import settle_index
 from nmpc_jax.ocp.path import Path, cross_track_error, progress
 
 COMPLETION_TOLERANCE = 0.5  # [m]: completed at s* ≥ S − this
@@ -54,7 +55,7 @@ def path_metrics(positions, sample_time: float, path: Path, settle_time: float =
     batch = pos if pos.ndim == 3 else pos[None]
     samples = batch.shape[1]
     e, s = (np.asarray(a) for a in _batch_records(path, jnp.asarray(batch)))
-    settle = min(int(round(settle_time / sample_time)), samples - 1)
+    settle = settle_index(settle_time, sample_time, samples)
     S = float(path.length)
     done = s >= S - COMPLETION_TOLERANCE
     completion = [float(np.argmax(d) * sample_time) if d.any() else None for d in done]
