@@ -53,9 +53,10 @@ def riccati_direction(model: StageModel, damping=0.0):
     H^uu_i + μ I (μ = `damping` ≥ 0, a Levenberg–Marquardt term on the inputs), by the
     backward Riccati recursion and the forward rollout of the affine feedback law.
 
-    One problem: the small products are fused broadcast-and-sums (`_mm`). Under `vmap` (a
-    custom batching rule) they are batched `dot`s instead: measured at N = 30 on a CPU, the
-    fused form is ~2x faster for one problem and ~2.4x slower per lane at B = 256."""
+    One problem: the small products are fused broadcast-and-sums (`fused_matmul`). Under
+    `vmap` (a custom batching rule) they are batched `dot`s instead, the faster form per lane
+    on a CPU once the batch is large (docs/solvers.md, "Where a step's time goes", measures
+    both)."""
     return _riccati_one(model, jnp.asarray(damping, model.Huu.dtype))
 
 
