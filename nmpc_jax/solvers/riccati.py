@@ -55,7 +55,7 @@ def riccati_direction(model: StageModel, damping=0.0):
 
     One problem: the small products are fused broadcast-and-sums (`fused_matmul`). Under
     `vmap` (a custom batching rule) they are batched `dot`s instead, the faster form per lane
-    on a CPU once the batch is large (docs/solvers.md, "Where a step's time goes", measures
+    on a CPU once the batch is large (docs/solvers.md, "Where a step goes", measures
     both)."""
     return _riccati_one(model, jnp.asarray(damping, model.Huu.dtype))
 
