@@ -103,6 +103,7 @@ def nmpc_batched(ref, nmpc_runs):
     )
 
 
+@pytest.mark.slow
 def test_nmpc_batch_equals_a_loop_of_closed_loops(nmpc_runs, nmpc_batched):
     nmpcs, _, _, _, runs = nmpc_runs
     assert isinstance(nmpc_batched.state, np.ndarray)
@@ -141,6 +142,7 @@ class TracedNMPC:
         return self.nmpc.step(state, y, ref, k, active)
 
 
+@pytest.mark.slow
 def test_chunks_equal_one_chunk_and_compile_once(ref, nmpc_runs, nmpc_batched):
     nmpcs, plants, s0, keys, _ = nmpc_runs
     calls, traces = [], len(TRACES)
@@ -182,6 +184,7 @@ def test_lqr_batch_equals_a_loop(ref):
     assert_runs_match(got, runs, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_padded_horizons_equal_separate_runs(ref):
     """One compiled NMPC with horizon 8 and active_horizon 4 or 8 (vmapped) against the
     unpadded NMPCs of horizon 4 and 8: the warm start shifts the padded arrays."""
@@ -297,6 +300,7 @@ def test_sharded_over_two_host_devices_equals_unsharded(sharded_child):
     assert len(set(res["iterations"])) > 1  # the runs took their own iteration counts
 
 
+@pytest.mark.slow
 def test_the_stop_rule_ends_lost_runs_and_leaves_the_others_alone(ref, nmpc_runs):
     """stop_error between the runs' largest errors: the runs that never exceed it are the
     ungated runs; each other run is the ungated one up to its first sample k_s beyond it,

@@ -119,6 +119,7 @@ def test_closed_loop_is_finite_valid_and_delayed(traj, ref, s0):
     assert abs(float(err[-1])) < 0.5 * abs(float(err[0]))
 
 
+@pytest.mark.slow
 def test_vmap_over_plant_currents_matches_separate_runs(ctrl, plant, ref, s0):
     # The Plant is rebuilt inside the vmapped function: stacking Plants with tree_map fails,
     # because Plant.__post_init__ (run on unflatten) rejects a (3, 3) current.
@@ -138,6 +139,7 @@ def test_vmap_over_plant_currents_matches_separate_runs(ctrl, plant, ref, s0):
     assert np.min([np.linalg.norm(a - b) for a, b in itertools.combinations(finals, 2)]) > 0.1
 
 
+@pytest.mark.slow
 def test_realtime_with_a_huge_budget_matches_closed_loop(ctrl, plant, ref, s0, traj):
     rt = nj.run_realtime(ctrl, plant, ref, s0, steps=15, budget=1e3, chunk=4)
     np.testing.assert_allclose(rt.state, traj.state[:16], rtol=0, atol=1e-9)

@@ -33,6 +33,7 @@ def compose_config(overrides):
         return compose(config_name="compare_gradients", overrides=overrides)
 
 
+@pytest.mark.slow
 def test_tiny_run_through_the_command_line(tmp_path):
     out = tmp_path / "run"
     # Strict promotion as in conftest.py, which a subprocess does not see.

@@ -131,6 +131,7 @@ def test_ad_and_adjoint_agree_on_the_otter(integral=True):
     assert float(jnp.max(jnp.abs(n_bar))) > OTTER.n_max - OTTER.eps  # saturation reached
 
 
+@pytest.mark.slow
 def test_gauss_newton_and_bfgs_reach_the_same_otter_optimum():
     prob, _, x0, ref = _otter_case(3, 8, True)
     U0 = jnp.zeros((8, 2))

@@ -47,6 +47,7 @@ def scaled(prob, scale):
     return prob.replace(weights=prob.weights._replace(Q=prob.weights.Q * scale))
 
 
+@pytest.mark.slow
 def test_implicit_gradient_matches_finite_differences(case):
     """d(c·U*)/d(Q scale), /dx0 and /d(reference) by the IFT against central differences of
     the solve to ‖g‖ < 1e-12: step 1e-5, truncation ~1e-10, solver error ~1e-12/1e-5."""
@@ -71,6 +72,7 @@ def test_implicit_gradient_matches_finite_differences(case):
     np.testing.assert_allclose(grads[2][2, 0], fd_nu, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_implicit_step_differentiates_through_the_trims():
     """One `DifferentiableNMPC` step: d(c·decided)/ds with the reference's trims n_c + s D,
     against central differences of `NMPC.step` solved to ‖g‖ < 1e-12 (step 1e-5). The trims
@@ -102,6 +104,7 @@ def run_unrolled(prob, x0, ref, options):
                         options)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_unrolled_reaches_the_minimiser(case):
     """The unrolled iterations converge to the jitted solver's minimiser. The trial steps
     start at 4 a_0 (expand = 2): with the default 10 trials of pure backtracking the search
@@ -117,6 +120,7 @@ def test_unrolled_reaches_the_minimiser(case):
     np.testing.assert_allclose(out.x, sol.x, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_unrolled_ad_is_the_derivative_of_its_iterations(case):
     """With the BFGS matrix differentiated too, reverse-mode AD through 10 iterations equals
     central differences of the same 10 iterations (step 1e-6: the trial choices do not flip)."""
@@ -146,6 +150,7 @@ def short_loop(horizon=4, grad_tol=1e-10):
     return nmpc, plant, ref, scenarios
 
 
+@pytest.mark.slow
 def test_implicit_forward_is_the_nmpc_closed_loop():
     nmpc, plant, ref, sc = short_loop()
     a = nj.closed_loop(nmpc, plant, ref, sc.s0[0], steps=3)
@@ -153,6 +158,7 @@ def test_implicit_forward_is_the_nmpc_closed_loop():
     np.testing.assert_array_equal(a.command, b.command)
 
 
+@pytest.mark.slow
 def test_closed_loop_gradients_match_finite_differences():
     """ℓ(θ) over 6 samples (N = 4), θ the 22 log-diagonals of Q, R, P, along a random direction v.
     FD: central, step 1e-4 in θ, the NMPC solved to ‖g‖ < 1e-10. Implicit: rtol 1e-4 (the

@@ -212,6 +212,7 @@ def _lqr_loop_parts(vehicle):
     return lqr, plant, ref, s0, sensors, ekf, prob
 
 
+@pytest.mark.slow
 def test_closed_loop_with_estimator_vmap_equals_loop(vehicle):
     lqr, plant, ref, s0, sensors, ekf, _ = _lqr_loop_parts(vehicle)
     keys = jax.random.split(jax.random.PRNGKey(5), 3)
@@ -241,6 +242,7 @@ def test_closed_loop_with_estimator_vmap_equals_loop(vehicle):
     )
 
 
+@pytest.mark.slow
 def test_batched_closed_loop_with_estimator_equals_closed_loop(vehicle):
     """batched_closed_loop passes the sensors and the estimator to every run: two plants
     (different currents), each run equal to its own closed_loop; a gnss suite without an
@@ -380,6 +382,7 @@ def test_riccati_split_terminal_weight(vehicle):
         nj.bryson_weights(True, vehicle=vehicle, terminal="lqr")
 
 
+@pytest.mark.slow
 def test_filter_is_differentiable_and_jitted_once(vehicle):
     """d(final current estimate)/d(initial guess) by AD equals central differences; a second
     call with new leaf values does not recompile."""

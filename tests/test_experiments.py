@@ -100,6 +100,7 @@ def test_summary_rows_give_solve_times_in_ms(modules):
     assert list(row)[:2] == ["case", "controller"] and row["case"] == "current"
 
 
+@pytest.mark.slow
 def test_sea_trial_tiny_run(modules, monkeypatch, tmp_path):
     sea_trial = modules("sea_trial")
     cfg = typed_config("sea_trial", [*TINY, "controller.realtime=true", "plots=true"])
@@ -132,6 +133,7 @@ def test_sea_trial_tiny_run(modules, monkeypatch, tmp_path):
     assert np.all(np.abs(eta_e[:, 2]) <= np.pi)
 
 
+@pytest.mark.slow
 def test_track_through_the_command_line(tmp_path):
     out = tmp_path / "run"
     # Strict promotion as in conftest.py, which a subprocess does not see.

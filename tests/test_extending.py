@@ -3,7 +3,10 @@ order, in one namespace (so a drifted example fails here, not in a reader's hand
 
 import re
 
+import pytest
 
+
+@pytest.mark.slow
 def test_the_worked_examples_run(repo_root):
     text = (repo_root / "docs" / "extending.md").read_text(encoding="utf-8")
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)

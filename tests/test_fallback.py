@@ -60,6 +60,7 @@ def nan_band(U, args):
     return jnp.where(bad, jnp.nan, J), jnp.where(bad, jnp.nan, g)
 
 
+@pytest.mark.slow
 def test_a_cost_nan_in_part_of_the_domain_falls_back_to_the_shifted_solution(
     monkeypatch, prob, plant, ref, s0
 ):

@@ -72,6 +72,7 @@ def solved(request):
     return prob, x0, ref, gn, bfgs
 
 
+@pytest.mark.slow
 def test_reaches_the_tight_bfgs_minimiser_from_a_cold_start(solved):
     prob, x0, ref, gn, bfgs = solved
     assert int(gn.result) == nj.Result.CONVERGED, nj.result_name(gn.result)
@@ -98,6 +99,7 @@ def dense_direction(prob, U, x0, ref, model, damping=0.0):
 
 
 @pytest.mark.parametrize("kappa", [0.0, 1.0])
+@pytest.mark.slow
 def test_riccati_direction_is_the_dense_gauss_newton_direction(kappa):
     prob, U, x0, ref = random_case(1, N, True, bounds=penalties(10))
     cost, grad, model = tracking_model(prob, U, x0, ref, kappa)
@@ -111,6 +113,7 @@ def test_riccati_direction_is_the_dense_gauss_newton_direction(kappa):
         assert float(jnp.sum(d * grad)) < 0  # a descent direction
 
 
+@pytest.mark.slow
 def test_model_hessians_are_the_exact_outer_hessians_and_curvature():
     """κ = 0: H^xx, H^uu, H^N are ∇² of L̄ and F̄ by AD (the penalties active); κ = 1 adds
     the PSD part of the exact x_n block of ∇²_xx [λ_{i+1}ᵀ f] (AD of `error_step`)."""
@@ -252,6 +255,7 @@ def test_resume_budget_nonfinite_and_no_recompile():
     assert compile_count() == before
 
 
+@pytest.mark.slow
 def test_padded_problem_gives_the_short_solution():
     prob, U0, x0, ref = paper_case(True)
     active = 5
@@ -284,6 +288,7 @@ def short_loop(options, horizon=4):
     return nmpc, plant, ref, s0
 
 
+@pytest.mark.slow
 def test_closed_loop_tracks_as_bfgs_when_both_solve_tight():
     steps = 12
     gn_loop, plant, ref, s0 = short_loop(GN_TIGHT._replace(grad_tol=1e-9))
@@ -330,6 +335,7 @@ def test_real_time_iteration_solver_skips_only_the_last_linearisation():
         nj.RealTimeIteration(iterations_per_sample=0)
 
 
+@pytest.mark.slow
 def test_implicit_derivative_works_with_the_gauss_newton_solution():
     """d(c·U*)/d(Q scale) by the IFT at the Gauss–Newton solution equals that at BFGS's."""
     prob, U0, x0, ref = make_case("random", True, 3)

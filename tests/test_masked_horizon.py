@@ -43,6 +43,7 @@ def cases(active, integral, penalties, seed=1):
 @pytest.mark.parametrize("active", [3, 5, 8])
 @pytest.mark.parametrize("integral", [True, False])
 @pytest.mark.parametrize("penalties", [False, True])
+@pytest.mark.slow
 def test_padded_cost_and_gradients_equal_the_short_problem(active, integral, penalties):
     padded, short, U, x0, ref, short_ref = cases(active, integral, penalties)
     _, (J_ad_ref, g_ad_ref), (J_ref, g_ref) = evaluate(short, U[:active], x0, short_ref)
@@ -81,6 +82,7 @@ def test_padded_stages_do_not_change_anything(active):
 
 @pytest.mark.parametrize("active", [3, 5, 8])
 @pytest.mark.parametrize("integral", [True, False])
+@pytest.mark.slow
 def test_bfgs_on_the_padded_problem_gives_the_short_solution(active, integral):
     # Why the BFGS iterates coincide: the gradient is exactly zero on the padded entries, so
     # from H0 = I the direction d = −H g is zero there, so are s = αd and y = Δg, and the

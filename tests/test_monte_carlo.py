@@ -37,6 +37,7 @@ def typed(mc, overrides):
         return mc.config.to_object(compose(config_name="monte_carlo", overrides=overrides))
 
 
+@pytest.mark.slow
 def test_campaign_resume_and_replay(mc, monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
     cfg = typed(mc, [*TINY, TWO, *LOSSES, "plots=true"])

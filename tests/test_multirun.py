@@ -124,6 +124,7 @@ def test_collect_skips_a_broken_run(basic_sweep, collect, tmp_path, capsys):
 
 
 @pytest.mark.filterwarnings(SAME_NAME_WARNING)
+@pytest.mark.slow
 def test_submitit_local_launcher(tmp_path, collect):
     pytest.importorskip(
         "hydra_plugins.hydra_submitit_launcher",

@@ -257,6 +257,7 @@ def test_hand_derived_jacobians_equal_forward_mode_ad(integral):
 # ---- the Gauss–Newton model -------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_stage_model_direction_hessians_and_curvature():
     """The model's gradient is the adjoint's; its Riccati direction is the dense Gauss–Newton
     direction with B_i = ∂f/∂u (a_s included); its outer Hessians are ∇² of the costs with the
@@ -309,6 +310,7 @@ def test_stage_model_direction_hessians_and_curvature():
 # ---- the solvers ------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_bfgs_gauss_newton_and_rti_solve_it():
     """From a disturbed state on the arc, under the current, with the path-speed bound: BFGS
     and Gauss–Newton converge to the same minimiser; the real-time iteration decreases J̄."""
@@ -327,6 +329,7 @@ def test_bfgs_gauss_newton_and_rti_solve_it():
     assert int(sol.iterations) == 2
 
 
+@pytest.mark.slow
 def test_on_a_line_on_schedule_it_is_the_tracking_problem():
     """A line, the target on schedule (v_s = V, a_s = 0, s_e = v_e = 0), with and without
     current: the path step is the tracking step on the craft's states (the trims are the same
@@ -376,6 +379,7 @@ def _timing_held(U, args):
     return J, g[:, :2]
 
 
+@pytest.mark.slow
 def test_an_unflyable_assignment_slows_the_target_instead_of_losing_the_path():
     """A head current of 1.6 m/s on a line assigned 1 m/s: over ground the craft makes at most
     ~0.78 m/s (top speed ~2.38 m/s through the water). From on the path at the plan's 0.7 m/s,
@@ -406,6 +410,7 @@ def test_an_unflyable_assignment_slows_the_target_instead_of_losing_the_path():
 # ---- batches, padding, recompilation ----------------------------------------------------
 
 
+@pytest.mark.slow
 def test_vmap_over_problems_and_windows_equals_a_loop():
     speeds = (0.9, 1.3)
     cases = []
@@ -428,6 +433,7 @@ def test_vmap_over_problems_and_windows_equals_a_loop():
                                                      CURRENT)[0].nu, rtol=1e-14)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_padded_horizon_is_the_short_problem():
     active = 6
     prob, U, x0, win = case("line_arc_join", True, True, seed=5)
@@ -457,6 +463,7 @@ def test_a_new_path_and_new_weights_do_not_recompile():
 # ---- the implicit derivative ------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_implicit_gradient_matches_finite_differences():
     """d(c·U*)/d(current estimate), /d(speed weight) and /d(s_e,0) by the IFT against central
     differences of Gauss–Newton solves to ‖g‖ < 1e-10 (step 1e-5)."""

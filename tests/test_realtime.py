@@ -323,6 +323,7 @@ def test_bad_policy_and_slowdown_name_the_field(setup):
         realtime.check_runner_arguments(None, 0, "iterate")
 
 
+@pytest.mark.slow
 def test_an_estimator_runs_inside_the_timed_step_as_in_closed_loop(setup):
     """With gnss sensors and the current EKF, a generous budget: the same filter records,
     window references and commands as the jitted closed loop (to rounding: two compiled

@@ -70,6 +70,7 @@ def test_stress_tiny_run(stress, monkeypatch, tmp_path):
     assert "current=paper " in by[("current", "keep", "loose")]["command"]
 
 
+@pytest.mark.slow
 def test_stress_through_the_command_line(tmp_path):
     out = tmp_path / "run"
     env = dict(os.environ, JAX_NUMPY_DTYPE_PROMOTION="strict", JAX_PLATFORMS="cpu")

@@ -35,6 +35,7 @@ def typed(sweep, overrides):
         return sweep.config.to_object(compose(config_name="sweep", overrides=overrides))
 
 
+@pytest.mark.slow
 def test_batched_sweep_matches_runs_one_at_a_time(sweep, monkeypatch, tmp_path):
     cfg = typed(sweep, TINY)
     monkeypatch.chdir(tmp_path)

@@ -33,6 +33,7 @@ def typed(modules, module, name, overrides):
     return mod, modules("config").to_object(cfg)
 
 
+@pytest.mark.slow
 def test_tune_tiny_run(modules, monkeypatch, tmp_path):
     tune, cfg = typed(modules, "tune", "tune", TINY)
     monkeypatch.chdir(tmp_path)
@@ -70,6 +71,7 @@ def test_nonfinite_gradient_stops_and_keeps_the_last_good_weights(modules, tmp_p
     assert [s for s, _ in written] == [0, 1]  # the NaN step's params were never recorded
 
 
+@pytest.mark.slow
 def test_nonfinite_gradient_in_a_run_keeps_the_last_good_weights_on_disk(
     modules, monkeypatch, tmp_path
 ):
@@ -146,6 +148,7 @@ def _curve(folder):
     return [tuple(float(v) for v in line.split(",")[:3]) for line in lines]
 
 
+@pytest.mark.slow
 def test_a_resumed_run_equals_an_uninterrupted_one(modules, monkeypatch, tmp_path):
     """Three steps straight through, against a run stopped after its second step (its third
     gradient NaN) and rerun in the same folder: same loss curve, same weights, bit for bit."""
