@@ -25,6 +25,9 @@ reference:                        # trim 1 for stages i < (N + 1) // 2, then tri
   speed_2: 1.5
   yaw_rate_2_deg: -3.0
 plot: true                        # write gradients.png
+# JAX's persistent compilation cache: off, since the compile_* columns time compiles (a cached
+# program would be timed loading); a folder, or ${jax_compile_cache:} for the default one
+compile_cache: null
 
 hydra:
   run:

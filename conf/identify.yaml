@@ -20,6 +20,7 @@ clip: 1.0
 steps: 300
 seed: 0
 plots: true
+compile_cache: ${jax_compile_cache:}  # compiled programs kept between runs (null: off)
 
 hydra:
   run:

@@ -5,8 +5,11 @@
 #   python experiments/monte_carlo.py [key=value ...]
 #   python experiments/monte_carlo.py hydra.run.dir=<folder>                 # resume / extend
 #   python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.replay=<run>
-#   taskset -c K python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.shard=[K,2]
-#     (one per core, K = 0, 1; then once without shard for the summary)
+#   python experiments/monte_carlo.py -m hydra/launcher=joblib monte_carlo.shards=2 \
+#       hydra.run.dir=<folder> hydra.sweep.dir=<folder>      # one shard job per core
+#   python experiments/monte_carlo.py -m hydra/launcher=submitit_slurm monte_carlo.shards=64 \
+#       hydra.run.dir=<folder> hydra.sweep.dir=<folder>      # a Slurm array (docs/campaigns.md)
+#     (S shard jobs into one folder; the last to finish sums up; the same command resumes)
 # The plant is drawn from monte_carlo.* (scenario.plant: only substeps is used); the current
 # group is unused (the current is drawn); the predictor is nominal and blind to the current
 # (the *_estimated controllers: told the EKF's estimate). sensors=gnss measures with that suite.
@@ -49,9 +52,11 @@ monte_carlo:
   worst: 10
   histogram_bins: 60
   replay: null             # a run index: simulate it alone (same numbers as in the campaign)
-  shard: null              # [k, n]: compute only chunks j ≡ k (mod n), no summary (one process per core)
+  shard: null              # [k, n]: compute only chunks j ≡ k (mod n), no summary (one process)
+  shards: null             # S: with -m, S jobs shard=[k,S] into hydra.sweep.dir; the last sums up
 seed: 0
 plots: true
+compile_cache: ${jax_compile_cache:}  # compiled programs kept between runs (null: off)
 
 hydra:
   run:
@@ -60,6 +65,15 @@ hydra:
   output_subdir: ${monte_carlo_hydra_subdir:${monte_carlo.replay},${monte_carlo.shard}}
   sweep:
     dir: outputs/multirun/monte_carlo/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.num}
+    # a shard job of monte_carlo.shards writes into the sweep folder itself, any other into <num>
+    subdir: ${monte_carlo_sweep_subdir:${monte_carlo.shards},${hydra.job.num}}
+  # monte_carlo.shards=S: the sweep monte_carlo.shard=[0,S],…,[S-1,S] (none without it)
+  sweeper:
+    params: ${monte_carlo_shard_sweep:${monte_carlo.shards}}
+  # a shard's log goes to shards/<k>_of_<n>/monte_carlo.log (the shards share the folder)
+  job_logging:
+    handlers:
+      file:
+        filename: ${monte_carlo_log:${hydra.runtime.output_dir},${monte_carlo.shard},${hydra.job.name}}
   job:
     chdir: false

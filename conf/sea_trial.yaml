@@ -22,6 +22,7 @@ controller:
   baseline: false
 seed: 0              # explicit key of the measurement noise
 plots: true
+compile_cache: ${jax_compile_cache:}  # compiled programs kept between runs (null: off)
 
 hydra:
   run:

@@ -24,6 +24,7 @@ stress:
   policies: [iterate, keep_once, keep]                          # nmpc_jax.ABORT_POLICIES
 seed: 0
 plots: true
+compile_cache: ${jax_compile_cache:}  # compiled programs kept between runs (null: off)
 
 hydra:
   run:

@@ -25,6 +25,7 @@ sweep:
   lqr: true
 seed: 0
 plots: true
+compile_cache: ${jax_compile_cache:}  # compiled programs kept between runs (null: off)
 
 hydra:
   run:

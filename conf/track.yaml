@@ -19,6 +19,7 @@ defaults:
 sample_time: 0.2
 seed: 0          # explicit key of the measurement noise
 plots: true
+compile_cache: ${jax_compile_cache:}  # compiled programs kept between runs (null: off)
 
 hydra:
   run:

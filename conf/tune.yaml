@@ -60,6 +60,7 @@ track_runs: []              # held-out runs of experiments/track.py: {name, args
                             # path of weights_after.json), e.g. conf/study/short_horizon.yaml
 resume: true                # continue from checkpoint.npz if the run folder has one
 plots: true
+compile_cache: ${jax_compile_cache:}  # compiled programs kept between runs (null: off)
 
 hydra:
   run:

@@ -6,11 +6,14 @@ half-written file, and an older file survives until the new one is complete. Par
 are created as needed. Only `experiments/` imports Hydra; the library `nmpc_jax` never does.
 
     enable_x64()                          turn on float64 in JAX (call it first, in the entry point)
+    compile_cache(folder)                 JAX's persistent compilation cache in `folder` (None: off)
+    default_compile_cache()               $NMPC_JAX_COMPILE_CACHE, else outputs/.jax_cache
     output_dir()                          Hydra's run folder, or the current folder outside Hydra
     write_text(path, text)                a UTF-8 text file
     write_json(path, obj)                 JSON (numpy values converted, NaN/inf written as null)
     write_figure(path, fig)               a matplotlib figure, format from the file suffix
     write_npz(path, **arrays)             numpy arrays (np.savez_compressed)
+    claim(path, text)                     create a file only if none exists: True for one process
     run_folder(outdir)                    a context: complete.json written last, at a clean exit
     markdown_table(rows, columns)         a Markdown table of a list of dicts, as a string
     write_table(rows, csv_path, md_path)  the same rows as CSV and as a Markdown table
@@ -51,6 +54,54 @@ def enable_x64() -> None:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+
+
+# The folder of JAX's persistent compilation cache when neither the config key `compile_cache`
+# nor the environment variable names one: beside the runs' folders (outputs/ is git-ignored),
+# relative to the folder a run is started from, as Hydra's `hydra.run.dir`.
+DEFAULT_COMPILE_CACHE = "outputs/.jax_cache"
+# A folder for every run that does not set `compile_cache` itself (the tests set it), or "off".
+COMPILE_CACHE_ENV = "NMPC_JAX_COMPILE_CACHE"
+# Cache every program, however fast it compiled (JAX's default, 1 s, leaves out most of the
+# programs of a run; docs/campaigns.md measures both) and whatever its size.
+CACHE_MIN_COMPILE_TIME_S = 0.0
+CACHE_MIN_ENTRY_BYTES = 0
+
+
+def default_compile_cache() -> str | None:
+    """The default of the `compile_cache` config key (the resolver `${jax_compile_cache:}` of
+    conf/*.yaml): $NMPC_JAX_COMPILE_CACHE if set (a folder, or `off`: None), else
+    DEFAULT_COMPILE_CACHE."""
+    value = os.environ.get(COMPILE_CACHE_ENV, "").strip()
+    if not value:
+        return DEFAULT_COMPILE_CACHE
+    return None if value.lower() == "off" else value
+
+
+def compile_cache(folder: PathLike | None) -> pathlib.Path | None:
+    """Point JAX's persistent compilation cache at `folder` (created when first written; a
+    relative path is taken from the current folder), or switch it off (None). Returns the
+    absolute folder, or None.
+
+    Every compiled program is then written there and read back by any later process that
+    compiles the same program (same HLO, JAX version, backend, flags; XLA's CPU loader also
+    refuses an entry compiled for another CPU), so a rerun, a multirun's jobs and a campaign's
+    shards skip the XLA compile (tracing and lowering remain). Idempotent; a second call with
+    another folder moves the cache. Call it from an entry point (the library never changes
+    JAX's global configuration): `track.main_guarded` does, with the config's `compile_cache`.
+    """
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    path = None if folder is None else pathlib.Path(folder).expanduser().absolute()
+    target = None if path is None else str(path)
+    if jax.config.jax_compilation_cache_dir != target:
+        cc.reset_cache()  # the next compile opens the cache at the new folder
+        jax.config.update("jax_compilation_cache_dir", target)
+    if path is not None:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_TIME_S)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", CACHE_MIN_ENTRY_BYTES)
+    return path
 
 
 def output_dir() -> pathlib.Path:
@@ -133,6 +184,21 @@ def write_npz(path: PathLike, **arrays) -> pathlib.Path:
     with _atomic_open(path, binary=True) as f:
         np.savez_compressed(f, **arrays)
     return pathlib.Path(path)
+
+
+def claim(path: PathLike, text: str = "") -> bool:
+    """Create `path` with `text` if no file is there (O_CREAT | O_EXCL, atomic on local and
+    NFS file systems): True for the one process that created it, False for every other.
+    Parent folders are created as needed."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    except FileExistsError:
+        return False
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+    return True
 
 
 COMPLETE = "complete.json"

@@ -142,6 +142,8 @@ class CompareGradientsConfig:
     # the `vehicle` group's craft (vehicle=otter, …); None: delfimx
     vehicle: Any = dataclasses.field(default_factory=lambda: _builtin("delfimx"))
     plot: bool = True
+    # JAX's persistent compilation cache (common.compile_cache; conf: ${jax_compile_cache:})
+    compile_cache: str | None = None
 
 
 ConfigStore.instance().store(name="compare_gradients_schema", node=CompareGradientsConfig)
@@ -551,6 +553,7 @@ def run(
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="compare_gradients")
 def main(cfg: DictConfig) -> None:
+    common.compile_cache(cfg.compile_cache)
     run(cfg)
 
 

@@ -25,6 +25,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 import nmpc_jax as nj
+from experiments import common
 from nmpc_jax.estimation.estimator import DEFAULT_INITIAL_STD, DEFAULT_PROCESS_NOISE
 from nmpc_jax.extend import is_int, is_number
 from nmpc_jax.extend import require as need
@@ -270,6 +271,9 @@ class TrackConfig:
     bounds: BoundsConfig = dataclasses.field(default_factory=BoundsConfig)  # F_S (none)
     seed: int = 0  # explicit key of the measurement noise
     plots: bool = True
+    # JAX's persistent compilation cache (common.compile_cache); conf/*.yaml default it to
+    # ${jax_compile_cache:}; None: off
+    compile_cache: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -282,6 +286,9 @@ class Case:
 
 
 ConfigStore.instance().store(name="track_schema", node=TrackConfig)
+# `compile_cache: ${jax_compile_cache:}` in conf/*.yaml: $NMPC_JAX_COMPILE_CACHE, else the
+# default folder (common.default_compile_cache)
+OmegaConf.register_new_resolver("jax_compile_cache", common.default_compile_cache, replace=True)
 # The `vehicle` group's built-in options, `vehicle=delfimx` (the default), `vehicle=delfimx_v1`
 # and `vehicle=otter`, from the library's own tables, so the numbers live only in nmpc_jax/.
 for _name in VEHICLES:

@@ -56,6 +56,8 @@ class IdentifyConfig:
     steps: int = 300
     seed: int = 0
     plots: bool = True
+    # JAX's persistent compilation cache (common.compile_cache; conf: ${jax_compile_cache:})
+    compile_cache: str | None = None
 
 
 ConfigStore.instance().store(name="identify_schema", node=IdentifyConfig)

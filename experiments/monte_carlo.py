@@ -5,8 +5,10 @@ lag, sensor noise and initial errors, for the NMPC without and with integral act
     python experiments/monte_carlo.py monte_carlo.runs=200          # a pilot
     python experiments/monte_carlo.py hydra.run.dir=<folder>        # resume: skips chunks done
     python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.replay=1234
-    taskset -c 0 python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.shard=[0,2] &
-    taskset -c 1 python experiments/monte_carlo.py hydra.run.dir=<folder> monte_carlo.shard=[1,2]
+    python experiments/monte_carlo.py -m hydra/launcher=joblib monte_carlo.shards=2 \
+        hydra.run.dir=<folder> hydra.sweep.dir=<folder>           # one shard job per core
+    python experiments/monte_carlo.py -m hydra/launcher=submitit_slurm monte_carlo.shards=64 \
+        hydra.run.dir=<folder> hydra.sweep.dir=<folder>           # 64 Slurm array tasks
 
 Run i (0 ≤ i < runs) draws everything from its own key, k_i = fold_in(PRNGKey(seed), i),
 split into a draw key and a noise key: u = uniform(k_draw, (6 + K,)) gives, with K the number
@@ -37,8 +39,13 @@ log line per chunk: runs done / total, seconds. The summary is built from the ch
 Several processes may share one folder (one per core, or per machine on a shared disk):
 `monte_carlo.shard=[k, n]` computes only the chunks j with j mod n = k (of every controller),
 checks before each chunk that no other process has written it meanwhile, and writes no
-summary (its marker goes to shards/<k>_of_<n>/); once every shard is done, one run in the
-folder without a shard computes whatever is missing and sums up.
+summary (its marker, Hydra files and log go to shards/<k>_of_<n>/); a run in the folder
+without a shard computes whatever is missing and sums up. A multirun with
+`monte_carlo.shards=S` (conf/monte_carlo.yaml: the sweep `monte_carlo.shard=[k,S]`, k < S,
+each job writing into the sweep folder itself) runs the S shards through any Hydra launcher;
+the shard that finds every chunk in the folder when it ends claims the summary
+(`claim_summary`: one file created exclusively, so exactly one shard writes it) and writes it
+with the folder's complete.json. The same command again computes only the missing chunks.
 
 Lost runs: a run whose true position error exceeds `lost_m` (default 50 m, five times the
 divergence threshold; null: never) is *lost* and stopped there by the closed loop's stop rule
@@ -82,7 +89,9 @@ import hashlib
 import json
 import logging
 import math
+import os
 import pathlib
+import socket
 import time
 import typing
 import zipfile
@@ -185,6 +194,9 @@ class MonteCarloOptions:
     histogram_bins: int = 60
     replay: int | None = None  # a run index: simulate that run alone (see the module docstring)
     shard: list[int] | None = None  # [k, n]: compute only the chunks j with j mod n = k
+    # S: with -m, a multirun of S jobs (shard = [k, S], k < S) into one folder, hydra.sweep.dir;
+    # the last to finish sums up (module docstring)
+    shards: int | None = None
 
 
 @dataclasses.dataclass
@@ -283,6 +295,18 @@ def validate(cfg: MonteCarloConfig) -> None:
         o.shard is None or (len(o.shard) == 2 and 0 <= o.shard[0] < o.shard[1]),
         "shard",
         "null or [k, n] with integers 0 ≤ k < n (this process computes chunks j ≡ k mod n)",
+        o.shard,
+    )
+    need(
+        o.shards is None or o.shards >= 1,
+        "shards",
+        "null or an integer S ≥ 1 (with -m: S jobs, shard = [k, S] each)",
+        o.shards,
+    )
+    need(
+        o.shards is None or o.shard is None or o.shard[1] == o.shards,
+        "shard",
+        f"[k, {o.shards}] with monte_carlo.shards = {o.shards} (the sweep sets it; leave it out)",
         o.shard,
     )
     need(
@@ -509,7 +533,7 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
     the reporting keys) and of `CHUNK_FORMAT`, so a chunk file is reused only by the campaign
     (and the code version) that wrote it."""
     o = dataclasses.asdict(cfg.monte_carlo)
-    for key in ("runs", "controllers", "worst", "histogram_bins", "replay", "shard"):
+    for key in ("runs", "controllers", "worst", "histogram_bins", "replay", "shard", "shards"):
         o.pop(key)
     k = kind(name)
     if not k.estimated:
@@ -649,6 +673,22 @@ def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
     return timing
 
 
+def claim_summary(cfg: MonteCarloConfig, outdir: pathlib.Path) -> pathlib.Path | None:
+    """For a shard that finds every chunk in the folder: claim the summary of these chunk files
+    (shards/summary_<digest>.claim, created exclusively; the digest hashes every chunk file's
+    name, size and modification time). The claim's path for the one shard that wins it, None
+    for the others; chunks computed again later (a deleted or corrupt one) make a new digest,
+    so that rerun sums up again, once."""
+    h = hashlib.sha256()
+    for name in cfg.monte_carlo.controllers:
+        for a, b in chunk_ranges(cfg.monte_carlo):
+            st = chunk_path(outdir, name, a, b).stat()
+            h.update(f"{name} {a} {b} {st.st_size} {st.st_mtime_ns}\n".encode())
+    path = outdir / "shards" / f"summary_{h.hexdigest()[:16]}.claim"
+    who = {"shard": cfg.monte_carlo.shard, "host": socket.gethostname(), "pid": os.getpid()}
+    return path if common.claim(path, json.dumps(who) + "\n") else None
+
+
 def missing(cfg: MonteCarloConfig, outdir: pathlib.Path) -> int:
     """The number of chunk files (over the controllers) not yet in the folder."""
     return sum(
@@ -737,12 +777,24 @@ def run(cfg: MonteCarloConfig) -> dict:
         return replay(cfg, outdir, s)
     log.info("%d runs × %s, %d samples each", o.runs, o.controllers, s.steps)
     timing = campaign(cfg, outdir, s)
-    if o.shard is not None:  # a shard only computes; a run without one sums up
-        left = missing(cfg, outdir)
-        for name, t in timing.items():
-            log.info("%s: %d runs computed in %.1f s", name, t["runs_computed"], t["wall_s"])
-        log.info("shard %s done; %d chunks missing in the folder; no summary", o.shard, left)
+    if o.shard is None:  # a run without a shard computes what is missing and sums up
+        return sum_up(cfg, outdir, s, timing)
+    for name, t in timing.items():
+        log.info("%s: %d runs computed in %.1f s", name, t["runs_computed"], t["wall_s"])
+    left = missing(cfg, outdir)
+    claim = None if left or o.shards is None else claim_summary(cfg, outdir)
+    if claim is None:  # chunks missing, a shard of its own (no `shards`), or another sums up
+        log.info("shard %s done; %d chunks missing in the folder; no summary here", o.shard, left)
         return {"timing": timing, "chunks_missing": left}
+    log.info("shard %s: every chunk is in the folder; this shard sums up (%s)", o.shard, claim)
+    with common.run_folder(outdir):  # the folder's complete.json, after the summary
+        return sum_up(cfg, outdir, s, timing)
+
+
+def sum_up(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup, timing: dict) -> dict:
+    """The campaign's summary from every chunk file of the folder (metrics.json last, the
+    tables, the figures); `timing`: this process's computing (`campaign`)."""
+    o = cfg.monte_carlo
     per = {name: gather(cfg, outdir, name) for name in o.controllers}
     summary = {name: summarise(cfg, r, outdir, s.fields) for name, r in per.items()}
     for t in timing.values():
@@ -775,6 +827,32 @@ def run(cfg: MonteCarloConfig) -> dict:
     return metrics
 
 
+def shard_sweep(shards) -> dict:
+    """`hydra.sweeper.params` (conf/monte_carlo.yaml): with `monte_carlo.shards` = S ≥ 1, the
+    sweep monte_carlo.shard=[0,S],[1,S],…,[S−1,S], one job per shard (Hydra's basic sweeper
+    crosses it with the command line's sweeps; a `shard` given there replaces it); else none."""
+    if shards is None or shards < 1:  # validate names a bad S in the job
+        return {}
+    return {"monte_carlo.shard": ",".join(f"[{k},{shards}]" for k in range(shards))}
+
+
+def sweep_subdir(shards, num) -> str:
+    """`hydra.sweep.subdir`: a shard job of `monte_carlo.shards` writes into the sweep folder
+    itself (the campaign's, shared by its shards); any other job of a multirun into <num>/."""
+    return "." if shards is not None else str(num)
+
+
+def log_file(output_dir, shard, job_name) -> str:
+    """Hydra's job log (`hydra.job_logging.handlers.file.filename`): a shard's in its own
+    shards/<k>_of_<n>/ (created here: Hydra opens the log before it makes its folders), so that
+    the shards sharing a folder never append to one file; else <run folder>/<job name>.log."""
+    folder = pathlib.Path(output_dir)
+    if shard is not None:
+        folder = folder / _side_folder(None, shard)
+        folder.mkdir(parents=True, exist_ok=True)
+    return str(folder / f"{job_name}.log")
+
+
 def _side_folder(replay, shard) -> str | None:
     """The subfolder of a replay or a shard run (None: the campaign's own run)."""
     if replay is not None:
@@ -793,6 +871,9 @@ def hydra_subdir(replay, shard) -> str:
 
 
 OmegaConf.register_new_resolver("monte_carlo_hydra_subdir", hydra_subdir, replace=True)
+OmegaConf.register_new_resolver("monte_carlo_shard_sweep", shard_sweep, replace=True)
+OmegaConf.register_new_resolver("monte_carlo_sweep_subdir", sweep_subdir, replace=True)
+OmegaConf.register_new_resolver("monte_carlo_log", log_file, replace=True)
 
 
 def marker_subfolder(cfg) -> str | None:
@@ -803,10 +884,20 @@ def marker_subfolder(cfg) -> str | None:
     return _side_folder(cfg.monte_carlo.replay, cfg.monte_carlo.shard)
 
 
-@hydra.main(version_base=None, config_path="../conf", config_name="monte_carlo")
+# conf/ by its absolute path: the script runs as the module experiments.monte_carlo (below),
+# for which Hydra would take a relative config_path as a package's
+CONF = str(pathlib.Path(__file__).resolve().parents[1] / "conf")
+
+
+@hydra.main(version_base=None, config_path=CONF, config_name="monte_carlo")
 def main(cfg: DictConfig) -> None:
     track.main_guarded(run, cfg, marker_subfolder(cfg))
 
 
 if __name__ == "__main__":
-    main()
+    # The script runs its importable twin, experiments.monte_carlo, so that a launcher that
+    # pickles the job (submitit) refers to classes and functions a fresh interpreter imports
+    # (the annotations of the schema's dataclasses pickled from __main__ resolve nowhere there).
+    from experiments import monte_carlo
+
+    monte_carlo.main()

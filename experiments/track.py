@@ -138,8 +138,10 @@ def write_figures(cfg: config.TrackConfig, case: config.Case, results: dict, out
 def main_guarded(run_fn, cfg: DictConfig, subfolder: str | None = None) -> None:
     """Run, turning a ValueError (a bad config value) into a one-line error and exit code 1.
     The run folder (or its `subfolder`, for a run that writes only there) gets its
-    `complete.json` marker last, only when the run ends cleanly (`common.run_folder`)."""
+    `complete.json` marker last, only when the run ends cleanly (`common.run_folder`). JAX's
+    persistent compilation cache goes to the config's `compile_cache` (null: off) first."""
     folder = common.output_dir() if subfolder is None else common.output_dir() / subfolder
+    common.compile_cache(cfg.compile_cache)
     try:
         with common.run_folder(folder):
             run_fn(config.to_object(cfg))

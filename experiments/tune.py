@@ -161,6 +161,8 @@ class TuneConfig:
     track_runs: list[TrackRun] = dataclasses.field(default_factory=list)
     resume: bool = True  # continue from checkpoint.npz in the run folder, if there is one
     plots: bool = True
+    # JAX's persistent compilation cache (common.compile_cache; conf: ${jax_compile_cache:})
+    compile_cache: str | None = None
 
 
 ConfigStore.instance().store(name="tune_schema", node=TuneConfig)
@@ -350,9 +352,9 @@ def objective_and_grad(params, basis, controller, plant, ref, scenarios, steps, 
 
 def fingerprint(cfg: TuneConfig) -> str:
     """SHA-256 of the configuration less what a resumed run may change (steps, plots,
-    resume, track_runs)."""
+    resume, track_runs, compile_cache)."""
     d = dataclasses.asdict(cfg)
-    for key in ("steps", "plots", "resume", "track_runs"):
+    for key in ("steps", "plots", "resume", "track_runs", "compile_cache"):
         d.pop(key)
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
