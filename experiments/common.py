@@ -84,9 +84,10 @@ def compile_cache(folder: PathLike | None) -> pathlib.Path | None:
     absolute folder, or None.
 
     Every compiled program is then written there and read back by any later process that
-    compiles the same program (same HLO, JAX version, backend, flags; XLA's CPU loader also
-    refuses an entry compiled for another CPU), so a rerun, a multirun's jobs and a campaign's
-    shards skip the XLA compile (tracing and lowering remain). Idempotent; a second call with
+    compiles the same program (JAX's key: the HLO, JAX and XLA versions, the backend, the
+    flags; not the CPU model, so nodes of different CPUs are best given folders of their own),
+    so a rerun, a multirun's jobs and a campaign's shards skip the XLA compile (tracing and
+    lowering remain). Idempotent; a second call with
     another folder moves the cache. Call it from an entry point (the library never changes
     JAX's global configuration): `track.main_guarded` does, with the config's `compile_cache`.
     """

@@ -827,13 +827,16 @@ def sum_up(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup, timing: dict) 
     return metrics
 
 
-def shard_sweep(shards) -> dict:
+def shard_sweep(shards) -> DictConfig:
     """`hydra.sweeper.params` (conf/monte_carlo.yaml): with `monte_carlo.shards` = S ≥ 1, the
     sweep monte_carlo.shard=[0,S],[1,S],…,[S−1,S], one job per shard (Hydra's basic sweeper
-    crosses it with the command line's sweeps; a `shard` given there replaces it); else none."""
+    crosses it with the command line's sweeps; a `shard` given there replaces it); else none.
+    A config node, as the params a config file gives."""
     if shards is None or shards < 1:  # validate names a bad S in the job
-        return {}
-    return {"monte_carlo.shard": ",".join(f"[{k},{shards}]" for k in range(shards))}
+        return OmegaConf.create({})
+    return OmegaConf.create(
+        {"monte_carlo.shard": ",".join(f"[{k},{shards}]" for k in range(shards))}
+    )
 
 
 def sweep_subdir(shards, num) -> str:

@@ -5,6 +5,9 @@
 #       hydra.launcher.partition=cpu hydra.launcher.timeout_min=120 \
 #       experiment=horizon_study
 #   python experiments/collect.py outputs/multirun/track/<date>
+# A Monte Carlo campaign, one array task per shard into one folder (docs/campaigns.md):
+#   python experiments/monte_carlo.py -m hydra/launcher=submitit_slurm monte_carlo.shards=64 \
+#       hydra.run.dir=<campaign> hydra.sweep.dir=<campaign>
 # Try the same sweep first with hydra/launcher=submitit_local (same plugin, no scheduler).
 # Each job unpickles the task in a fresh interpreter, which imports the `experiments` package
 # (experiments.config, experiments.common) from the project's editable install: the nodes must
