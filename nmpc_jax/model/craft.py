@@ -44,6 +44,18 @@ A craft without `model_coefficients` runs everything else; a perturbed plant of 
 with a ValueError. The catamaran's: the nine hydrodynamic coefficients and k_T; the Otter's:
 added masses, damping, C_d, k_pos, k_neg.
 
+Optional, for a plant in waves (`nmpc_jax.model.waves`, `nmpc_jax.sim.plant`) and a filter with
+a drift-force bias (`nmpc_jax.estimation.estimator`):
+
+    length: float                       the hull length L [m] that averages the orbital
+                                        motion (spec §10; the catamaran 3.5, the Otter 2.0)
+    force_acceleration(τ) -> M⁻¹τ: (3,) the acceleration an external force τ = [X, Y, N] in
+                                        {B} adds to ν̇_r (the equations are M ν̇_r = F + τ)
+
+A craft without them runs everything else; a plant in waves refuses it with a ValueError
+(`hull_length`, `force_acceleration`). The catamaran's `length` is a class constant, not a
+field, so `Vehicle._fields`, its config schema and the campaigns' fingerprints stay as they were.
+
 The adjoint sweep keeps its structure either way (it only needs the stage Jacobians). The
 error model's delay state has the craft's m entries; the tracking error model is written for
 m = 2 (`TrackingProblem` checks it). Implementations: `nmpc_jax.Vehicle` (the catamaran,
@@ -66,6 +78,9 @@ __all__ = [
     "actuator_inputs",
     "actuator_limits",
     "delivered_input",
+    "force_acceleration",
+    "has_wave_interface",
+    "hull_length",
     "invalid_commands",
     "is_craft",
     "project_trim",
@@ -195,6 +210,32 @@ def delivered_input(craft, n):
     clipped into its limits (`actuator_command`), back in the craft's inputs. The catamaran:
     each propeller in [0, n_max], back in modes [n_c, n_d]."""
     return craft.actuator_inputs(actuator_command(craft, n))
+
+
+def has_wave_interface(craft) -> bool:
+    """Whether the craft has the optional `length` and `force_acceleration` of a plant in waves."""
+    return hasattr(craft, "length") and callable(getattr(craft, "force_acceleration", None))
+
+
+def _require_wave_interface(craft) -> None:
+    if not has_wave_interface(craft):
+        raise ValueError(
+            f"plant.vehicle: a craft in waves needs `length` and `force_acceleration` "
+            f"(nmpc_jax.model.craft), got {type(craft).__name__}"
+        )
+
+
+def hull_length(craft):
+    """L [m]: the craft's hull length (spec §10); ValueError for a craft without one."""
+    _require_wave_interface(craft)
+    return craft.length
+
+
+def force_acceleration(craft, tau):
+    """M⁻¹τ: (3,) the acceleration an external force τ: (3,) [N, N, N m] in {B} adds to ν̇_r;
+    ValueError for a craft without `force_acceleration`."""
+    _require_wave_interface(craft)
+    return craft.force_acceleration(tau)
 
 
 def actuator_limits(craft):

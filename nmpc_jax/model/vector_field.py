@@ -23,8 +23,14 @@ def rotation(psi):
     )
 
 
+def pose_rate(state, current):
+    """η̇ = J(ψ) ν_r + ν_f: (3,) the pose rate over ground for state = [x, y, ψ, u, v, r]: (6,)
+    and the current ν_f: (3,)."""
+    return rotation(state[2]) @ state[3:6] + current
+
+
 def plant_vector_field(vehicle, state, n, current):
     """d/dt [η, ν_r] for state = [x, y, ψ, u, v, r]: (6,), the craft's inputs that act n: (m,)
     (the catamaran's modes, the Otter's propeller speeds), current ν_f: (3,)."""
-    eta_dot = rotation(state[2]) @ state[3:] + current
+    eta_dot = pose_rate(state, current)
     return jnp.concatenate([eta_dot, acceleration(vehicle, state[3:], n)])

@@ -28,6 +28,10 @@ reference window k … k + N re-trimmed for the current estimate V̂_f,k
 horizon); the controller fed y = [η̂, ν̂_r] and that reference; then, after it, the filter's
 prediction to k + 1 with the command acting during [k, k+1). `Trajectory.eta_ref` and `trim_n` then
 hold the online, current-aware pose (crab heading) and trim input of each sample.
+
+Waves (`plant.waves`, `nmpc_jax.sim.plant`): sample k runs at t_k = k T_s; the state stays the
+LF motion (what the errors are measured on), the sensors see the total motion, and
+`Trajectory.wave_motion` records the WF motion η_w of every sample (total pose = LF + η_w).
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nmpc_jax.control.controller import ControlOutput
-from nmpc_jax.sim.plant import Plant
+from nmpc_jax.sim.plant import Plant, wave_pose
 from nmpc_jax.sim.sample import EstimateRecord, advance, initial_prior, observe, record
 
 
@@ -64,7 +68,12 @@ class Trajectory(NamedTuple):
     posterior ẑ_k = [η̂, ν̂_r, V̂_fx, V̂_fy] at sample k, after its update with y_k;
     estimate_var: (K, 8) the diagonal of its covariance; skipped: (K,) bool, True where the
     update was skipped (a non-finite measurement); reference_feasible: (K,) bool, False where
-    the online trim of sample k was projected (the craft cannot fly it under V̂_f).
+    the online trim of sample k was projected (the craft cannot fly it under V̂_f);
+    rejected: (K,) bool, True where the filter's gate rejected the position fix (None without
+    a gate).
+
+    In waves (None without): wave_motion: (K + 1, 3) the WF motion η_w [m, m, rad] at each
+    sample, so that the total pose is state[:, :3] + wave_motion.
     """
 
     time: jax.Array
@@ -87,6 +96,8 @@ class Trajectory(NamedTuple):
     estimate_var: jax.Array | None = None
     skipped: jax.Array | None = None
     reference_feasible: jax.Array | None = None
+    rejected: jax.Array | None = None
+    wave_motion: jax.Array | None = None
 
 
 def closed_loop_unchecked(
@@ -110,7 +121,8 @@ def closed_loop_unchecked(
 
     def body(carry, k):
         s, ctrl, acting, key, live, prior = carry
-        obs = observe(plant, sensors, estimator, ref, horizon, s, key, k, prior)
+        time = jnp.asarray(k, s0.dtype) * sample_time  # t_k: in waves, with sensor faults
+        obs = observe(plant, sensors, estimator, ref, horizon, s, key, k, prior, time)
         estimate = record(obs)
         if gated:
             e = jnp.hypot(s[0] - ref.eta[k, 0], s[1] - ref.eta[k, 1])
@@ -118,18 +130,32 @@ def closed_loop_unchecked(
             ctrl, out = controller.step(ctrl, obs.fed, obs.reference, k, active=live)
         else:
             ctrl, out = controller.step(ctrl, obs.fed, obs.reference, k)
-        nxt = advance(plant, s, acting, sample_time, estimator, obs.posterior)
+        nxt = advance(plant, s, acting, sample_time, estimator, obs.posterior, time)
         state, applied = nxt.plant.state, nxt.plant.applied
         if gated:
             state = jnp.where(live, state, s)
             applied = jnp.where(live, applied, jnp.zeros_like(applied))
         carry = (state, ctrl, out.command, obs.key, live, nxt.prior)
-        return carry, (state, obs.measured, out, applied, ~live, estimate)
+        return carry, (state, obs.measured, out, applied, ~live, estimate, obs.wave)
 
     init = (s0, ctrl0, first, key, jnp.ones((), bool), initial_prior(estimator, s0.dtype))
-    _, (states, ys, outs, applied, stopped, estimates) = jax.lax.scan(body, init, jnp.arange(steps))
+    _, (states, ys, outs, applied, stopped, estimates, waves) = jax.lax.scan(
+        body, init, jnp.arange(steps)
+    )
     solve_time = jnp.full(steps, jnp.nan, dtype=s0.dtype)  # a scan cannot time its steps
-    return assemble_trajectory(ref, s0, states, ys, outs, applied, solve_time, stopped, estimates)
+    waves = wave_record(plant, waves, states, steps * sample_time)
+    return assemble_trajectory(
+        ref, s0, states, ys, outs, applied, solve_time, stopped, estimates, waves
+    )
+
+
+def wave_record(plant: Plant, waves, states, end_time):
+    """The WF motion of samples 0 … K: (K + 1, 3) from the samples' own, waves: (K, 3), and
+    that of the last state s_K at t_K = `end_time`; None without waves."""
+    if plant.waves is None:
+        return None
+    last, _ = wave_pose(plant, states[-1], end_time)
+    return jnp.concatenate([waves, last[None]])
 
 
 def assemble_trajectory(
@@ -142,11 +168,13 @@ def assemble_trajectory(
     solve_time,
     stopped,
     estimates: EstimateRecord | None = None,
+    wave_motion=None,
 ) -> Trajectory:
     """The `Trajectory` of K samples from their records: s0: (8,); states: (K, 8) s_1 … s_K;
     measured: (K, 6); outputs: the controller's `ControlOutput`s stacked over the samples
     (every field with a leading axis K); applied: (K, 2); solve_time: (K,); stopped: (K,)
-    bool; estimates: the samples' `EstimateRecord`s stacked (None without an estimator).
+    bool; estimates: the samples' `EstimateRecord`s stacked (None without an estimator);
+    wave_motion: (K + 1, 3) η_w of samples 0 … K (`wave_record`; None without waves).
     eta_ref and trim_n are the reference's samples 0 … K, or with an estimator the online
     window's: stage 0 of each sample's window, and stage 1 of the last one for sample K."""
     steps = measured.shape[0]
@@ -159,6 +187,7 @@ def assemble_trajectory(
             estimate_var=estimates.estimate_var,
             skipped=estimates.skipped,
             reference_feasible=estimates.reference_feasible,
+            rejected=estimates.rejected,
         )
     return Trajectory(
         time=ref.time[: steps + 1],
@@ -177,6 +206,7 @@ def assemble_trajectory(
         fallback=outputs.fallback,
         abort=outputs.abort,
         stopped=stopped,
+        wave_motion=wave_motion,
         **records,
     )
 

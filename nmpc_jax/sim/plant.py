@@ -11,6 +11,15 @@ Otter's T_n = 0.1 s).
 The motion is integrated by RK4 with `substeps` sub-steps, through the same vector field as
 the predictor (`nmpc_jax.model.vector_field`); the plant's vehicle may differ from the
 predictor's (model mismatch). Measurements add Gaussian noise with an explicit key.
+
+Waves (spec §10, optional: `waves` a realisation `nmpc_jax.model.waves.WaveComponents`, drawn
+by `nmpc_jax.wave_components(sea_state, key)` with the run's own key; None, the default, is
+the plant without waves, the same program as before they existed). The state s stays the LF
+motion: the second-order drift force τ_d(t, η) (`wave_drift`, in {B}) is added to the craft's
+forces, ν̇_r += M⁻¹τ_d (`force_acceleration`), integrated with the time t as one more RK4 state
+(ṫ = 1) from the sample's start t_k = k T_s; the first-order WF motion (η_w, η̇_w)
+(`wave_motion` at the LF pose and its rate over ground η̇ = J(ψ)ν_r + ν_f) is what the sensors
+add (`wave_pose`, `nmpc_jax.sim.sample`) and never feeds back.
 """
 
 from __future__ import annotations
@@ -26,7 +35,8 @@ from nmpc_jax._util.checks import is_concrete, is_int, is_real, is_vector, requi
 from nmpc_jax._util.pytree import frozen_pytree, static
 from nmpc_jax.model import craft as _craft
 from nmpc_jax.model.integrators import rk4
-from nmpc_jax.model.vector_field import plant_vector_field
+from nmpc_jax.model.vector_field import plant_vector_field, pose_rate
+from nmpc_jax.model.waves import WaveComponents, wave_drift, wave_motion
 
 PLANT_STATE_DIM = 8
 
@@ -37,7 +47,9 @@ class Plant:
     """vehicle: the true craft (`nmpc_jax.model.craft.Craft`); current ν_f: (3,);
     motor_time_constant τ ≥ 0 [s] (None: the craft's `actuator_time_constant`);
     pose_noise: (3,) std of x, y [m], ψ [rad]; velocity_noise: (3,) std of u, v [m/s], r [rad/s];
-    substeps (static): RK4 sub-steps per sample."""
+    substeps (static): RK4 sub-steps per sample; waves: None (no waves) or a realisation
+    `WaveComponents` (module docstring; the craft then needs `length` and
+    `force_acceleration`, `nmpc_jax.model.craft`)."""
 
     vehicle: _craft.Craft
     current: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros(3))
@@ -45,6 +57,7 @@ class Plant:
     pose_noise: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros(3))
     velocity_noise: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros(3))
     substeps: int = static(4)
+    waves: WaveComponents | None = None
 
     def __post_init__(self):
         ok = is_int(self.substeps) and self.substeps >= 1
@@ -54,6 +67,11 @@ class Plant:
                 "plant.vehicle: expected a craft (nmpc_jax.model.craft.Craft), got "
                 f"{type(self.vehicle)}"
             )
+        if self.waves is not None:
+            ok = isinstance(self.waves, WaveComponents)
+            require(ok, "plant.waves", "must be None or nmpc_jax.model.waves.WaveComponents",
+                    type(self.waves).__name__)  # fmt: skip
+            _craft.hull_length(self.vehicle)  # ValueError for a craft without the interface
         if self.motor_time_constant is None:
             object.__setattr__(self, "motor_time_constant", self.vehicle.actuator_time_constant)
         values = (self.current, self.motor_time_constant, self.pose_noise, self.velocity_noise)
@@ -88,8 +106,17 @@ def initial_state(plant: Plant, eta0, nu0, n0):
     return jnp.concatenate([jnp.asarray(eta0), jnp.asarray(nu0), props])
 
 
-def plant_step(plant: Plant, state, n, sample_time) -> PlantStep:
-    """Advance the plant by one sample time with the commanded inputs n: (2,) held."""
+def _sample_start(plant: Plant, time):
+    """t_k [s], required in waves (the phases depend on it; unused without them)."""
+    if plant.waves is not None and time is None:
+        raise ValueError("time: a plant in waves needs the sample's time t_k = k T_s, got None")
+    return time
+
+
+def plant_step(plant: Plant, state, n, sample_time, time=None) -> PlantStep:
+    """Advance the plant by one sample time with the commanded inputs n: (2,) held, from the
+    time t_k = `time` [s] (needed in waves only; module docstring)."""
+    time = _sample_start(plant, time)
     target = _craft.actuator_command(plant.vehicle, n)
     tau = plant.motor_time_constant
     lagged = tau > 0.0
@@ -102,14 +129,38 @@ def plant_step(plant: Plant, state, n, sample_time) -> PlantStep:
         props_dot = jnp.where(lagged, (props_cmd - s[6:]) / safe_tau, 0.0)
         return jnp.concatenate([motion, props_dot])
 
+    def field_in_waves(q, props_cmd):  # q = [s, t]: the time is integrated too, ṫ = 1
+        s, t = q[:-1], q[-1:]
+        drift = wave_drift(plant.waves, t[0], s[:3], plant.vehicle)
+        push = _craft.force_acceleration(plant.vehicle, drift).astype(s.dtype)
+        return jnp.concatenate([field(s, props_cmd).at[3:6].add(push), jnp.ones_like(t)])
+
     start = jnp.concatenate([state[:6], jnp.where(lagged, state[6:], target)])
-    end = rk4(field, sample_time, plant.substeps)(start, target)
+    if plant.waves is None:
+        end = rk4(field, sample_time, plant.substeps)(start, target)
+    else:
+        t0 = jnp.asarray(time, start.dtype)[None]
+        end = rk4(field_in_waves, sample_time, plant.substeps)(
+            jnp.concatenate([start, t0]), target
+        )[:-1]
     end = end.at[6:].set(jnp.where(lagged, end[6:], target))
     applied = _craft.actuator_inputs(plant.vehicle, 0.5 * (start[6:] + end[6:]))
     return PlantStep(end, applied)
 
 
 def measure(plant: Plant, state, key):
-    """y = [η, ν_r] + noise: (6,), with independent Gaussian noise of the configured stds."""
+    """y = [η, ν_r] + noise: (6,) of the LF state, with independent Gaussian noise of the
+    configured stds (in waves the sample step adds the WF motion, `wave_pose`)."""
     std = jnp.concatenate([plant.pose_noise, plant.velocity_noise]).astype(state.dtype)
     return state[:6] + std * jax.random.normal(key, (6,), dtype=state.dtype)
+
+
+def wave_pose(plant: Plant, state, time):
+    """(η_w, η̇_w): ((3,), (3,)) the WF motion at time t [s] of the plant state s: (≥ 6,) (its LF
+    pose and pose rate over ground J(ψ)ν_r + ν_f); zeros without waves."""
+    if plant.waves is None:
+        zero = jnp.zeros(3, state.dtype)
+        return zero, zero
+    rate = pose_rate(state[:6], plant.current.astype(state.dtype))
+    eta_w, eta_w_dot = wave_motion(plant.waves, time, state[:3], rate, plant.vehicle)
+    return eta_w.astype(state.dtype), eta_w_dot.astype(state.dtype)

@@ -77,6 +77,7 @@ from nmpc_jax.sim.closed_loop import (
     assemble_trajectory,
     check_sensors,
     resolve_steps,
+    wave_record,
 )
 from nmpc_jax.sim.plant import Plant
 from nmpc_jax.sim.sample import advance, initial_prior, observe, record
@@ -88,13 +89,15 @@ def _start(treedef, leaves, state, s, key, k, n, acting, ts, prior):
     `advance` (module docstring)."""
     controller, plant, ref, sensors, estimator = jax.tree_util.tree_unflatten(treedef, leaves)
     horizon = None if estimator is None else controller.problem.horizon
-    obs = observe(plant, sensors, estimator, ref, horizon, s, key, k, prior)
+    time = jnp.asarray(k, ts.dtype) * ts  # t_k, used in waves and with sensor faults
+    obs = observe(plant, sensors, estimator, ref, horizon, s, key, k, prior, time)
     estimate = record(obs)
     prepared = controller.iterate(controller.prepare(state, obs.fed, obs.reference, k), n)
     # what `_end` gives when this first chunk finished the solve (not aborted)
     new_state, out = controller.finish(state, prepared, jnp.asarray(Abort.NONE, jnp.int32))
-    nxt = advance(plant, s, acting, ts, estimator, obs.posterior)
-    return prepared, obs.measured, obs.key, (new_state, out, nxt.plant), nxt.prior, estimate
+    nxt = advance(plant, s, acting, ts, estimator, obs.posterior, time)
+    ended = (new_state, out, nxt.plant)
+    return prepared, obs.measured, obs.key, ended, nxt.prior, estimate, obs.wave
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
@@ -104,10 +107,11 @@ def _iterate(treedef, leaves, prepared, n):
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
-def _end(treedef, leaves, state, prepared, abort, s, acting, ts):
+def _end(treedef, leaves, state, prepared, abort, s, acting, ts, k):
     controller, plant = jax.tree_util.tree_unflatten(treedef, leaves)[:2]
     state, out = controller.finish(state, prepared, abort)
-    return state, out, advance(plant, s, acting, ts).plant  # `_start` made the prediction
+    time = jnp.asarray(k, ts.dtype) * ts
+    return state, out, advance(plant, s, acting, ts, time=time).plant  # `_start` predicted
 
 
 ABORT_POLICIES = ("iterate", "keep_once", "keep")
@@ -220,18 +224,20 @@ def run_realtime(
     acting = ref.n[0]
     s = jnp.asarray(s0)
     prior = initial_prior(estimator, s.dtype)
-    states, ys, outs, applied, solve_time, estimates = [], [], [], [], [], []
+    states, ys, outs, applied, solve_time, estimates, waves = [], [], [], [], [], [], []
     # Compile every jitted piece before the clock runs: one untimed call of each on the first
     # sample's arguments (results discarded), so no compile lands inside a timed step (the
     # first sample whose solve needs a second chunk would otherwise compile `_iterate` and
     # `_end` and abort on the budget).
     warm = _start(treedef, leaves, state, s, key, ks[0], chunk_arr, acting, ts_arr, prior)[0]
     warm = _iterate(treedef, leaves, warm, chunk_arr)
-    jax.block_until_ready(_end(treedef, leaves, state, warm, codes[Abort.NONE], s, acting, ts_arr))
+    jax.block_until_ready(
+        _end(treedef, leaves, state, warm, codes[Abort.NONE], s, acting, ts_arr, ks[0])
+    )
     overruns = 0  # consecutive aborted solves, up to this step
     for k in range(steps):
         start = clock()
-        prepared, y, key, ended, prior, estimate = _start(
+        prepared, y, key, ended, prior, estimate, wave = _start(
             treedef, leaves, state, s, key, ks[k], chunk_arr, acting, ts_arr, prior
         )
         first = True
@@ -245,7 +251,7 @@ def run_realtime(
         overruns = 0 if done else overruns + 1
         if not (done and first):
             code = Abort.NONE if done else abort_code(abort_policy, overruns)
-            ended = _end(treedef, leaves, state, prepared, codes[code], s, acting, ts_arr)
+            ended = _end(treedef, leaves, state, prepared, codes[code], s, acting, ts_arr, ks[k])
         state, out, nxt = ended
         jax.block_until_ready(out)
         solve_time.append(clock() - start)
@@ -256,20 +262,24 @@ def run_realtime(
         outs.append(out)
         applied.append(nxt.applied)
         estimates.append(estimate)
+        waves.append(wave)
 
     def stacked(records):
         return jax.tree_util.tree_map(
             lambda *rows: jnp.asarray(np.stack([np.asarray(v) for v in rows])), *records
         )
 
+    states = stacked(states)
+    wave_motion = None if plant.waves is None else stacked(waves)
     return assemble_trajectory(
         ref,
         s0,
-        stacked(states),
+        states,
         stacked(ys),
         stacked(outs),
         stacked(applied),
         stacked(solve_time),
         jnp.zeros(steps, bool),  # the wall-clock runner has no stop rule
         None if estimator is None else stacked(estimates),
+        wave_record(plant, wave_motion, states, steps * ts),
     )

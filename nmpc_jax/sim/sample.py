@@ -11,6 +11,12 @@
     advance   the plant over [k, k + 1) with the command acting then (decided at k − 1), and
               the filter's prediction to k + 1 with that command
 
+In waves (`plant.waves`) the measurement is that of the total motion: the suite's y_k of the LF
+state plus the WF motion's part (`nmpc_jax.estimation.sensors.wave_measurement` of
+`nmpc_jax.sim.plant.wave_pose` at t_k = `time`); the sensors' faults (`Sensors.faults`) come
+last, from a key of their own (the noise key folded with 1, so the noise is the same with and
+without them). Both need `time` = t_k = k T_s; the plant step in waves too.
+
 Neither half reads the controller's decision at k (it acts from k + 1 on), so the wall-clock
 runner may advance before the solve has finished. `record` is what a `Trajectory` keeps of a
 sample's estimate. The jitted closed loop (`nmpc_jax.sim.closed_loop`, vmapped by
@@ -24,8 +30,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from nmpc_jax._util.checks import require
 from nmpc_jax.estimation.online_reference import AwareStages, current_aware_reference
-from nmpc_jax.sim.plant import Plant, PlantStep, measure, plant_step
+from nmpc_jax.estimation.sensors import wave_measurement
+from nmpc_jax.sim.plant import Plant, PlantStep, measure, plant_step, wave_pose
 
 
 class Observation(NamedTuple):
@@ -34,7 +42,9 @@ class Observation(NamedTuple):
     controller reads (the window re-trimmed for V̂_f,k with an estimator); key: the key of the
     next sample. With an estimator (None without one): posterior: the filter's `EKFState`
     after its update with y_k; skipped: () bool, True where the update was skipped (y_k not
-    finite); stages: the window's `AwareStages` (N + 1 stages)."""
+    finite); stages: the window's `AwareStages` (N + 1 stages); rejected: () bool, the gate
+    rejected the position fix (None without a gate). wave: (3,) the plant's WF motion η_w at
+    sample k (None without waves)."""
 
     measured: jax.Array
     fed: jax.Array
@@ -43,6 +53,8 @@ class Observation(NamedTuple):
     posterior: Any = None
     skipped: jax.Array | None = None
     stages: AwareStages | None = None
+    rejected: jax.Array | None = None
+    wave: jax.Array | None = None
 
 
 class Advance(NamedTuple):
@@ -59,7 +71,7 @@ class EstimateRecord(NamedTuple):
     estimate_var: (8,) the diagonal of its covariance; skipped: () bool; reference_feasible:
     () bool, the window's stage 0 flown without projection; eta_window: (2, 3), n_window:
     (2, 2) the window's poses and trim inputs at stages 0 and 1 (the online reference of
-    samples k and k + 1)."""
+    samples k and k + 1); rejected: () bool, the gate's rejection (None without a gate)."""
 
     estimate: jax.Array
     estimate_var: jax.Array
@@ -67,6 +79,7 @@ class EstimateRecord(NamedTuple):
     reference_feasible: jax.Array
     eta_window: jax.Array
     n_window: jax.Array
+    rejected: jax.Array | None = None
 
 
 def initial_prior(estimator, dtype):
@@ -76,20 +89,29 @@ def initial_prior(estimator, dtype):
 
 
 def observe(
-    plant: Plant, sensors, estimator, ref, horizon: int | None, s, key, k, prior
+    plant: Plant, sensors, estimator, ref, horizon: int | None, s, key, k, prior, time=None
 ) -> Observation:
     """Sample k's measurement and, with an estimator, its filter update and current-aware
     window (module docstring). s: (8,) the plant state s_k; key: this sample's key (split
     here: the noise uses one half, the next sample the other); k: () int; horizon: N, and
-    prior: the filter's prior (`initial_prior` at k = 0), both unused without an estimator."""
+    prior: the filter's prior (`initial_prior` at k = 0), both unused without an estimator;
+    time: t_k [s], needed in waves and with sensor faults."""
     key, sub = jax.random.split(key)
     y = measure(plant, s, sub) if sensors is None else sensors.measure(s, plant.current, sub)
+    wave = None
+    if plant.waves is not None or (sensors is not None and sensors.faults is not None):
+        require(time is not None, "time", "waves and sensor faults need t_k = k T_s", time)
+    if plant.waves is not None:
+        wave, wave_rate = wave_pose(plant, s, time)
+        y = y + wave_measurement("paper" if sensors is None else sensors.suite, wave, wave_rate)
+    if sensors is not None and sensors.faults is not None:
+        y = sensors.faults.apply(y, time, jax.random.fold_in(sub, 1))
     if estimator is None:
-        return Observation(y, y, ref, key)
+        return Observation(y, y, ref, key, wave=wave)
     prior = jax.tree_util.tree_map(lambda a, b: jnp.where(k == 0, a, b), estimator.init(y), prior)
-    post, skipped = estimator.update(prior, y)
+    post, skipped, rejected = estimator.measurement_update(prior, y)
     ref_k, stages = current_aware_reference(estimator.vehicle, ref, k, horizon, post.current)
-    return Observation(y, post.motion, ref_k, key, post, skipped, stages)
+    return Observation(y, post.motion, ref_k, key, post, skipped, stages, rejected, wave)
 
 
 def record(observation: Observation) -> EstimateRecord | None:
@@ -98,12 +120,15 @@ def record(observation: Observation) -> EstimateRecord | None:
         return None
     post, stages = observation.posterior, observation.stages
     return EstimateRecord(post.mean, post.variance, observation.skipped, stages.feasible[0],
-                          stages.eta[:2], stages.n[:2])  # fmt: skip
+                          stages.eta[:2], stages.n[:2], observation.rejected)  # fmt: skip
 
 
-def advance(plant: Plant, s, acting, sample_time, estimator=None, posterior=None) -> Advance:
+def advance(
+    plant: Plant, s, acting, sample_time, estimator=None, posterior=None, time=None
+) -> Advance:
     """The plant over [k, k + 1) from s: (8,) with the command acting: (2,) held, and with an
-    estimator its prediction from `posterior` (the observation's) with the same command."""
-    nxt = plant_step(plant, s, acting, sample_time)
+    estimator its prediction from `posterior` (the observation's) with the same command;
+    time: t_k [s], needed in waves."""
+    nxt = plant_step(plant, s, acting, sample_time, time)
     prior = None if estimator is None else estimator.predict(posterior, acting)
     return Advance(nxt, prior)

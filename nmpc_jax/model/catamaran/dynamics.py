@@ -54,6 +54,12 @@ def catamaran_acceleration(vehicle, nu_r, n):
     return jnp.stack([du, dv, dr])
 
 
+def catamaran_force_acceleration(vehicle, tau):
+    """M3⁻¹τ = [X/m11, Y/m22, N/m33]: (3,), the acceleration an external force τ = [X, Y, N]: (3,)
+    in {B} adds to ν̇_r (the mass matrix is diagonal)."""
+    return jnp.stack([tau[0] / vehicle.m11, tau[1] / vehicle.m22, tau[2] / vehicle.m33])
+
+
 def catamaran_acceleration_jacobians(vehicle, nu_r, n):
     """Jacobians of `catamaran_acceleration`: (∂ν̇_r/∂ν_r: (3, 3), ∂ν̇_r/∂n: (3, 2)).
 

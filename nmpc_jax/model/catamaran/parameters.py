@@ -18,6 +18,7 @@ from nmpc_jax._util.checks import require
 from nmpc_jax.model.catamaran.dynamics import (
     catamaran_acceleration,
     catamaran_acceleration_jacobians,
+    catamaran_force_acceleration,
     propeller_modes,
     propeller_speeds,
 )
@@ -73,6 +74,9 @@ class Vehicle(NamedTuple):
     input_dim = 2
     input_names = ("n_c", "n_d")
     actuator_time_constant = 0.0  # the plant's `motor_time_constant` sets the lag
+    # the hull length L [m] of spec §10 (DELFIMx, both versions): a class constant, not a field,
+    # so that the fields, the vehicle config schema and the campaigns' fingerprints stay
+    length = 3.5
     # what a perturbed plant scales (`perturb_vehicle`, the Monte Carlo campaign's draws, in
     # this order): the hydrodynamic coefficients and k_T; pessimistic signs: k_T weaker
     model_coefficients = (
@@ -86,6 +90,10 @@ class Vehicle(NamedTuple):
 
     def acceleration_jacobians(self, nu_r, n):
         return catamaran_acceleration_jacobians(self, nu_r, n)
+
+    def force_acceleration(self, tau):
+        """M3⁻¹τ for an external force τ = [X, Y, N] in {B} (a wave drift force)."""
+        return catamaran_force_acceleration(self, tau)
 
     def saturate(self, n):
         return catamaran_saturate(self, n)

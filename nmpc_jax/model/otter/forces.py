@@ -73,15 +73,20 @@ def otter_forces(p, nu_r, n):
     return propeller_forces(p, n) - c_rb - c_a + damping + cross_flow_drag(p, nu_r)
 
 
-def otter_acceleration(p, nu_r, n):
-    """ν̇_r = M⁻¹ F(ν_r, n): (3,) (`otter_forces`). Surge is decoupled; the sway–yaw block is
-    inverted in closed form. n are the speeds that turn (saturate a command first)."""
-    f = otter_forces(p, nu_r, n)
+def otter_force_acceleration(p, f):
+    """M⁻¹f: (3,) for a generalised force f = [X, Y, N]: (3,) in {B}. Surge is decoupled; the
+    sway–yaw block is inverted in closed form."""
     m22, m26, m66 = _sway_yaw_block(p)
     det = m22 * m66 - m26**2
     return jnp.stack(
         [f[0] / (p.m - p.X_udot), (m66 * f[1] - m26 * f[2]) / det, (m22 * f[2] - m26 * f[1]) / det]
     )
+
+
+def otter_acceleration(p, nu_r, n):
+    """ν̇_r = M⁻¹ F(ν_r, n): (3,) (`otter_forces`, `otter_force_acceleration`). n are the speeds
+    that turn (saturate a command first)."""
+    return otter_force_acceleration(p, otter_forces(p, nu_r, n))
 
 
 def otter_saturate(p, n):

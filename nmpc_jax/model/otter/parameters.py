@@ -71,7 +71,9 @@ limits and T_n (the plant's lag has its own key). The pessimistic signs (`mismat
 k_pos and k_neg (weaker propellers), as the catamaran's.
 
 The smooth saturation ε (not in otter.py, which clips n hard) is this project's: 0.01 n_max.
-Not included: heave, roll, pitch, waves, wind. The vehicle interface (`nmpc_jax.model.craft`) is
+Not included: heave, roll, pitch, wind, a wave response of its own (waves enter only as spec
+§10's surrogate, `nmpc_jax.model.waves`: `length` = L for the orbital average, the drift force
+through `force_acceleration` = M⁻¹τ). The vehicle interface (`nmpc_jax.model.craft`) is
 implemented by the methods of `Otter`, backed by its own modules: the forces, equations and
 saturation (`nmpc_jax.model.otter.forces`) and the trims (`nmpc_jax.model.otter.trim`).
 """
@@ -87,7 +89,11 @@ import jax.numpy as jnp
 
 from nmpc_jax._util.checks import is_int, is_number, require
 from nmpc_jax._util.pytree import frozen_pytree, static
-from nmpc_jax.model.otter.forces import otter_acceleration, otter_saturate
+from nmpc_jax.model.otter.forces import (
+    otter_acceleration,
+    otter_force_acceleration,
+    otter_saturate,
+)
 from nmpc_jax.model.otter.trim import otter_project_trim, otter_trim, otter_trim_unchecked
 
 
@@ -143,8 +149,17 @@ class Otter:
         """T_n: the plant's propeller lag (`nmpc_jax.Plant` uses it unless told another)."""
         return self.T_n
 
+    @property
+    def length(self):
+        """L: the hull length [m] of the cross-flow strips, and of the waves' orbital average."""
+        return self.L
+
     def acceleration(self, nu_r, n):
         return otter_acceleration(self, nu_r, n)
+
+    def force_acceleration(self, tau):
+        """M⁻¹τ for an external force τ = [X, Y, N] in {B} (a wave drift force)."""
+        return otter_force_acceleration(self, tau)
 
     def saturate(self, n):
         return otter_saturate(self, n)
