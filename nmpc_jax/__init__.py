@@ -28,7 +28,8 @@ from nmpc_jax.estimation.online_reference import (
     current_aware_reference,
     current_aware_stages,
 )
-from nmpc_jax.estimation.sensors import SUITES, Sensors, measurement_model
+from nmpc_jax.estimation.sensors import SUITES, SensorFaults, Sensors, measurement_model
+from nmpc_jax.estimation.wave_model import WaveModel
 from nmpc_jax.learning.differentiable import (
     DifferentiableNMPC,
     ImplicitOptions,
@@ -202,6 +203,7 @@ __all__ = [
     "Scenarios",
     "SeaState",
     "Section",
+    "SensorFaults",
     "Sensors",
     "Solution",
     "Solver",
@@ -216,6 +218,7 @@ __all__ = [
     "Vehicle",
     "WaterTrims",
     "WaveComponents",
+    "WaveModel",
     "WeightBasis",
     "WeightParams",
     "Weights",
