@@ -4,6 +4,13 @@ Definitions (per run of K samples, t_k = k T_s):
 - position error e_k = ‖p_k − p_c,k‖ [m] (inertial), over k = 0 … K; the `_after_30s` figures
   over the samples from t = settle_time (30 s) on, or over the last sample of a shorter run;
 - heading error |wrap(ψ_k − ψ_c,k)| [rad];
+- in waves (spec §10) the errors above are those of the LF pose, the plant's state, which a
+  controller can and should control: `position_error_lf_mean_after_30s_m` is
+  `position_error_mean_after_30s_m`, and `position_error_total_mean_after_30s_m` is the same
+  figure for the total pose p_k + p_w,k (`Trajectory.wave_motion`; equal in calm water);
+  `actuator_activity_rms_after_30s` = √(mean_k ‖n_k − n_{k−1}‖²) [rad/s per sample] over the
+  steps k from t = settle_time on of the *applied* inputs n_k: (2,) (`Trajectory.applied`),
+  both inputs together: what chasing the WF motion wears out, and wave filtering brings down;
 - validity violations: samples whose *commanded* modes break |n_d| ≤ n_c (a reversed
   propeller asked for; the NMPC's saturated commands never do);
 - control effort: the RMS over samples of ‖n_cmd,k − n_c,k+1‖ [rad/s], the commanded modes'
@@ -75,6 +82,24 @@ def position_error(traj) -> np.ndarray:
     return np.hypot(d[..., 0], d[..., 1])
 
 
+def total_position_error(traj) -> np.ndarray:
+    """‖p_k + p_w,k − p_c,k‖: (K + 1,) [m], the error of the total pose (`position_error` in
+    calm water, `traj.wave_motion` None)."""
+    wave = getattr(traj, "wave_motion", None)
+    if wave is None:
+        return position_error(traj)
+    d = (np.asarray(traj.state)[..., :2] + np.asarray(wave)[..., :2]
+         - np.asarray(traj.eta_ref)[..., :2])  # fmt: skip
+    return np.hypot(d[..., 0], d[..., 1])
+
+
+def actuator_activity(applied, first: int) -> float:
+    """√(mean_k ‖n_k − n_{k−1}‖²) over the steps k ≥ max(first, 1) of applied: (K, 2) (module
+    docstring); 0.0 for no such step."""
+    change = np.diff(np.asarray(applied), axis=0)[max(first, 1) - 1 :]
+    return float(np.sqrt(_mean(np.sum(change**2, axis=1))))
+
+
 def heading_error(traj) -> np.ndarray:
     """|wrap(ψ − ψ_c)|: (K + 1,) [rad] ((B, K + 1) for a batched Trajectory)."""
     d = np.asarray(traj.state)[..., 2] - np.asarray(traj.eta_ref)[..., 2]
@@ -115,6 +140,13 @@ def tracking_metrics(
         "position_error_rms_m": float(np.sqrt(np.mean(e**2))),
         "position_error_mean_after_30s_m": float(e[settle:].mean()),
         "position_error_max_after_30s_m": float(e[settle:].max()),
+        "position_error_lf_mean_after_30s_m": float(e[settle:].mean()),
+        "position_error_total_mean_after_30s_m": float(
+            total_position_error(traj)[: e.size][settle:].mean()
+        ),
+        "actuator_activity_rms_after_30s": actuator_activity(
+            np.asarray(traj.applied)[: e.size - 1], settle
+        ),
         "heading_error_mean_rad": float(h.mean()),
         "validity_violations": int(np.sum(invalid)),
         "control_effort": float(np.sqrt(_mean(np.sum((cmd - trim_next) ** 2, axis=1)))),
