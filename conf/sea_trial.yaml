@@ -13,6 +13,7 @@ defaults:
   - weights: default
   - current: paper
   - sensors: paper
+  - waves: none
   - _self_
 
 sample_time: 0.2

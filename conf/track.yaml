@@ -1,8 +1,9 @@
 # The main job: the paper's §IV simulations, NMPC (N = 30) against LQR gain switching.
 #   python experiments/track.py [group=option ...] [key=value ...]
 # Groups (conf/<group>/<option>.yaml): vehicle, scenario, controller, solver, weights, current,
-# sensors, experiment (presets). Schema and ranges: experiments/config.py (TrackConfig); a wrong key
-# fails at composition, a value out of range at start, each naming the key.
+# sensors, waves (the seaway, docs/waves.md), experiment (presets). Schema and ranges:
+# experiments/config.py (TrackConfig); a wrong key fails at composition, a value out of range at
+# start, each naming the key.
 # A current of your own beside the group's: current.cases.<name>=[V_x,V_y,0.0] (docs/currents.md).
 defaults:
   - track_schema
@@ -13,6 +14,7 @@ defaults:
   - weights: default
   - current: paper_pair
   - sensors: paper
+  - waves: none
   - _self_
   - optional experiment: null
 

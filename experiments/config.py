@@ -19,6 +19,7 @@ import types
 import typing
 from collections.abc import Mapping
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from hydra.core.config_store import ConfigStore
@@ -240,6 +241,30 @@ class EstimatorConfig:
     initial_std: list[float] = _listed(DEFAULT_INITIAL_STD)
     noise_floor: float = 1e-3
     substeps: int = 1
+    # wave filtering (`nmpc_jax.WaveModel`, docs/waves.md): the WF states of x, y, ψ with
+    # ω_0 = 2π/waves.Tp; false: the filter above, which sees the total motion
+    waves: bool = False
+    wave_damping: float = 0.3  # λ of the wave model
+    wave_std: list[float] = _listed([0.1, 0.1, 0.02])  # σ of x_w, y_w [m], ψ_w [rad]
+    wave_drift: str = "current"  # the drift force: into the current estimate | a force bias
+    wave_online: bool = False  # ω_0 estimated online too
+
+
+@dataclasses.dataclass
+class WavesConfig:
+    """The seaway of the plant (conf/waves/, spec §10; `nmpc_jax.SeaState`): `none` (the
+    default: calm water, the plant without waves) or a sea state of significant height Hs [m],
+    peak period Tp [s], travelling towards direction_deg (from north, like ψ), JONSWAP gamma,
+    spreading null (long-crested) or cos2, `components` sinusoids drawn with the key `seed`."""
+
+    name: str = "none"
+    Hs: float = 0.0
+    Tp: float = 4.0
+    direction_deg: float = 45.0
+    gamma: float = 3.3
+    spreading: str | None = None
+    components: int = 64
+    seed: int = 0
 
 
 @dataclasses.dataclass
@@ -268,6 +293,7 @@ class TrackConfig:
     sensors: SensorsConfig = dataclasses.field(default_factory=SensorsConfig)
     estimator: EstimatorConfig = dataclasses.field(default_factory=EstimatorConfig)
     bounds: BoundsConfig = dataclasses.field(default_factory=BoundsConfig)  # F_S (none)
+    waves: WavesConfig = dataclasses.field(default_factory=WavesConfig)  # the seaway (none)
     seed: int = 0  # explicit key of the measurement noise
     plots: bool = True
 
@@ -295,6 +321,10 @@ ConfigStore.instance().store(
     name="otter",
     node=VehicleConfig(name="otter", craft="otter", **dataclasses.asdict(nj.otter())),
 )
+# The `waves` group's options (conf/waves/README.md): `none` and the library's sea states.
+ConfigStore.instance().store(group="waves", name="none", node=WavesConfig())
+for _name, _sea in nj.SEA_STATES.items():
+    ConfigStore.instance().store(group="waves", name=_name, node=WavesConfig(name=_name, **_sea))
 
 
 def to_object(cfg) -> TrackConfig:
@@ -321,6 +351,8 @@ LIBRARY_KEYS = {
     "plant": "scenario.plant",
     "mismatch": "scenario.plant.mismatch",
     "estimator.sample_time": "sample_time",
+    "waves.direction": "waves.direction_deg",
+    "estimator.wave_frequency": "waves.Tp",
 }
 
 
@@ -425,6 +457,10 @@ def validate(cfg: TrackConfig) -> dict:
         cfg.sensors.suite,
     )
     number("estimator.noise_floor", cfg.estimator.noise_floor, "> 0", lambda v: v > 0)
+    w = cfg.waves
+    need(w.name != "none" or w.Hs == 0, "waves.Hs", "waves=none is calm water (Hs 0 m); "
+         "pick waves=calm|moderate|rough or give waves.name", w.Hs)  # fmt: skip
+    need(w.seed >= 0, "waves.seed", "must be an integer ≥ 0", w.seed)
     return check_library(cfg)
 
 
@@ -453,6 +489,7 @@ def check_library(cfg: TrackConfig) -> dict:
                 build_plant(cfg, vehicle, Case(name, tuple(vector), "blind"))
         nj.Sensors(jnp.asarray(sensor_noise(cfg), dtype=float), suite=cfg.sensors.suite)
         build_estimator(cfg, vehicle, Case("", (0.0, 0.0, 0.0), "estimated"))
+        build_wave_model(cfg)
         prob = build_problem(cfg, vehicle, blind, trims)  # before the reference: its horizon
         nj.RecoverySupervisor(_nmpc(cfg, prob), build_lqr(cfg, prob, trims),
                               enter=c.recovery.enter, leave=c.recovery.leave)  # fmt: skip
@@ -712,6 +749,35 @@ def build_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
     return out
 
 
+def build_sea_state(cfg: TrackConfig):
+    """The `nmpc_jax.SeaState` of `waves`, or None for `waves=none` (calm water)."""
+    w = cfg.waves
+    if w.name == "none":
+        return None
+    return nj.SeaState(w.Hs, w.Tp, math.radians(w.direction_deg), gamma=w.gamma,
+                       spreading=w.spreading, components=w.components)  # fmt: skip
+
+
+def build_waves(cfg: TrackConfig):
+    """The plant's realisation of `waves` (`nmpc_jax.wave_components` with the key
+    `waves.seed`), or None for `waves=none`."""
+    sea = build_sea_state(cfg)
+    return None if sea is None else nj.wave_components(sea, jax.random.PRNGKey(cfg.waves.seed))
+
+
+def build_wave_model(cfg: TrackConfig):
+    """The filter's `nmpc_jax.WaveModel` (ω_0 = 2π/waves.Tp, `estimator.wave_*`)."""
+    est = cfg.estimator
+    with named(LIBRARY_KEYS):
+        return nj.WaveModel(
+            2.0 * math.pi / cfg.waves.Tp if cfg.waves.Tp > 0 else cfg.waves.Tp,
+            damping=est.wave_damping,
+            std=jnp.asarray(est.wave_std, dtype=float),
+            online=est.wave_online,
+            drift=est.wave_drift,
+        )
+
+
 def build_plant(cfg: TrackConfig, vehicle, case: Case):
     p = cfg.scenario.plant
     true_vehicle = nj.perturb_vehicle(vehicle, p.mismatch) if p.mismatch != 0 else vehicle
@@ -724,6 +790,7 @@ def build_plant(cfg: TrackConfig, vehicle, case: Case):
         pose_noise=jnp.asarray(pose, dtype=float),
         velocity_noise=jnp.asarray(velocity, dtype=float),
         substeps=p.substeps,
+        waves=build_waves(cfg),
     )
 
 
@@ -766,6 +833,7 @@ def build_estimator(cfg: TrackConfig, vehicle, case: Case):
         initial_std=jnp.asarray(est.initial_std, dtype=float),
         suite=cfg.sensors.suite,
         substeps=est.substeps,
+        waves=build_wave_model(cfg) if est.waves else None,
     )
 
 

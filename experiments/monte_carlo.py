@@ -540,7 +540,7 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
         **(
             {
                 "sensors": dataclasses.asdict(cfg.sensors),
-                "estimator": dataclasses.asdict(cfg.estimator),
+                "estimator": estimator_fields(cfg.estimator),
             }
             if k.estimated
             else {}
@@ -550,6 +550,15 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
     }
     text = json.dumps(relevant, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def estimator_fields(est) -> dict:
+    """The filter's fields of a fingerprint: the wave filter's only where it is on (the
+    campaigns without it keep their fingerprints)."""
+    fields = dataclasses.asdict(est)
+    if not est.waves:
+        fields = {k: v for k, v in fields.items() if not k.startswith("wave")}
+    return fields
 
 
 def chunk_ranges(o: MonteCarloOptions) -> list[tuple[int, int]]:
