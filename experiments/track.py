@@ -15,7 +15,11 @@ simulates the NMPC (with the wall-clock runner, so the per-step solve times are 
 table and writes, in the run folder: metrics.json (per case and controller, definitions in
 `nmpc_jax.analysis.metrics` and docs/design.md), summary.md/.csv, trajectories.npz, and per case
 the figures <case>_trajectory.png, <case>_position_error.png, <case>_actuation.png and
-<case>_solve_time.png (like the paper's Fig. 2).
+<case>_solve_time.png (like the paper's Fig. 2). In a seaway (`waves=calm|moderate|rough`,
+docs/waves.md; `estimator.waves=true` filters the wave motion out) also the figures of
+`wave_figures`.
+
+    python experiments/track.py waves=moderate current=paper current.modes=[estimated] sensors=gnss
 """
 
 from __future__ import annotations
@@ -78,7 +82,8 @@ COLUMNS = ["case", "controller", "position_error_mean_m", "position_error_max_m"
            "control_effort", "iterations_mean", "iterations_max", "budget_hits",
            "recovery_steps", "aborts",
            "aborts_kept", "solve_time_median_ms", "solve_time_p99_ms",
-           "solve_time_max_ms", "current_estimate_error_rms_after_30s_mps"]  # fmt: skip
+           "solve_time_max_ms", "current_estimate_error_rms_after_30s_mps",
+           "position_error_total_mean_after_30s_m", "actuator_activity_rms_after_30s"]  # fmt: skip
 # the summary table's solve times in milliseconds (metrics.json keeps seconds, as its keys say)
 MS_FIELDS = ("solve_time_mean_s", "solve_time_median_s", "solve_time_p99_s", "solve_time_max_s")
 
@@ -102,7 +107,8 @@ def run(cfg: config.TrackConfig) -> dict:
         for name, (traj, m) in results.items():
             rows.append(summary_row(m, case=case.name, controller=name))
             for field in ("time", "state", "eta_ref", "command", "applied", "solve_time",
-                          "fallback", "estimate", "estimate_var", "skipped"):  # fmt: skip
+                          "fallback", "estimate", "estimate_var", "skipped", "measured",
+                          "wave_motion"):  # fmt: skip
                 if getattr(traj, field) is not None:
                     arrays[f"{case.name}/{name}/{field}"] = np.asarray(getattr(traj, field))
         common.write_json(outdir / "metrics.json", metrics)  # after each case: nothing lost
@@ -130,9 +136,33 @@ def write_figures(cfg: config.TrackConfig, case: config.Case, results: dict, out
         figures["solve_time"] = plotting.solve_time_figure(
             results["nmpc"][0], cfg.sample_time, f"NMPC solve time — {title}"
         )
+    if cfg.waves.name != "none":
+        figures |= wave_figures(cfg, runs, title)
     for fname, fig in figures.items():
         common.write_figure(outdir / f"{case.name}_{fname}.png", fig, dpi=120)
         plotting.plt.close(fig)
+
+
+#: the time window [s] of the figures in waves
+WAVE_WINDOW = (40.0, 70.0)
+
+
+def wave_figures(cfg: config.TrackConfig, runs: dict, title: str) -> dict:
+    """In waves: per controller the measured, LF, total and estimated position over
+    `WAVE_WINDOW` (<case>_waves_position_<controller>.png), and the PSD of every run's applied
+    inputs after 30 s with the wave band [0.5 ω_0, 3 ω_0] marked (<case>_input_psd.png)."""
+    w0 = 2.0 * np.pi / cfg.waves.Tp
+    settle = int(round(30.0 / cfg.sample_time))
+    figures = {
+        f"waves_position_{label.lower()}": plotting.wave_position_figure(
+            traj, WAVE_WINDOW, f"{label} in the {cfg.waves.name} sea — {title}"
+        )
+        for label, traj in runs.items()
+    }
+    figures["input_psd"] = plotting.input_psd_figure(
+        runs, cfg.sample_time, (0.5 * w0, 3.0 * w0), settle, f"Applied inputs — {title}"
+    )
+    return figures
 
 
 def main_guarded(run_fn, cfg: DictConfig, subfolder: str | None = None) -> None:

@@ -148,3 +148,89 @@ def heatmaps_figure(grids, speeds, directions_deg, title: str = ""):
     fig.colorbar(im, ax=axes[0].tolist(), shrink=0.85, label=title)
     fig.suptitle(title)
     return fig
+
+
+def wave_position_figure(traj, window: tuple[float, float], title: str = ""):
+    """In waves, the x and y of one run over the time window (t0, t1) [s]: the measured
+    position y_k, the LF position (the plant's state), the total position (LF + p_w,
+    `Trajectory.wave_motion`) and, with an estimator, the filter's estimate; the reference."""
+    t = np.asarray(traj.time)  # samples 0 … K; measured and estimate: samples 0 … K − 1
+    k = (t >= window[0]) & (t <= window[1])
+    ks = k[:-1]
+    lf = np.asarray(traj.state)[:, :2]
+    fig, axes = plt.subplots(2, 1, figsize=(8.0, 5.0), sharex=True)
+    for j, ax in enumerate(axes):
+        ax.plot(t[:-1][ks], np.asarray(traj.measured)[ks, j], ".", color="0.55", ms=3,
+                label="measured")  # fmt: skip
+        if traj.wave_motion is not None:
+            total = lf + np.asarray(traj.wave_motion)[:, :2]
+            ax.plot(t[k], total[k, j], color="tab:orange", lw=0.9, label="total (LF + WF)")
+        ax.plot(t[k], lf[k, j], color="tab:blue", lw=1.6, label="LF (plant)")
+        if traj.estimate is not None:
+            est = np.asarray(traj.estimate)[:, j]
+            ax.plot(t[:-1][ks], est[ks], "--", color="tab:red", lw=1.2,
+                    label="estimated")  # fmt: skip
+        ax.plot(t[k], np.asarray(traj.eta_ref)[k, j], ":", color="k", lw=1.0, label="reference")
+        ax.set_ylabel(("x", "y")[j] + " [m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=3)
+    axes[-1].set_xlabel("t [s]")
+    axes[0].set_title(title or "Position in waves")
+    fig.tight_layout()
+    return fig
+
+
+def applied_inputs_figure(runs: Mapping[str, object], window: tuple[float, float], title=""):
+    """The applied inputs (`Trajectory.applied`) of several runs (label → Trajectory, e.g.
+    without and with wave filtering) over the time window (t0, t1) [s], one panel per input."""
+    fig, axes = plt.subplots(2, 1, figsize=(8.0, 5.0), sharex=True)
+    for i, (label, tr) in enumerate(runs.items()):
+        t = np.asarray(tr.time)[:-1]
+        k = (t >= window[0]) & (t <= window[1])
+        applied = np.asarray(tr.applied)
+        for j, ax in enumerate(axes):
+            ax.step(t[k], applied[k, j], where="post", color=colour(label, i), lw=1.0,
+                    label=label)  # fmt: skip
+    for j, ax in enumerate(axes):
+        ax.set_ylabel(f"input {j + 1} [rad/s]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    axes[0].set_title(title or "Applied inputs")
+    fig.tight_layout()
+    return fig
+
+
+def input_psd(applied, sample_time: float, first: int = 0):
+    """(ω [rad/s]: (F,), PSD: (F, 2) [(rad/s)² s/rad]) of the applied inputs: (K ≥ 2, 2) from
+    step `first` on, each less its mean: the one-sided periodogram of a Hann-windowed record,
+    S(ω_j) = 2 T_s |Σ_k w_k x_k e^{−iω_j k T_s}|² / (2π Σ_k w_k²), so that ∫S dω is the
+    variance."""
+    x = np.asarray(applied)
+    x = x[min(first, x.shape[0] - 2) :]  # a record shorter than `first`: its last two steps
+    x = x - x.mean(axis=0)
+    w = np.hanning(x.shape[0])[:, None]
+    spectrum = np.abs(np.fft.rfft(w * x, axis=0)) ** 2
+    psd = 2.0 * sample_time * spectrum / (2.0 * np.pi * np.sum(w**2))
+    omega = 2.0 * np.pi * np.fft.rfftfreq(x.shape[0], sample_time)
+    return omega, psd
+
+
+def input_psd_figure(runs: Mapping[str, object], sample_time: float, band, first: int = 0,
+                     title: str = ""):  # fmt: skip
+    """The PSD of the applied inputs (`input_psd`) of several runs, log scale, with the wave
+    band `band` = (ω_lo, ω_hi) [rad/s] shaded (e.g. [0.5 ω_0, 3 ω_0], spec §10)."""
+    fig, axes = plt.subplots(2, 1, figsize=(8.0, 5.0), sharex=True)
+    for i, (label, tr) in enumerate(runs.items()):
+        omega, psd = input_psd(tr.applied, sample_time, first)
+        for j, ax in enumerate(axes):
+            ax.semilogy(omega[1:], psd[1:, j], color=colour(label, i), lw=1.0, label=label)
+    for j, ax in enumerate(axes):
+        ax.axvspan(*band, color="tab:cyan", alpha=0.15, label="wave band")
+        ax.set_ylabel(f"PSD of input {j + 1}\n[(rad/s)² s/rad]")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("ω [rad/s]")
+    axes[0].set_title(title or "Spectrum of the applied inputs")
+    fig.tight_layout()
+    return fig
