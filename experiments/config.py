@@ -227,6 +227,10 @@ class SensorsConfig:
 
     suite: str = "paper"
     noise: list[float] | None = None
+    # faults (gnss; `nmpc_jax.SensorFaults`): every fix channel missing for t in
+    # [start_s, start_s + duration_s), and outliers [rate per sample, size_m]; null: none
+    outage: list[float] | None = None
+    outliers: list[float] | None = None
 
 
 @dataclasses.dataclass
@@ -248,6 +252,7 @@ class EstimatorConfig:
     wave_std: list[float] = _listed([0.1, 0.1, 0.02])  # σ of x_w, y_w [m], ψ_w [rad]
     wave_drift: str = "current"  # the drift force: into the current estimate | a force bias
     wave_online: bool = False  # ω_0 estimated online too
+    gate: float | None = None  # p of the position fix's χ² innovation gate; null: no gate
 
 
 @dataclasses.dataclass
@@ -461,6 +466,12 @@ def validate(cfg: TrackConfig) -> dict:
     need(w.name != "none" or w.Hs == 0, "waves.Hs", "waves=none is calm water (Hs 0 m); "
          "pick waves=calm|moderate|rough or give waves.name", w.Hs)  # fmt: skip
     need(w.seed >= 0, "waves.seed", "must be an integer ≥ 0", w.seed)
+    se = cfg.sensors
+    faulty = se.outage is not None or se.outliers is not None
+    need(not faulty or se.suite == "gnss", "sensors.suite", "sensor faults need the gnss suite",
+         se.suite)  # fmt: skip
+    ok = se.outliers is None or len(se.outliers) == 2
+    need(ok, "sensors.outliers", "must be [rate, size_m]", se.outliers)
     return check_library(cfg)
 
 
@@ -487,7 +498,8 @@ def check_library(cfg: TrackConfig) -> dict:
         for name, vector in cfg.current.cases.items():
             with named({"plant.current": f"current.cases.{name}"}):
                 build_plant(cfg, vehicle, Case(name, tuple(vector), "blind"))
-        nj.Sensors(jnp.asarray(sensor_noise(cfg), dtype=float), suite=cfg.sensors.suite)
+        nj.Sensors(jnp.asarray(sensor_noise(cfg), dtype=float), suite=cfg.sensors.suite,
+                   faults=build_faults(cfg))  # fmt: skip
         build_estimator(cfg, vehicle, Case("", (0.0, 0.0, 0.0), "estimated"))
         build_wave_model(cfg)
         prob = build_problem(cfg, vehicle, blind, trims)  # before the reference: its horizon
@@ -814,7 +826,18 @@ def build_sensors(cfg: TrackConfig):
     se = cfg.sensors
     if se.suite == "paper":
         return None
-    return nj.Sensors(jnp.asarray(sensor_noise(cfg), dtype=float), suite=se.suite)
+    return nj.Sensors(jnp.asarray(sensor_noise(cfg), dtype=float), suite=se.suite,
+                      faults=build_faults(cfg))  # fmt: skip
+
+
+def build_faults(cfg: TrackConfig):
+    """The `nmpc_jax.SensorFaults` of `sensors.outage` and `sensors.outliers`, or None."""
+    se = cfg.sensors
+    if se.outage is None and se.outliers is None:
+        return None
+    rate, size = (0.0, 30.0) if se.outliers is None else se.outliers
+    outage = [0.0, 0.0] if se.outage is None else se.outage
+    return nj.SensorFaults(jnp.asarray(outage, dtype=float), outlier_rate=rate, outlier_size=size)
 
 
 def build_estimator(cfg: TrackConfig, vehicle, case: Case):
@@ -834,6 +857,7 @@ def build_estimator(cfg: TrackConfig, vehicle, case: Case):
         suite=cfg.sensors.suite,
         substeps=est.substeps,
         waves=build_wave_model(cfg) if est.waves else None,
+        gate=est.gate,
     )
 
 

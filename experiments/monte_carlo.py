@@ -200,6 +200,13 @@ def validate(cfg: MonteCarloConfig) -> None:
     library checks its own options (the batched loop's, the plant's noise)."""
     # the campaign draws its currents (the `current` group is unused), so the track config's
     # rule "gnss needs mode estimated" is checked here per controller instead
+    for key, value, off in (("waves.name", cfg.waves.name, "none"),
+                            ("estimator.waves", cfg.estimator.waves, False),
+                            ("estimator.gate", cfg.estimator.gate, None),
+                            ("sensors.outage", cfg.sensors.outage, None),
+                            ("sensors.outliers", cfg.sensors.outliers, None)):  # fmt: skip
+        require(value == off, key, "the campaign runs in calm water with faultless sensors; "
+                f"leave it {off}", value)  # fmt: skip
     paper = dataclasses.replace(cfg.sensors, suite="paper")
     vehicle = config.validate(dataclasses.replace(cfg, sensors=paper))["vehicle"]
     nj.Sensors(suite=cfg.sensors.suite)
@@ -539,7 +546,7 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
         # the measurement suite (its noise) and the filter change the estimated runs only
         **(
             {
-                "sensors": dataclasses.asdict(cfg.sensors),
+                "sensors": set_fields(cfg.sensors, ("outage", "outliers")),
                 "estimator": estimator_fields(cfg.estimator),
             }
             if k.estimated
@@ -552,10 +559,17 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def set_fields(section, optional) -> dict:
+    """The fields of a config section, less those of `optional` that are null (the campaigns
+    without them keep their fingerprints)."""
+    fields = dataclasses.asdict(section)
+    return {k: v for k, v in fields.items() if not (k in optional and v is None)}
+
+
 def estimator_fields(est) -> dict:
-    """The filter's fields of a fingerprint: the wave filter's only where it is on (the
-    campaigns without it keep their fingerprints)."""
-    fields = dataclasses.asdict(est)
+    """The filter's fields of a fingerprint: the wave filter's only where it is on, the gate
+    only where set."""
+    fields = set_fields(est, ("gate",))
     if not est.waves:
         fields = {k: v for k, v in fields.items() if not k.startswith("wave")}
     return fields

@@ -276,3 +276,40 @@ def test_wave_config_errors_name_their_key(config, overrides, key):
     typed = config.to_object(_compose([*ESTIMATED, *overrides]))
     with pytest.raises(ValueError, match=f"^{key}:"):
         config.validate(typed)
+
+
+def test_sensor_faults_outage_and_outliers():
+    """An outage removes the fix channels (x, y, ẋ, ẏ) inside [start, start + duration) only;
+    an outlier at rate 1 moves the position by exactly its size, at rate 0 never."""
+    y = jnp.arange(1.0, 7.0)
+    key = jax.random.PRNGKey(0)
+    faults = nj.SensorFaults(jnp.asarray([10.0, 5.0]))
+    inside = np.asarray(faults.apply(y, 12.0, key))
+    assert np.all(np.isnan(inside[[0, 1, 3, 4]])) and np.all(inside[[2, 5]] == [3.0, 6.0])
+    for t in (9.8, 15.0):
+        np.testing.assert_array_equal(np.asarray(faults.apply(y, t, key)), np.asarray(y))
+    hit = np.asarray(nj.SensorFaults(outlier_rate=1.0, outlier_size=30.0).apply(y, 1.0, key))
+    assert np.hypot(hit[0] - 1.0, hit[1] - 2.0) == pytest.approx(30.0, rel=1e-12)
+    np.testing.assert_array_equal(hit[2:], np.asarray(y[2:]))
+    never = nj.SensorFaults(outlier_rate=0.0).apply(y, 1.0, key)
+    np.testing.assert_array_equal(np.asarray(never), np.asarray(y))
+    with pytest.raises(ValueError, match="^sensors.outage:"):
+        nj.SensorFaults(jnp.asarray([10.0, -1.0]))
+
+
+def test_the_fault_keys_build_the_sensors_and_the_gate(config, vehicle):
+    over = [*ESTIMATED, "sensors.outage=[100,10]", "sensors.outliers=[0.01,30]",
+            "estimator.gate=0.999"]  # fmt: skip
+    typed = config.to_object(_compose(over))
+    config.validate(typed)
+    faults = config.build_sensors(typed).faults
+    np.testing.assert_array_equal(np.asarray(faults.outage), [100.0, 10.0])
+    assert (faults.outlier_rate, faults.outlier_size) == (0.01, 30.0)
+    (case,) = config.cases(typed)
+    assert config.build_estimator(typed, vehicle, case).gate == 0.999
+    assert config.build_sensors(config.to_object(_compose(ESTIMATED))).faults is None
+    for bad, key in ((["sensors.outliers=[2,30]"], "sensors.outliers"),
+                     (["sensors.outage=[1,-1]"], "sensors.outage"),
+                     (["estimator.gate=1.5"], "estimator.gate")):  # fmt: skip
+        with pytest.raises(ValueError, match=f"^{key}:"):
+            config.validate(config.to_object(_compose([*ESTIMATED, *bad])))
