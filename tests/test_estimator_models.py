@@ -1,0 +1,65 @@
+"""Two parts of the current estimator (nmpc_jax/estimation/estimator.py) that its
+convergence tests never pin: the `gnss` prior's velocity through the water, recovered by hand
+from a measurement built from a known state, and the actuators' clip inside the process model
+(a command no propeller can deliver predicts as the command clipped here by hand, which
+differs from the command itself)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import nmpc_jax as nj
+from nmpc_jax.model.integrators import rk4
+from nmpc_jax.model.vector_field import plant_vector_field
+
+CURRENT = np.asarray([0.15, -0.25])
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    return nj.delfimx()
+
+
+def test_gnss_prior_recovers_the_velocity_through_the_water(vehicle):
+    ekf = nj.CurrentEKF(vehicle, suite="gnss", initial_current=jnp.asarray(CURRENT))
+    pose, nu = np.asarray([3.0, -2.0, 0.7]), np.asarray([1.2, -0.3, 0.05])
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    # GNSS: the velocity over ground R(ψ)[u, v] + V_f, and the gyro's r
+    ground = np.asarray([c * nu[0] - s * nu[1], s * nu[0] + c * nu[1]]) + CURRENT
+    y = jnp.asarray(np.concatenate([pose, ground, nu[2:]]))
+    prior = ekf.init(y)
+    np.testing.assert_allclose(np.asarray(prior.mean[:3]), pose, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(prior.mean[3:6]), nu, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(np.asarray(prior.mean[6:]), CURRENT)
+    # the paper suite reads ν_r directly: the same numbers are read as [u, v, r]
+    paper = nj.CurrentEKF(vehicle, suite="paper", initial_current=jnp.asarray(CURRENT))
+    np.testing.assert_array_equal(np.asarray(paper.init(y).mean[3:6]), np.asarray(y[3:6]))
+
+
+def test_the_process_model_clips_the_actuators(vehicle):
+    ekf = nj.CurrentEKF(vehicle)
+    z = jnp.asarray([0.0, 0.0, 0.3, 1.0, 0.05, 0.02, 0.1, -0.1])
+    n_max = float(vehicle.n_max)
+    # n_c + n_d beyond n_max, n_c − n_d below 0: both propellers out of range
+    command = jnp.asarray([0.6 * n_max, 0.8 * n_max])
+    props = np.clip([1.4 * n_max, -0.2 * n_max], 0.0, n_max)
+    clipped = jnp.asarray([0.5 * (props[0] + props[1]), 0.5 * (props[0] - props[1])])
+    transition = jax.jit(ekf.transition)
+    np.testing.assert_allclose(
+        np.asarray(transition(z, command)), np.asarray(transition(z, clipped)), rtol=0, atol=1e-14
+    )
+
+    # the clip matters: the unclipped command, integrated the same way, predicts otherwise
+    def field(q, n):
+        current = jnp.concatenate([q[6:8], jnp.zeros(1)])
+        return jnp.concatenate([plant_vector_field(vehicle, q[:6], n, current), jnp.zeros(2)])
+
+    unclipped = jax.jit(lambda z, n: rk4(field, ekf.sample_time, ekf.substeps)(z, n))
+    np.testing.assert_allclose(
+        np.asarray(unclipped(z, clipped)), np.asarray(transition(z, clipped)), rtol=0, atol=1e-14
+    )
+    gap = np.abs(np.asarray(unclipped(z, command)) - np.asarray(transition(z, command)))
+    assert gap[3:6].max() > 1e-3
