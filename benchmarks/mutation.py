@@ -141,7 +141,7 @@ TESTS = {
     "nmpc_jax/sim/closed_loop.py": ["test_closed_loop.py", "test_fallback.py"],
     "nmpc_jax/sim/host.py": ["test_host_outputs.py", "test_host.py"],
     "nmpc_jax/sim/plant.py": ["test_plant.py"],
-    "nmpc_jax/sim/realtime.py": ["test_realtime_budget.py", "test_realtime.py",
+    "nmpc_jax/sim/realtime.py": ["test_realtime.py",
                                  "test_closed_loop.py"],
     "nmpc_jax/sim/sample.py": ["test_closed_loop.py", "test_estimator.py"],
     "nmpc_jax/learning/differentiable.py": ["test_differentiable.py"],

@@ -350,3 +350,21 @@ def test_an_estimator_runs_inside_the_timed_step_as_in_closed_loop(setup):
     assert np.all(np.isfinite(np.asarray(rt.solve_time)))
     with pytest.raises(ValueError, match="sensors.suite"):
         nj.run_realtime(ctrl, plant, ref, s0, steps=2, sensors=sensors)
+
+
+def test_the_default_budget_is_five_quarters_of_a_sample(hard):
+    """budget=None is 1.25 T_s: under a clock that advances 0.03 s per reading, a solve that
+    never converges runs its first chunk and one more at each reading within the budget,
+    floor(0.25 / 0.03) = 8, so 9 iterations; as budget = 1.25 T_s, unlike T_s or 1.5 T_s."""
+    ctrl, plant, ref, s0 = hard
+
+    def iterations(budget):
+        ticks = iter(range(10**6))
+        clock = lambda: 0.03 * next(ticks)
+        rt = nj.run_realtime(ctrl, plant, ref, s0, steps=1, budget=budget, chunk=1, clock=clock)
+        return int(rt.iterations[0])
+
+    chunks = int(1.25 * TS / 0.03)
+    assert chunks == 8
+    assert iterations(None) == iterations(1.25 * TS) == 1 + chunks
+    assert iterations(TS) != 1 + chunks and iterations(1.5 * TS) != 1 + chunks
