@@ -54,12 +54,14 @@ import argparse
 import ast
 import dataclasses
 import hashlib
+import json
 import os
 import pathlib
 import random
 import re
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -157,7 +159,12 @@ TESTS = {
 #: survivors that no test can tell from the original, by mutant key (`Mutant.key`), with the
 #: reason; they are still run (an entry whose mutant is killed is reported as stale) but left
 #: out of the score
-EQUIVALENT: dict[str, str] = {}
+EQUIVALENT: dict[str, str] = {
+    "nmpc_jax/ocp/error_model.py::error_step::index::eta_e[2] -> eta_e[3]": (
+        "eta_e has 3 entries and JAX clamps a static out-of-range index to the last one, "
+        "so eta_e[3] is eta_e[2] (checked: jnp.arange(3.)[3] == 2.0, eager and jitted)"
+    ),
+}
 
 
 # ------------------------------------------------------------------------------ the mutants
@@ -654,6 +661,12 @@ def main(argv=None) -> int:
     ap.add_argument("--module", action="append", help="draw from this module only (repeat)")
     ap.add_argument("--operator", action="append", choices=OPERATORS, help="only these edits")
     ap.add_argument("--list", action="store_true", help="print the draw and stop")
+    ap.add_argument(
+        "--report",
+        type=pathlib.Path,
+        default=None,
+        help="print the summary of a results JSON (EQUIVALENT applied) and stop",
+    )
     ap.add_argument("--only", type=int, nargs="+", help="run these numbers of the draw")
     ap.add_argument("--resume", action="store_true", help="skip mutants done in --out")
     ap.add_argument("--skip-baselines", action="store_true",
@@ -671,9 +684,12 @@ def main(argv=None) -> int:
                     default=pathlib.Path(tempfile.gettempdir()) / "nmpc-mutation-jax-cache",
                     help="XLA's persistent compilation cache, shared by the runs")  # fmt: skip
     a = ap.parse_args(argv)
-    if a.all == (a.sample is not None):
+    if a.report is None and a.all == (a.sample is not None):
         ap.error("give --sample N or --all")
 
+    if a.report is not None:
+        print(summary(reclassified(json.loads(a.report.read_text()))))
+        return 0
     pool = candidates(a.module)
     if a.operator:
         pool = [m for m in pool if m.operator in a.operator]
@@ -699,8 +715,6 @@ def main(argv=None) -> int:
     files = tracked_files()
     digest = tree_hash(files)
     baselines_path = out.parent / f"baselines-{digest}.json"
-    import json
-
     results = {}
     if a.resume and out.exists():
         results = {r["number"]: r for r in json.loads(out.read_text())["mutants"]}
@@ -762,6 +776,17 @@ def main(argv=None) -> int:
     return 0
 
 
+def reclassified(record):
+    """The record with the survivors that EQUIVALENT now lists marked equivalent (a triage
+    made after the run)."""
+    rows = []
+    for r in record["mutants"]:
+        if r["outcome"] == "survived" and r["key"] in EQUIVALENT:
+            r = dict(r, outcome="equivalent", detail=EQUIVALENT[r["key"]])
+        rows.append(r)
+    return dict(record, mutants=rows)
+
+
 def summary(record) -> str:
     """The score and the survivors, as Markdown."""
     from experiments import common
@@ -770,6 +795,7 @@ def summary(record) -> str:
     kinds = ("killed", "timeout", "error", "survived", "equivalent", "baseline-failed")
     count = {k: sum(r["outcome"] == k for r in rows) for k in kinds}
     scored = len(rows) - count["equivalent"] - count["baseline-failed"]
+    secs = [r["seconds"] for r in rows if r["outcome"] != "baseline-failed"] or [0.0]
     caught = count["killed"] + count["timeout"] + count["error"]
     score = 100.0 * caught / scored if scored else float("nan")
     lines = [
@@ -777,7 +803,9 @@ def summary(record) -> str:
         f"{caught} killed ({count['timeout']} by timeout, {count['error']} by error), "
         f"{count['survived']} survived, {count['equivalent']} equivalent, "
         f"{count['baseline-failed']} with failing baselines; score {score:.1f} % "
-        f"({caught}/{scored}); wall {record['wall_s'] / 3600:.2f} h, "
+        f"({caught}/{scored}); wall {record['wall_s'] / 3600:.2f} h "
+        f"({record['wall_s'] / max(len(rows), 1):.0f} s a mutant, the draw included; "
+        f"tests {min(secs):.0f}–{max(secs):.0f} s, median {statistics.median(secs):.0f} s), "
         f"1-min load {min(record['load_1min']):.1f}–{max(record['load_1min']):.1f}",
         "",
     ]
