@@ -131,7 +131,7 @@ TESTS = {
     "nmpc_jax/solvers/riccati.py": ["test_gauss_newton.py"],
     "nmpc_jax/solvers/rti.py": ["test_gauss_newton_rules.py", "test_gauss_newton.py",
                                 "test_solvers.py"],
-    "nmpc_jax/solvers/solution.py": ["test_solvers.py", "test_bfgs.py"],
+    "nmpc_jax/solvers/solution.py": ["test_result_codes.py", "test_solvers.py", "test_bfgs.py"],
     "nmpc_jax/estimation/estimator.py": ["test_estimator_models.py", "test_estimator.py"],
     "nmpc_jax/estimation/online_reference.py": ["test_online_feasible.py", "test_estimator.py"],
     "nmpc_jax/estimation/sensors.py": ["test_estimator.py"],
@@ -163,6 +163,13 @@ EQUIVALENT: dict[str, str] = {
     "nmpc_jax/ocp/error_model.py::error_step::index::eta_e[2] -> eta_e[3]": (
         "eta_e has 3 entries and JAX clamps a static out-of-range index to the last one, "
         "so eta_e[3] is eta_e[2] (checked: jnp.arange(3.)[3] == 2.0, eager and jitted)"
+    ),
+    "nmpc_jax/sim/batch.py::_same_leaf::logic::isinstance(a, jax.Array) and isinstance(b, "
+    "jax.Array) -> isinstance(a, jax.Array) or isinstance(b, jax.Array)": (
+        "decides only whether a leaf of equal shape, dtype and values, given as a jax array in "
+        "one tree and as another type in another, is shared or stacked: the runs compute the "
+        "same numbers either way, and the documented rule (leaves equal in all trees stay "
+        "shared) holds for both"
     ),
 }
 
