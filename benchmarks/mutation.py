@@ -811,7 +811,7 @@ def summary(record) -> str:
         f"{count['survived']} survived, {count['equivalent']} equivalent, "
         f"{count['baseline-failed']} with failing baselines; score {score:.1f} % "
         f"({caught}/{scored}); wall {record['wall_s'] / 3600:.2f} h "
-        f"({record['wall_s'] / max(len(rows), 1):.0f} s a mutant, the draw included; "
+        f"({record['wall_s'] / max(len(rows), 1):.0f} s a mutant; "
         f"tests {min(secs):.0f}–{max(secs):.0f} s, median {statistics.median(secs):.0f} s), "
         f"1-min load {min(record['load_1min']):.1f}–{max(record['load_1min']):.1f}",
         "",
