@@ -26,7 +26,7 @@ class StubState(NamedTuple):
 
 class Stub:
     """A `Controller`: command = previous + y[:2], decided = 2 previous, and the scalar outputs
-    distinct functions of the sample index and the step count."""
+    distinct functions of the sample index, the step count and the measurement (its sum)."""
 
     problem = types.SimpleNamespace(horizon=N)
 
@@ -42,7 +42,7 @@ class Stub:
             iterations=k + 1,
             result=jnp.asarray(nj.Result.MAX_ITERATIONS, jnp.int32),
             evaluations=10 * k + 7 + state.steps,
-            cost=0.5 + 0.25 * k.astype(y.dtype),
+            cost=0.5 + 0.25 * k.astype(y.dtype) + jnp.sum(y),  # y: exactly the (6,) given
             fallback=jnp.asarray(nj.Fallback.SHIFTED, jnp.int32),
             abort=jnp.asarray(nj.Abort.ITERATE, jnp.int32),
         )
@@ -72,7 +72,7 @@ def test_reset_with_a_given_previous_command(host):
 
 def test_every_scalar_output_is_its_own_field(host):
     h, _ = host
-    y = np.zeros(6)
+    y = np.zeros(6)  # the cost's Σy is 0: what it sums is the measurement alone
     h.reset(np.zeros(2))
     for k, steps in ((4, 0), (9, 1)):
         out = h(y, k)
