@@ -43,7 +43,9 @@ runs) serves the programs the mutant leaves unchanged, so a mutant costs roughly
 files' tracing time. The test files of each module are first run unmutated (the baseline:
 they must pass, and their time sets the timeout); the baselines are kept per tree in the
 output folder, so a rerun on the same tree skips them. Results are written after every
-mutant (`--out`, JSON), and `--resume` continues an interrupted run.
+mutant (`--out`, JSON), and `--resume` continues an interrupted run; `--report` prints the
+summary of a results JSON with the current EQUIVALENT table applied (a triage made after the
+run); `--skip-baselines` trusts the unmutated tests to pass (a small run on a busy machine).
 
 Score: killed / (drawn − equivalent − baseline failures), timeouts counted as killed.
 """
