@@ -7,15 +7,19 @@ recompiles) with two methods:
     state = controller.init(ref, previous=None)
     state, out = controller.step(state, y, ref, k, active=True)
 
-- `ref`: the sampled `Reference`; `previous`: the command acting during the first sample
-  (default: the trim input of sample 0).
+- `ref`: the sampled `Reference` (trajectory tracking), or for a path-following controller
+  the run's `PathTask` (`nmpc_jax.ocp.path_task`: the path and the current it is told);
+  `previous`: the command acting during the first sample (default: the trim input of sample
+  0, or of the path's start).
 - `y`: (6,) the measurement [η, ν_r] at sample k (k: () int); `active`: () bool, False once the
   closed loop's stop rule has stopped the run (a controller with a solve skips it).
 - `out`: a `ControlOutput`. The command `out.command` acts during [k+1, k+2) (the computation
   delay of paper §II-C): the closed loop applies the command decided one step earlier.
 
 `NMPC` (nmpc_jax.control.nmpc), `LQRSwitching` (nmpc_jax.control.baseline) and `DifferentiableNMPC`
-(nmpc_jax.learning.differentiable) implement it; docs/extending.md adds one.
+(nmpc_jax.learning.differentiable) implement it on a reference; `PathNMPC`
+(nmpc_jax.control.path_nmpc) and `LOSGuidance` (nmpc_jax.control.los) on a path, and report
+the target they chose (`ControlOutput.target`); docs/extending.md adds one.
 
 A controller with a solve can also offer it in phases, for the wall-clock runner
 (`nmpc_jax.sim.realtime`), which runs the solve in chunks and checks its clock in between
@@ -26,8 +30,9 @@ A controller with a solve can also offer it in phases, for the wall-clock runner
     state, out = controller.finish(state, prepared, abort)          # decide; `Abort` code
 
 `prepared.solver.done` (() bool) says whether the solve has stopped (converged, failed or
-spent its iteration budget), and `step` is `finish(state, iterate(prepare(...)))`. `NMPC` and
-`RecoverySupervisor` (nmpc_jax.control.supervisor, with an NMPC primary) implement it.
+spent its iteration budget), and `step` is `finish(state, iterate(prepare(...)))`. `NMPC`,
+`PathNMPC` and `RecoverySupervisor` (nmpc_jax.control.supervisor, with an NMPC primary)
+implement it.
 
 The error state of the paper's tracking controllers (NMPC and LQR alike) is built by
 `measured_error_state` from the measurement and the controller's own integral and delay
@@ -68,12 +73,27 @@ class Abort:
     ITERATE = 2  #: aborted at the time budget; the aborted iterate's command is sent
 
 
+class Target(NamedTuple):
+    """The reference a path-following controller chose at one sample (the closed loop records
+    it where a tracking run records its reference's samples): eta: (2, 3) the target's pose
+    [p(s), ψ_c] at stages 0 and 1 of its window (sample k and k + 1); n: (2, m) the trim
+    inputs there; progress: (2,) the target's arc length s [m] there; feasible: () bool, the
+    trim of stage 0 flown without projection."""
+
+    eta: jax.Array
+    n: jax.Array
+    progress: jax.Array
+    feasible: jax.Array
+
+
 class ControlOutput(NamedTuple):
     """What a controller returns at one step. command: (2,) the modes sent to the actuators;
     decided: (2,) the controller's own variable (before the intrinsic saturation); iterations,
     result, evaluations: solver statistics (zero for the LQR); cost: () the horizon cost the
     solver reports (NaN/inf where it failed); fallback: () int32 `Fallback` code; abort: ()
-    int32 `Abort` code (NONE unless the wall-clock runner aborted the solve)."""
+    int32 `Abort` code (NONE unless the wall-clock runner aborted the solve); target: the
+    `Target` a path-following controller chose, None for a tracking one (its reference says
+    what it tracked)."""
 
     command: jax.Array
     decided: jax.Array
@@ -83,6 +103,7 @@ class ControlOutput(NamedTuple):
     cost: jax.Array
     fallback: jax.Array
     abort: jax.Array
+    target: Target | None = None
 
 
 @runtime_checkable

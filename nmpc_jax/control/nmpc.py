@@ -156,6 +156,11 @@ class NMPC:
         else:
             U0, H0 = self._padded_warm_start(state, window)
         args = (prob, x0, window)
+        return Prepared(self._start_solver(U0, H0, args, active), args, eta_e)
+
+    def _start_solver(self, U0, H0, args, active):
+        """The solver's initial state on (problem, x0, window) from U0 (and H0), marked done
+        with code SKIPPED where `active` is False (`prepare`)."""
         solver = self.options.init(objective(self.gradient), U0, args, H0)
         if active is not True:  # the default keeps the ungated program as it is
             skip = ~jnp.asarray(active, bool)
@@ -163,13 +168,19 @@ class NMPC:
                 done=solver.done | skip,
                 result=jnp.where(skip, Result.SKIPPED, solver.result).astype(jnp.int32),
             )
-        return Prepared(solver, args, eta_e)
+        return solver
+
+    def _input_trims(self, window):
+        """The absolute inputs of zero input error at stages 1 … N: (N, n_u), the window's
+        trims n_c,i (the commands are stored absolute, n_c + û, and re-referenced by these)."""
+        return window.n[1:]
 
     def _warm_start(self, state: NMPCState, window):
         """Û⁽⁰⁾ = {û_1 … û_{N−1}, tail} in absolute commands, re-referenced to `window`."""
-        last = state.commands[-1:] if self.tail == "repeat" else window.n[-1:]
-        U0 = jnp.concatenate([state.commands[1:], last]) - window.n[1:]
-        H0 = _shift_inverse_hessian(state.H) if self.keep_hessian else None
+        trims = self._input_trims(window)
+        last = state.commands[-1:] if self.tail == "repeat" else trims[-1:]
+        U0 = jnp.concatenate([state.commands[1:], last]) - trims
+        H0 = _shift_inverse_hessian(state.H, trims.shape[1]) if self.keep_hessian else None
         return U0, H0
 
     def _padded_warm_start(self, state: NMPCState, window):
@@ -177,15 +188,18 @@ class NMPC:
         problem of length N_a on its first N_a stages, Û⁽⁰⁾ = {û_1 … û_{N_a−1}, tail}; every
         padded stage i ≥ N_a − 1 gets the tail (absolute command n_{N_a−1}, or the trim)."""
         _, w, active = stage_masks(self.problem)
+        trims = self._input_trims(window)
         index = jnp.arange(self.problem.horizon, dtype=active.dtype)
         keep = (index + 1 < active)[:, None]  # stages i < N_a − 1 take the next command
         shifted = jnp.concatenate([state.commands[1:], state.commands[-1:]])
         if self.tail == "repeat":
             last = jax.lax.dynamic_index_in_dim(state.commands, active - 1, keepdims=True)
         else:
-            last = window.n[1:]
-        U0 = jnp.where(keep, shifted, last) - window.n[1:]
-        H0 = _shift_padded_inverse_hessian(state.H, w) if self.keep_hessian else None
+            last = trims
+        U0 = jnp.where(keep, shifted, last) - trims
+        H0 = (
+            _shift_padded_inverse_hessian(state.H, w, trims.shape[1]) if self.keep_hessian else None
+        )
         return U0, H0
 
     def iterate(self, prepared: Prepared, max_iterations=None) -> Prepared:
@@ -211,7 +225,7 @@ class NMPC:
         prob = self.problem
         sol = self.options.solution(prepared.solver)
         _, _, window = prepared.args
-        trims = window.n[1:]
+        trims = self._input_trims(window)
         solved = sol.x + trims
         failed = (
             (sol.result == Result.NONFINITE)
@@ -230,7 +244,7 @@ class NMPC:
         code = jnp.asarray(abort).astype(jnp.int32)
         aborted = code != Abort.NONE
         keep = (code == Abort.KEEP) & jnp.all(jnp.isfinite(state.previous))
-        decided = jnp.where(keep, state.previous, commands[0])
+        decided = jnp.where(keep, state.previous, commands[0, : state.previous.shape[0]])
         applied = jnp.where(aborted, jnp.where(keep, Abort.KEEP, Abort.ITERATE), Abort.NONE)
         integral = integrate_position_error(
             state.integral,
@@ -242,7 +256,7 @@ class NMPC:
         integral = jnp.where(jnp.all(jnp.isfinite(integral)), integral, state.integral)
         H = sol.inverse_hessian
         H = jnp.where(~failed & jnp.all(jnp.isfinite(H)), H, jnp.eye(H.shape[0], dtype=H.dtype))
-        new = NMPCState(commands, H, integral, decided)
+        new = self._next_state(state, prepared, commands, H, integral, decided)
         out = ControlOutput(
             command=saturate(prob.vehicle, decided),
             decided=decided,
@@ -252,16 +266,28 @@ class NMPC:
             cost=sol.cost,
             fallback=fallback,
             abort=applied.astype(jnp.int32),
+            target=self._target(prepared),
         )
         return new, out
 
+    def _next_state(self, state: NMPCState, prepared: Prepared, commands, H, integral, decided):
+        """The state after `finish`: the stored commands (N, n_u), the inverse Hessian, x_i and
+        the decided command."""
+        del state, prepared
+        return NMPCState(commands, H, integral, decided)
+
+    def _target(self, prepared: Prepared):
+        """What `ControlOutput.target` reports (None: the closed loop reads the reference)."""
+        del prepared
+        return None
+
     def _shifted_commands(self, state: NMPCState, window):
-        """The previous solution shifted one stage, Û⁽⁰⁾ + n_c: (N, 2) absolute commands."""
+        """The previous solution shifted one stage, Û⁽⁰⁾ + n_c: (N, n_u) absolute commands."""
         if self.problem.active_horizon is None:
             U0, _ = self._warm_start(state, window)
         else:
             U0, _ = self._padded_warm_start(state, window)
-        return U0 + window.n[1:]
+        return U0 + self._input_trims(window)
 
     def step(self, state: NMPCState, y, ref: Reference, k, active=True):
         """One control step: (new state, ControlOutput); active=False skips the solve (see
@@ -269,28 +295,28 @@ class NMPC:
         return self.finish(state, self.iterate(self.prepare(state, y, ref, k, active)))
 
 
-def _shift_inverse_hessian(H):
-    """Drop the first stage's block, move the rest up, identity (scaled to the mean diagonal)
-    for the new last stage."""
+def _shift_inverse_hessian(H, m: int = 2):
+    """Drop the first stage's block (m inputs a stage), move the rest up, identity (scaled to
+    the mean diagonal) for the new last stage."""
     n = H.shape[0]
     scale = jnp.mean(jnp.diag(H))
-    shifted = jnp.zeros_like(H).at[: n - 2, : n - 2].set(H[2:, 2:])
-    return shifted.at[n - 2 :, n - 2 :].set(scale * jnp.eye(2, dtype=H.dtype))
+    shifted = jnp.zeros_like(H).at[: n - m, : n - m].set(H[m:, m:])
+    return shifted.at[n - m :, n - m :].set(scale * jnp.eye(m, dtype=H.dtype))
 
 
-def _shift_padded_inverse_hessian(H, w):
-    """`_shift_inverse_hessian` of the leading (2 N_a, 2 N_a) block, w: (N,) the stage mask
+def _shift_padded_inverse_hessian(H, w, m: int = 2):
+    """`_shift_inverse_hessian` of the leading (m N_a, m N_a) block, w: (N,) the stage mask
     [i < N_a]: drop stage 0, move the rest up, the new last active stage N_a − 1 gets the
     identity scaled to the mean diagonal of the active block; padded stages get that scaled
     identity too and no coupling (H stays block-diagonal, so padded entries never move)."""
     n = H.shape[0]
-    entry = jnp.repeat(w, 2)  # (2N,) entry j belongs to an active stage
+    entry = jnp.repeat(w, m)  # (mN,) entry j belongs to an active stage
     diag = jnp.diag(H)
     count = jnp.sum(jnp.where(entry, jnp.ones_like(diag), jnp.zeros_like(diag)))
     scale = jnp.sum(jnp.where(entry, diag, jnp.zeros_like(diag))) / count
-    shifted = jnp.zeros_like(H).at[: n - 2, : n - 2].set(H[2:, 2:])
-    kept = entry[2:]  # entries of stages 1 … N_a − 1, now stages 0 … N_a − 2
-    kept = jnp.concatenate([kept, jnp.zeros(2, dtype=bool)])
+    shifted = jnp.zeros_like(H).at[: n - m, : n - m].set(H[m:, m:])
+    kept = entry[m:]  # entries of stages 1 … N_a − 1, now stages 0 … N_a − 2
+    kept = jnp.concatenate([kept, jnp.zeros(m, dtype=bool)])
     both = kept[:, None] & kept[None, :]
     eye = jnp.eye(n, dtype=H.dtype)
     return jnp.where(both, shifted, scale * eye)

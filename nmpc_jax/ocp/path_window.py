@@ -20,7 +20,10 @@ reference instead of a path). The window stores the crab δ_i = wrap(χ_i − ψ
 problem's reference heading at its own s is ψ_c(s) = χ(s) − δ_i, the speed assignment V_i of
 the problem (the sections' speeds `Path.speed(s̄_i)` or its one speed) and V̂_f.
 
-A zero speed through the water (no current, v̄ = 0) gives the trim at rest (no turn).
+A target planned at (or below) standstill gets the trims of STANDSTILL = 1 cm/s along the
+path: the trim at rest is not defined (its sideslip solve divides by zero) and a zero ground
+velocity has no direction, while at 1 cm/s the trim is nearly the rest's (the catamaran's
+n_c = 0.89 rad/s) and its heading is the path's course (crabbed against the current, if any).
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ import jax.numpy as jnp
 from nmpc_jax.model.craft import project_trim, trim_unchecked
 from nmpc_jax.ocp.error_model import wrap_angle
 from nmpc_jax.ocp.path_model import PathStages
+
+STANDSTILL = 0.01  # [m/s]: the slowest plan speed the trims are taken at (module docstring)
 
 
 class WaterTrims(NamedTuple):
@@ -67,13 +72,14 @@ def water_trims(vehicle, ground_velocity, ground_acceleration, current) -> Water
 def path_window(prob, progress, speed, current=None):
     """(PathStages, feasible: (N + 1,) bool) for a `PathFollowingProblem` (its craft, path
     and speed assignment): the trims at the planned progress progress: (N + 1,) [m] and speed
-    speed: (N + 1,) or () [m/s] ≥ 0 under the current estimate current: (2,) or (3,) [m/s]
-    (None: no current). Pure JAX: jittable, vmappable, differentiable in the plan and the
-    current (away from the projection's kinks)."""
+    speed: (N + 1,) or () [m/s] (taken at STANDSTILL where slower) under the current estimate
+    current: (2,) or (3,) [m/s] (None: no current). Pure JAX: jittable, vmappable,
+    differentiable in the plan and the current (away from the projection's kinks)."""
     path = prob.path
     progress = jnp.asarray(progress, path.offsets.dtype)
     dtype = progress.dtype
     speed = jnp.broadcast_to(jnp.asarray(speed, dtype), progress.shape)
+    speed = jnp.maximum(speed, STANDSTILL)
     vf = jnp.zeros(2, dtype) if current is None else jnp.asarray(current, dtype)[:2]
     points = jax.vmap(path.point)(progress)
     tangent = jnp.stack([jnp.cos(points.course), jnp.sin(points.course)], axis=1)
@@ -81,10 +87,7 @@ def path_window(prob, progress, speed, current=None):
     turning = (points.curvature * speed)[:, None]
     ground_rate = turning * jnp.stack([-ground[:, 1], ground[:, 0]], axis=1)
     trims = water_trims(prob.vehicle, ground, ground_rate, vf)
-    if prob.assigned_speed is None:
-        assigned = jax.vmap(path.speed)(progress)
-    else:
-        assigned = jnp.broadcast_to(jnp.asarray(prob.assigned_speed, dtype), progress.shape)
+    assigned = assigned_speed(prob, progress)
     stages = PathStages(
         nu=trims.nu,
         n=trims.n,
@@ -94,3 +97,12 @@ def path_window(prob, progress, speed, current=None):
         current=jnp.broadcast_to(vf, (progress.shape[0], 2)),
     )
     return stages, trims.feasible
+
+
+def assigned_speed(prob, progress):
+    """The speed assignment V [m/s] of a `PathFollowingProblem` at the arc lengths progress:
+    (M,) [m]: its one `assigned_speed`, or the path's section speeds (`Path.speed`)."""
+    progress = jnp.asarray(progress)
+    if prob.assigned_speed is None:
+        return jax.vmap(prob.path.speed)(progress)
+    return jnp.broadcast_to(jnp.asarray(prob.assigned_speed, progress.dtype), progress.shape)

@@ -57,7 +57,9 @@ from nmpc_jax.sim.closed_loop import (
     Trajectory,
     check_sensors,
     check_stop_error,
+    check_task,
     closed_loop_unchecked,
+    controller_sample_time,
     resolve_steps,
 )
 
@@ -195,7 +197,7 @@ def _run_chunk(
             )
             if spec.key_impl is not None:
                 key = jax.random.wrap_key_data(key, impl=spec.key_impl)
-            ts = controller.problem.sample_time if sample_time is None else sample_time
+            ts = controller_sample_time(controller) if sample_time is None else sample_time
             return closed_loop_unchecked(
                 controller, plant, ref, s0, key, steps, ts, stop_error, sensors, estimator
             )
@@ -324,7 +326,8 @@ def batched_closed_loop(
                 )
 
     example_ctrl, example_ref = args[0].example, args[2].example
-    check_sensors(example_ctrl, args[5].example, args[6].example)
+    check_task(example_ctrl, example_ref)
+    check_sensors(example_ctrl, args[5].example, args[6].example, example_ref)
     steps = resolve_steps(example_ctrl, example_ref, steps)
     stop_error = check_batch_arguments(chunk_size, devices, vectorize, stop_error)
     vectorize = None if vectorize is None else int(vectorize)

@@ -18,6 +18,16 @@ the run's record (e_{k_s} > stop_error is its last, censored, error). Without `s
 The sample step (measure, estimate, window; the controller; the plant step and the filter's
 prediction) is `nmpc_jax.sim.sample`'s, which the wall-clock runner calls too.
 
+On a path (`ref` a `nmpc_jax.PathTask`, for a path-following controller: `PathNMPC`,
+`LOSGuidance`) the run lasts the task's K samples. Each sample the progress s*_k of spec §11
+is taken on the true position (`sample.follow`); from the first sample at which the path is
+complete (s*_k ≥ S − 0.5 m) the run is held as the stop rule holds a stopped one (the
+controller called with active=False, the plant held, applied modes 0), marked in
+`Trajectory.completed`, so that every run of a path has K samples and runs stay batchable.
+The stop rule's error is the cross-track error (spec §11: a run whose craft is more than
+`stop_error` from the path is lost). The controller's `ControlOutput.target` is recorded as the
+run's reference (`eta_ref`, `trim_n`, `progress`, `reference_feasible`).
+
 Sensors and estimator (optional, both None by default: the measurement is
 `nmpc_jax.sim.plant.measure`, y = [η, ν_r], and the controller reads it). `sensors`
 (`nmpc_jax.estimation.sensors.Sensors`) replaces the measurement by its suite's (`paper` or `gnss`).
@@ -38,9 +48,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nmpc_jax._util.checks import is_concrete, require
 from nmpc_jax.control.controller import ControlOutput
 from nmpc_jax.sim.plant import Plant
-from nmpc_jax.sim.sample import EstimateRecord, advance, initial_prior, observe, record
+from nmpc_jax.sim.sample import (
+    EstimateRecord,
+    advance,
+    follow,
+    initial_input,
+    initial_prior,
+    initial_status,
+    is_path,
+    observe,
+    record,
+)
 
 
 class Trajectory(NamedTuple):
@@ -65,6 +86,13 @@ class Trajectory(NamedTuple):
     estimate_var: (K, 8) the diagonal of its covariance; skipped: (K,) bool, True where the
     update was skipped (a non-finite measurement); reference_feasible: (K,) bool, False where
     the online trim of sample k was projected (the craft cannot fly it under V̂_f).
+
+    On a path (module docstring; None for a reference): eta_ref and trim_n are the target the
+    controller chose (its pose [p(s), ψ_c] and trim at sample k, and at stage 1 of the last
+    sample for sample K); progress: (K + 1,) the target's arc length s [m] alike;
+    reference_feasible: (K,) its trim flown without projection; completed: (K,) bool, True
+    from the sample at which the path was completed (the run is held there, as when
+    `stopped`).
     """
 
     time: jax.Array
@@ -87,6 +115,8 @@ class Trajectory(NamedTuple):
     estimate_var: jax.Array | None = None
     skipped: jax.Array | None = None
     reference_feasible: jax.Array | None = None
+    progress: jax.Array | None = None
+    completed: jax.Array | None = None
 
 
 def closed_loop_unchecked(
@@ -103,6 +133,9 @@ def closed_loop_unchecked(
 ):
     """The closed loop's `lax.scan` (`closed_loop` without its checks and its `jit`): a building
     block for batched loops and differentiable objectives; returns the `Trajectory`."""
+    if is_path(ref):
+        return _path_loop(controller, plant, ref, s0, key, steps, sample_time, stop_error,
+                          sensors, estimator)  # fmt: skip
     ctrl0 = controller.init(ref, None)
     first = ref.n[0]
     gated = stop_error is not None  # static: None traces the ungated program
@@ -132,6 +165,37 @@ def closed_loop_unchecked(
     return assemble_trajectory(ref, s0, states, ys, outs, applied, solve_time, stopped, estimates)
 
 
+def _path_loop(controller, plant, task, s0, key, steps, sample_time, stop_error, sensors,
+               estimator):  # fmt: skip
+    """`closed_loop_unchecked` on a path (module docstring)."""
+    ctrl0 = controller.init(task, None)
+    gated = stop_error is not None
+
+    def body(carry, k):
+        s, ctrl, acting, key, live, prior, status = carry
+        obs = observe(plant, sensors, estimator, task, None, s, key, k, prior)
+        estimate = record(obs)
+        status = follow(task, status, s)
+        if gated:
+            live = live & (status.error <= stop_error)  # a NaN position stops the run too
+        active = live & ~status.complete
+        ctrl, out = controller.step(ctrl, obs.fed, obs.reference, k, active=active)
+        nxt = advance(plant, s, acting, sample_time, estimator, obs.posterior)
+        state = jnp.where(active, nxt.plant.state, s)
+        applied = jnp.where(active, nxt.plant.applied, jnp.zeros_like(nxt.plant.applied))
+        carry = (state, ctrl, out.command, obs.key, live, nxt.prior, status)
+        held = (~live, status.complete & live)
+        return carry, (state, obs.measured, out, applied, held, estimate)
+
+    init = (s0, ctrl0, initial_input(task), key, jnp.ones((), bool),
+            initial_prior(estimator, s0.dtype), initial_status(task, s0.dtype))  # fmt: skip
+    _, (states, ys, outs, applied, held, estimates) = jax.lax.scan(body, init, jnp.arange(steps))
+    solve_time = jnp.full(steps, jnp.nan, dtype=s0.dtype)
+    stopped, completed = held
+    return assemble_trajectory(task, s0, states, ys, outs, applied, solve_time, stopped,
+                               estimates, completed)  # fmt: skip
+
+
 def assemble_trajectory(
     ref,
     s0,
@@ -142,23 +206,34 @@ def assemble_trajectory(
     solve_time,
     stopped,
     estimates: EstimateRecord | None = None,
+    completed=None,
 ) -> Trajectory:
     """The `Trajectory` of K samples from their records: s0: (8,); states: (K, 8) s_1 … s_K;
     measured: (K, 6); outputs: the controller's `ControlOutput`s stacked over the samples
     (every field with a leading axis K); applied: (K, 2); solve_time: (K,); stopped: (K,)
-    bool; estimates: the samples' `EstimateRecord`s stacked (None without an estimator).
-    eta_ref and trim_n are the reference's samples 0 … K, or with an estimator the online
-    window's: stage 0 of each sample's window, and stage 1 of the last one for sample K."""
+    bool; estimates: the samples' `EstimateRecord`s stacked (None without an estimator);
+    completed: (K,) bool on a path (None on a reference). eta_ref and trim_n are the
+    reference's samples 0 … K, or with an estimator the online window's: stage 0 of each
+    sample's window, and stage 1 of the last one for sample K; on a path the same of the
+    controller's targets (`ControlOutput.target`)."""
     steps = measured.shape[0]
-    eta_ref, trim_n, records = ref.eta[: steps + 1], ref.n[: steps + 1], {}
+    records = {}
+    if outputs.target is not None:
+        target = outputs.target
+        join = lambda a: jnp.concatenate([a[:, 0], a[-1:, 1]])  # noqa: E731
+        eta_ref, trim_n = join(target.eta), join(target.n)
+        records = dict(progress=join(target.progress), reference_feasible=target.feasible)
+    else:
+        eta_ref, trim_n = ref.eta[: steps + 1], ref.n[: steps + 1]
     if estimates is not None:
-        eta_ref = jnp.concatenate([estimates.eta_window[:, 0], estimates.eta_window[-1:, 1]])
-        trim_n = jnp.concatenate([estimates.n_window[:, 0], estimates.n_window[-1:, 1]])
-        records = dict(
+        if estimates.eta_window is not None:
+            eta_ref = jnp.concatenate([estimates.eta_window[:, 0], estimates.eta_window[-1:, 1]])
+            trim_n = jnp.concatenate([estimates.n_window[:, 0], estimates.n_window[-1:, 1]])
+            records["reference_feasible"] = estimates.reference_feasible
+        records |= dict(
             estimate=estimates.estimate,
             estimate_var=estimates.estimate_var,
             skipped=estimates.skipped,
-            reference_feasible=estimates.reference_feasible,
         )
     return Trajectory(
         time=ref.time[: steps + 1],
@@ -177,15 +252,27 @@ def assemble_trajectory(
         fallback=outputs.fallback,
         abort=outputs.abort,
         stopped=stopped,
+        completed=completed,
         **records,
     )
 
 
 def last_sample(controller, ref) -> int:
     """The last sample k a controller may be stepped at on `ref`: its samples less one and
-    the controller's preview horizon (that of its `problem`; 0 without one)."""
+    the controller's preview horizon (that of its `problem`; 0 without one, and on a path,
+    whose window the controller builds from the path itself)."""
+    if is_path(ref):
+        return np.shape(ref.time)[0] - 1
     horizon = controller.problem.horizon if hasattr(controller, "problem") else 0
     return np.shape(ref.time)[0] - 1 - horizon
+
+
+def controller_sample_time(controller):
+    """T_s of a controller: its problem's, or its own `sample_time` (a controller without a
+    horizon problem, e.g. `LOSGuidance`)."""
+    if hasattr(controller, "problem"):
+        return controller.problem.sample_time
+    return controller.sample_time
 
 
 def resolve_steps(controller, ref, steps: int | None) -> int:
@@ -213,10 +300,11 @@ def check_stop_error(stop_error):
     return float(stop_error)
 
 
-def check_sensors(controller, sensors, estimator) -> None:
+def check_sensors(controller, sensors, estimator, ref=None) -> None:
     """ValueError unless the sensors, the estimator and the controller fit together: a `gnss`
     suite needs an estimator (the controllers read [η, ν_r]); the estimator's suite must be
-    the sensors' (`paper` without sensors); an estimator needs a controller with a `problem`."""
+    the sensors' (`paper` without sensors); on a reference, an estimator needs a controller
+    with a `problem` (its horizon N: the window it re-trims)."""
     suite = "paper" if sensors is None else sensors.suite
     if estimator is None:
         if suite != "paper":
@@ -229,8 +317,26 @@ def check_sensors(controller, sensors, estimator) -> None:
         raise ValueError(
             f"estimator.suite: {estimator.suite!r} does not match the sensors' suite {suite!r}"
         )
-    if not hasattr(controller, "problem"):
+    if not is_path(ref) and not hasattr(controller, "problem"):
         raise ValueError("estimator: the controller needs a `problem` (its horizon N)")
+
+
+def check_task(controller, ref) -> None:
+    """ValueError unless the controller and the run fit together: a path-following controller
+    (one whose `init` reads a `PathTask`) flies a path, and a controller with a path of its own
+    (`problem.path`) flies that path (compared where both are concrete)."""
+    path = getattr(getattr(controller, "problem", None), "path", None)
+    follows = path is not None or getattr(controller, "follows_path", False)
+    if follows != is_path(ref):
+        want = "a nmpc_jax.PathTask" if follows else "a nmpc_jax.Reference"
+        raise ValueError(f"ref: {type(controller).__name__} flies {want}, got {type(ref).__name__}")
+    if path is None or not (is_concrete(path) and is_concrete(ref.path)):
+        return
+    same = jax.tree_util.tree_structure(path) == jax.tree_util.tree_structure(ref.path) and all(
+        np.array_equal(np.asarray(a), np.asarray(b))
+        for a, b in zip(jax.tree_util.tree_leaves(path), jax.tree_util.tree_leaves(ref.path))
+    )
+    require(same, "ref.path", "must be the controller's path (problem.path)", "another path")
 
 
 def closed_loop(
@@ -256,12 +362,13 @@ def closed_loop(
     sensors' suite and the estimator's static fields); `jax.vmap` it over plants, controllers'
     leaves, initial states or keys.
     """
+    check_task(controller, ref)
     steps = resolve_steps(controller, ref, steps)
     stop_error = check_stop_error(stop_error)
     if sample_time is None:
-        sample_time = controller.problem.sample_time
+        sample_time = controller_sample_time(controller)
     key = jax.random.PRNGKey(0) if key is None else key
-    check_sensors(controller, sensors, estimator)
+    check_sensors(controller, sensors, estimator, ref)
     return _closed_loop_jit(
         controller, plant, ref, s0, key, steps, sample_time, stop_error, sensors, estimator
     )

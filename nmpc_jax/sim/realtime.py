@@ -76,25 +76,51 @@ from nmpc_jax.sim.closed_loop import (
     Trajectory,
     assemble_trajectory,
     check_sensors,
+    check_task,
     resolve_steps,
 )
 from nmpc_jax.sim.plant import Plant
-from nmpc_jax.sim.sample import advance, initial_prior, observe, record
+from nmpc_jax.sim.sample import (
+    advance,
+    follow,
+    initial_input,
+    initial_prior,
+    initial_status,
+    observe,
+    record,
+)
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
-def _start(treedef, leaves, state, s, key, k, n, acting, ts, prior):
+def _start(treedef, leaves, state, s, key, k, n, acting, ts, prior, status=None):
     """`observe`, prepare and the first chunk; speculatively, finish (not aborted) and
-    `advance` (module docstring)."""
+    `advance` (module docstring). On a path (`status` not None) also the path's status of
+    this sample: a completed path holds the run (the solve skipped, the plant held)."""
     controller, plant, ref, sensors, estimator = jax.tree_util.tree_unflatten(treedef, leaves)
     horizon = None if estimator is None else controller.problem.horizon
     obs = observe(plant, sensors, estimator, ref, horizon, s, key, k, prior)
     estimate = record(obs)
-    prepared = controller.iterate(controller.prepare(state, obs.fed, obs.reference, k), n)
+    active = True
+    if status is not None:
+        status = follow(ref, status, s)
+        active = ~status.complete
+    prepared = controller.iterate(controller.prepare(state, obs.fed, obs.reference, k, active), n)
     # what `_end` gives when this first chunk finished the solve (not aborted)
     new_state, out = controller.finish(state, prepared, jnp.asarray(Abort.NONE, jnp.int32))
     nxt = advance(plant, s, acting, ts, estimator, obs.posterior)
-    return prepared, obs.measured, obs.key, (new_state, out, nxt.plant), nxt.prior, estimate
+    plant_step = _held(nxt.plant, s, active)
+    return (prepared, obs.measured, obs.key, (new_state, out, plant_step), nxt.prior, estimate,
+            status)  # fmt: skip
+
+
+def _held(step, s, active):
+    """The plant step, or on a completed path the plant held (state s, applied modes 0)."""
+    if active is True:
+        return step
+    return step._replace(
+        state=jnp.where(active, step.state, s),
+        applied=jnp.where(active, step.applied, jnp.zeros_like(step.applied)),
+    )
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
@@ -104,10 +130,12 @@ def _iterate(treedef, leaves, prepared, n):
 
 
 @functools.partial(jax.jit, static_argnames="treedef")
-def _end(treedef, leaves, state, prepared, abort, s, acting, ts):
+def _end(treedef, leaves, state, prepared, abort, s, acting, ts, status=None):
     controller, plant = jax.tree_util.tree_unflatten(treedef, leaves)[:2]
     state, out = controller.finish(state, prepared, abort)
-    return state, out, advance(plant, s, acting, ts).plant  # `_start` made the prediction
+    active = True if status is None else ~status.complete
+    # `_start` made the prediction
+    return state, out, _held(advance(plant, s, acting, ts).plant, s, active)
 
 
 ABORT_POLICIES = ("iterate", "keep_once", "keep")
@@ -204,10 +232,11 @@ def run_realtime(
             f"prepare/iterate/finish), got {type(controller).__name__}"
         )
     check_runner_arguments(budget, chunk, abort_policy)
+    check_task(controller, ref)
     prob = controller.problem
     ts = float(prob.sample_time)
     budget = 1.25 * ts if budget is None else float(budget)
-    check_sensors(controller, sensors, estimator)
+    check_sensors(controller, sensors, estimator, ref)
     steps = resolve_steps(controller, ref, steps)
     key = jax.random.PRNGKey(0) if key is None else key
     chunk_arr = jnp.asarray(chunk, jnp.int32)
@@ -217,22 +246,26 @@ def run_realtime(
     ks = [jax.device_put(np.int32(k)) for k in range(steps)]  # the sample indices, uploaded once
 
     state = controller.init(ref, None)
-    acting = ref.n[0]
+    acting = initial_input(ref)
     s = jnp.asarray(s0)
     prior = initial_prior(estimator, s.dtype)
-    states, ys, outs, applied, solve_time, estimates = [], [], [], [], [], []
+    status = initial_status(ref, s.dtype)
+    states, ys, outs, applied, solve_time, estimates, completed = [], [], [], [], [], [], []
     # Compile every jitted piece before the clock runs: one untimed call of each on the first
     # sample's arguments (results discarded), so no compile lands inside a timed step (the
     # first sample whose solve needs a second chunk would otherwise compile `_iterate` and
     # `_end` and abort on the budget).
-    warm = _start(treedef, leaves, state, s, key, ks[0], chunk_arr, acting, ts_arr, prior)[0]
-    warm = _iterate(treedef, leaves, warm, chunk_arr)
-    jax.block_until_ready(_end(treedef, leaves, state, warm, codes[Abort.NONE], s, acting, ts_arr))
+    warm = _start(treedef, leaves, state, s, key, ks[0], chunk_arr, acting, ts_arr, prior,
+                  status)  # fmt: skip
+    warm_status = warm[-1]
+    warm = _iterate(treedef, leaves, warm[0], chunk_arr)
+    jax.block_until_ready(_end(treedef, leaves, state, warm, codes[Abort.NONE], s, acting, ts_arr,
+                               warm_status))  # fmt: skip
     overruns = 0  # consecutive aborted solves, up to this step
     for k in range(steps):
         start = clock()
-        prepared, y, key, ended, prior, estimate = _start(
-            treedef, leaves, state, s, key, ks[k], chunk_arr, acting, ts_arr, prior
+        prepared, y, key, ended, prior, estimate, status = _start(
+            treedef, leaves, state, s, key, ks[k], chunk_arr, acting, ts_arr, prior, status
         )
         first = True
         while True:
@@ -245,7 +278,7 @@ def run_realtime(
         overruns = 0 if done else overruns + 1
         if not (done and first):
             code = Abort.NONE if done else abort_code(abort_policy, overruns)
-            ended = _end(treedef, leaves, state, prepared, codes[code], s, acting, ts_arr)
+            ended = _end(treedef, leaves, state, prepared, codes[code], s, acting, ts_arr, status)
         state, out, nxt = ended
         jax.block_until_ready(out)
         solve_time.append(clock() - start)
@@ -256,6 +289,7 @@ def run_realtime(
         outs.append(out)
         applied.append(nxt.applied)
         estimates.append(estimate)
+        completed.append(None if status is None else status.complete)
 
     def stacked(records):
         return jax.tree_util.tree_map(
@@ -272,4 +306,5 @@ def run_realtime(
         stacked(solve_time),
         jnp.zeros(steps, bool),  # the wall-clock runner has no stop rule
         None if estimator is None else stacked(estimates),
+        None if status is None else stacked(completed),
     )

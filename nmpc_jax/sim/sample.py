@@ -5,8 +5,13 @@
               filter's `init` on y_0 at k = 0), its update with y_k, the reference window
               k … k + N re-trimmed for the current estimate V̂_f,k
               (`nmpc_jax.estimation.online_reference.current_aware_reference`, N the
-              controller problem's horizon), and the controller fed y = [η̂, ν̂_r]; without
-              one, the controller is fed y_k and the reference as it is
+              controller problem's horizon), or on a path (a `PathTask`) the task told V̂_f,k
+              (the controller builds its window from it), and the controller fed
+              y = [η̂, ν̂_r]; without one, the controller is fed y_k and the reference or
+              task as it is
+    follow    on a path: the progress s*_k of spec §11 on the true position (the nearest
+              point within [s*_{k−1} − 5 m, s*_{k−1} + 20 m]), the cross-track error, and
+              whether the path is complete (s*_k ≥ S − 0.5 m: from then on the run is held)
     (the controller: `step`, or the wall-clock runner's prepare/iterate/finish)
     advance   the plant over [k, k + 1) with the command acting then (decided at k − 1), and
               the filter's prediction to k + 1 with that command
@@ -25,7 +30,12 @@ import jax
 import jax.numpy as jnp
 
 from nmpc_jax.estimation.online_reference import AwareStages, current_aware_reference
+from nmpc_jax.ocp.path import cross_track_error, progress_step
+from nmpc_jax.ocp.path_task import PathTask
 from nmpc_jax.sim.plant import Plant, PlantStep, measure, plant_step
+
+#: a path is complete once its progress s* reaches S − this [m] (spec §11)
+COMPLETION_TOLERANCE = 0.5
 
 
 class Observation(NamedTuple):
@@ -59,7 +69,8 @@ class EstimateRecord(NamedTuple):
     estimate_var: (8,) the diagonal of its covariance; skipped: () bool; reference_feasible:
     () bool, the window's stage 0 flown without projection; eta_window: (2, 3), n_window:
     (2, 2) the window's poses and trim inputs at stages 0 and 1 (the online reference of
-    samples k and k + 1)."""
+    samples k and k + 1). On a path the window is the controller's (`ControlOutput.target`),
+    and the last three are None."""
 
     estimate: jax.Array
     estimate_var: jax.Array
@@ -67,6 +78,47 @@ class EstimateRecord(NamedTuple):
     reference_feasible: jax.Array
     eta_window: jax.Array
     n_window: jax.Array
+
+
+class PathStatus(NamedTuple):
+    """Where a run on a path stands at sample k (`follow`). progress: () s*_k [m]; error: ()
+    the cross-track error [m] (inf where the position is not finite); complete: () bool, the
+    path completed at or before sample k."""
+
+    progress: jax.Array
+    error: jax.Array
+    complete: jax.Array
+
+
+def is_path(task) -> bool:
+    """Whether a run flies a path (a `PathTask`) rather than a timed reference."""
+    return isinstance(task, PathTask)
+
+
+def initial_input(task):
+    """The command acting during the first sample: the trim input of the reference's sample 0,
+    or of the path's start."""
+    return task.start_input if is_path(task) else task.n[0]
+
+
+def initial_status(task, dtype) -> PathStatus | None:
+    """The status carried into sample 0 (s* = 0, not complete), None for a reference."""
+    if not is_path(task):
+        return None
+    zero = jnp.zeros((), dtype)
+    return PathStatus(zero, zero, jnp.zeros((), bool))
+
+
+def follow(task: PathTask, status: PathStatus, s) -> PathStatus:
+    """Sample k's status on the path from the plant state s: (8,) and sample k − 1's status
+    (module docstring; s*_k = `progress_step`, so that over a run it is `nmpc_jax.progress`
+    of the positions)."""
+    path, p = task.path, s[:2]
+    progress = progress_step(path, status.progress, p)
+    error = cross_track_error(path, p)
+    error = jnp.where(jnp.isfinite(error), error, jnp.inf)
+    complete = status.complete | (progress >= path.length - COMPLETION_TOLERANCE)
+    return PathStatus(progress, error, complete)
 
 
 def initial_prior(estimator, dtype):
@@ -88,6 +140,9 @@ def observe(
         return Observation(y, y, ref, key)
     prior = jax.tree_util.tree_map(lambda a, b: jnp.where(k == 0, a, b), estimator.init(y), prior)
     post, skipped = estimator.update(prior, y)
+    if is_path(ref):
+        told = ref._replace(current=post.current.astype(ref.current.dtype))
+        return Observation(y, post.motion, told, key, post, skipped)
     ref_k, stages = current_aware_reference(estimator.vehicle, ref, k, horizon, post.current)
     return Observation(y, post.motion, ref_k, key, post, skipped, stages)
 
@@ -97,6 +152,8 @@ def record(observation: Observation) -> EstimateRecord | None:
     if observation.posterior is None:
         return None
     post, stages = observation.posterior, observation.stages
+    if stages is None:  # a path: the window is the controller's
+        return EstimateRecord(post.mean, post.variance, observation.skipped, None, None, None)
     return EstimateRecord(post.mean, post.variance, observation.skipped, stages.feasible[0],
                           stages.eta[:2], stages.n[:2])  # fmt: skip
 
