@@ -19,8 +19,11 @@ from nmpc_jax.control.controller import (
     ControlOutput,
     Fallback,
     PhasedController,
+    Target,
 )
+from nmpc_jax.control.los import LOS_MODES, LOSGuidance, LOSState
 from nmpc_jax.control.nmpc import NMPC, NMPCState
+from nmpc_jax.control.path_nmpc import PathNMPC, PathNMPCState
 from nmpc_jax.control.supervisor import Mode, RecoverySupervisor, SupervisorState
 from nmpc_jax.estimation.estimator import CurrentEKF, EKFState
 from nmpc_jax.estimation.online_reference import (
@@ -128,6 +131,7 @@ from nmpc_jax.ocp.path_problem import (
     default_path_weights,
     path_weights,
 )
+from nmpc_jax.ocp.path_task import PathTask, path_task, schedule_progress, scheduled_time
 from nmpc_jax.ocp.path_window import WaterTrims, path_window, water_trims
 from nmpc_jax.ocp.problem import TrackingProblem, bryson_weights, default_weights
 from nmpc_jax.ocp.reference import (
@@ -157,6 +161,7 @@ from nmpc_jax.solvers.solution import Result, Solution, SolverStats, result_name
 
 __all__ = [
     "ABORT_POLICIES",
+    "LOS_MODES",
     "NMPC",
     "PATH_SCALES",
     "SEA_STATES",
@@ -182,6 +187,8 @@ __all__ = [
     "HostSolver",
     "ImplicitOptions",
     "InfeasibleTrimError",
+    "LOSGuidance",
+    "LOSState",
     "LQRState",
     "LQRSwitching",
     "LossWeights",
@@ -190,8 +197,11 @@ __all__ = [
     "Otter",
     "Path",
     "PathFollowingProblem",
+    "PathNMPC",
+    "PathNMPCState",
     "PathPoint",
     "PathStages",
+    "PathTask",
     "PhasedController",
     "Plant",
     "Projection",
@@ -209,6 +219,7 @@ __all__ = [
     "StageModel",
     "StageReference",
     "SupervisorState",
+    "Target",
     "TrackingProblem",
     "Trajectory",
     "Trim",
@@ -274,6 +285,7 @@ __all__ = [
     "path_state_dim",
     "path_step",
     "path_step_jacobian",
+    "path_task",
     "path_weights",
     "path_window",
     "perturb_vehicle",
@@ -294,6 +306,8 @@ __all__ = [
     "run_realtime",
     "saturate",
     "saturate_with_jacobian",
+    "schedule_progress",
+    "scheduled_time",
     "sea_state",
     "section_trims",
     "slowed_clock",
