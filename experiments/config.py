@@ -37,6 +37,8 @@ from nmpc_jax.sim.realtime import DEFAULT_ABORT_POLICY, check_runner_arguments
 KINDS = ("nmpc", "lqr")
 MODES = ("blind", "aware", "told", "estimated")
 WEIGHT_SOURCES = ("bryson", "file")
+TASKS = ("tracking", "path")
+PATHS = ("paper", "waypoints")
 
 
 def _listed(values):
@@ -257,6 +259,31 @@ class BoundsConfig:
 
 
 @dataclasses.dataclass
+class PathConfig:
+    """The path of `task=path` (spec §11): `paper`, the scenario's sections as a path (their
+    speeds the assignment); `waypoints`, legs through `points` joined by arcs of `turn_radius`,
+    at `speed` (required there; on `paper` it replaces the sections' speeds)."""
+
+    kind: str = "paper"  # paper | waypoints
+    points: list[list[float]] = dataclasses.field(default_factory=list)  # [[x, y], ...] [m]
+    turn_radius: float = 10.0  # [m]
+    speed: float | None = None  # [m/s]; null: the sections' speeds
+    time_factor: float = 1.5  # the run lasts this many times the scheduled time
+
+
+@dataclasses.dataclass
+class LOSConfig:
+    """The line-of-sight baseline of `task=path` (`nmpc_jax.LOSGuidance`)."""
+
+    mode: str = "alos"  # alos | ilos
+    lookahead: float = 8.0  # Δ [m]
+    adaptation: float = 0.005  # γ of the ALOS crab estimate [1/(m s)]
+    integral_gain: float = 0.5  # σ of the ILOS
+    heading_frequency: float = 0.5  # ω of the heading autopilot [rad/s]
+    speed_gain: float = 0.1  # k_u of the speed autopilot [1/s]
+
+
+@dataclasses.dataclass
 class TrackConfig:
     vehicle: VehicleConfig = dataclasses.field(default_factory=VehicleConfig)
     sample_time: float = 0.2  # T_s [s]
@@ -270,6 +297,9 @@ class TrackConfig:
     bounds: BoundsConfig = dataclasses.field(default_factory=BoundsConfig)  # F_S (none)
     seed: int = 0  # explicit key of the measurement noise
     plots: bool = True
+    task: str = "tracking"  # tracking (the paper's) | path (path following, spec §11)
+    path: PathConfig = dataclasses.field(default_factory=PathConfig)
+    los: LOSConfig = dataclasses.field(default_factory=LOSConfig)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -425,7 +455,14 @@ def validate(cfg: TrackConfig) -> dict:
         cfg.sensors.suite,
     )
     number("estimator.noise_floor", cfg.estimator.noise_floor, "> 0", lambda v: v > 0)
-    return check_library(cfg)
+    choice("task", cfg.task, TASKS)
+    choice("path.kind", cfg.path.kind, PATHS)
+    out = check_library(cfg)
+    if cfg.task == "path":
+        number("path.time_factor", cfg.path.time_factor, "> 0", lambda v: v > 0)
+        for case in cases(cfg):
+            build_path_controllers(cfg, out["vehicle"], case)
+    return out
 
 
 def check_library(cfg: TrackConfig) -> dict:
@@ -772,3 +809,62 @@ def build_estimator(cfg: TrackConfig, vehicle, case: Case):
 def build_initial_state(cfg: TrackConfig, plant, ref):
     init = cfg.scenario.initial
     return nj.plant_initial_state(plant, jnp.asarray(init.eta), jnp.asarray(init.nu), ref.n[0])
+
+
+# ------------------------------------------------------------------------ path following
+
+
+def build_path(cfg: TrackConfig, vehicle):
+    """The `nmpc_jax.Path` of `path` (`PathConfig`); a ValueError names `path.<key>`."""
+    p = cfg.path
+    if p.kind == "paper":
+        path = nj.path_from_sections(build_sections(cfg), vehicle)
+        if p.speed is not None:
+            need(is_number(p.speed) and p.speed > 0, "path.speed",
+                 "must be a finite number > 0 m/s or null", p.speed)  # fmt: skip
+            path = dataclasses.replace(path, speeds=jnp.full_like(path.lengths, float(p.speed)))
+        return path
+    need(p.speed is not None, "path.speed", "a waypoint path needs one speed > 0 m/s", p.speed)
+    with named({"points": "path.points", "turn_radius": "path.turn_radius",
+                "speed": "path.speed"}):  # fmt: skip
+        return nj.waypoint_path(p.points, p.turn_radius, p.speed)
+
+
+def build_path_task(cfg: TrackConfig, vehicle, case: Case):
+    """The run's `nmpc_jax.PathTask`, telling the controller the current in modes aware and
+    told (estimated: the filter replaces it each sample)."""
+    told = case.current if case.mode in ("aware", "told") else None
+    with named({"time_factor": "path.time_factor"}):
+        return nj.path_task(vehicle, build_path(cfg, vehicle), cfg.sample_time,
+                            time_factor=cfg.path.time_factor, current=told)  # fmt: skip
+
+
+def build_path_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
+    """{"nmpc": PathNMPC, "alos": LOSGuidance} on the path (controller.kind=lqr: the LOS
+    alone): the path NMPC with the `controller` and `solver` settings and the default path
+    weights; the LOS of `los`."""
+    c, path = cfg.controller, build_path(cfg, vehicle)
+    out = {}
+    if c.kind == "nmpc":
+        prob = nj.PathFollowingProblem(
+            vehicle, path, horizon=c.horizon, sample_time=cfg.sample_time, integral=c.integral
+        )
+        out["nmpc"] = nj.PathNMPC(prob, build_options(cfg), gradient=c.gradient, tail=c.tail,
+                                  keep_hessian=c.keep_hessian, integral_limit=c.integral_limit,
+                                  integral_gate=c.integral_gate)  # fmt: skip
+    lo = cfg.los
+    with named({f"controller.{k}": f"los.{k}" for k in dataclasses.asdict(lo)}):
+        los = nj.LOSGuidance(vehicle, sample_time=cfg.sample_time, lookahead=lo.lookahead,
+                             adaptation=lo.adaptation, integral_gain=lo.integral_gain,
+                             heading_frequency=lo.heading_frequency, speed_gain=lo.speed_gain,
+                             speed=cfg.path.speed, mode=lo.mode)  # fmt: skip
+    out[lo.mode] = los
+    return out
+
+
+def path_steps(cfg: TrackConfig, task) -> int:
+    """Samples of a path run: the task's, or `scenario.duration` of them."""
+    available = task.time.shape[0] - 1
+    if cfg.scenario.duration is None:
+        return available
+    return min(available, int(round(cfg.scenario.duration / cfg.sample_time)))

@@ -20,6 +20,7 @@ the figures <case>_trajectory.png, <case>_position_error.png, <case>_actuation.p
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import sys
 import time
@@ -37,7 +38,10 @@ log = logging.getLogger(__name__)
 
 
 def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
-    """Run the selected controllers on one case; return {"nmpc": (traj, metrics), ...}."""
+    """Run the selected controllers on one case; return {"nmpc": (traj, metrics), ...}. With
+    `task=path`, `simulate_path`'s."""
+    if cfg.task == "path":
+        return simulate_path(cfg, case)
     vehicle = config.build_vehicle(cfg.vehicle)
     ref = config.build_reference(cfg, vehicle, case)
     plant = config.build_plant(cfg, vehicle, case)
@@ -73,12 +77,63 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
     return out
 
 
+def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
+    """`task=path`: the path-following NMPC ("nmpc") and the LOS baseline ("alos" | "ilos") on
+    the path's `PathTask`, and on the paper path the trajectory-tracking runs of `task=tracking`
+    ("nmpc_tracking", "lqr") on its timed reference, all measured with spec §11's metrics
+    (`nmpc_jax.path_metrics`) besides the tracking metrics (about the reference or, on a path,
+    the target the controller chose)."""
+    vehicle = config.build_vehicle(cfg.vehicle)
+    task = config.build_path_task(cfg, vehicle, case)
+    plant = config.build_plant(cfg, vehicle, case)
+    init = cfg.scenario.initial
+    s0 = nj.plant_initial_state(plant, np.asarray(init.eta), np.asarray(init.nu), task.start_input)
+    key = jax.random.PRNGKey(cfg.seed)
+    steps = config.path_steps(cfg, task)
+    c = cfg.controller
+    observe = dict(sensors=config.build_sensors(cfg), estimator=config.build_estimator(
+        cfg, vehicle, case))  # fmt: skip
+    out = {}
+    for name, controller in config.build_path_controllers(cfg, vehicle, case).items():
+        t0 = time.perf_counter()
+        if name == "nmpc" and c.realtime:
+            timed = dict(budget=c.budget, chunk=c.chunk, abort_policy=c.abort_policy,
+                         clock=nj.slowed_clock(c.slowdown), **observe)  # fmt: skip
+            nj.run_realtime(controller, plant, task, s0, key, steps=1, **timed)
+            traj = nj.run_realtime(controller, plant, task, s0, key, steps=steps, **timed)
+        else:
+            traj = nj.closed_loop(controller, plant, task, s0, key, steps=steps, **observe)
+        jax.block_until_ready(traj)
+        log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
+        metrics = nj.tracking_metrics(
+            traj, cfg.sample_time, solver=name == "nmpc", current=case.current, vehicle=vehicle,
+            fixed_iterations=config.build_options(cfg).fixed_iterations)  # fmt: skip
+        out[name] = (traj, metrics | nj.path_metrics(traj.state[:, :2], cfg.sample_time,
+                                                     task.path))  # fmt: skip
+    if cfg.path.kind == "paper":
+        tracking = dataclasses.replace(cfg, task="tracking")
+        for name, (traj, metrics) in with_path_metrics(cfg, simulate(tracking, case)).items():
+            key_name = "nmpc_tracking" if name == "nmpc" else name
+            out[key_name] = (traj, metrics)
+    return out
+
+
+def with_path_metrics(cfg: config.TrackConfig, results: dict) -> dict:
+    """The results with spec §11's path metrics added to each tracking run's (the paper's
+    sections as the path)."""
+    path = config.build_path(cfg, config.build_vehicle(cfg.vehicle))
+    return {name: (traj, m | nj.path_metrics(traj.state[:, :2], cfg.sample_time, path))
+            for name, (traj, m) in results.items()}  # fmt: skip
+
+
 COLUMNS = ["case", "controller", "position_error_mean_m", "position_error_max_m",
            "position_error_mean_after_30s_m", "heading_error_mean_rad", "validity_violations",
            "control_effort", "iterations_mean", "iterations_max", "budget_hits",
            "recovery_steps", "aborts",
            "aborts_kept", "solve_time_median_ms", "solve_time_p99_ms",
-           "solve_time_max_ms", "current_estimate_error_rms_after_30s_mps"]  # fmt: skip
+           "solve_time_max_ms", "current_estimate_error_rms_after_30s_mps",
+           "cross_track_error_mean_after_30s_m", "cross_track_error_max_after_30s_m",
+           "completion_time_s", "along_track_speed_mean_mps", "lost"]  # fmt: skip
 # the summary table's solve times in milliseconds (metrics.json keeps seconds, as its keys say)
 MS_FIELDS = ("solve_time_mean_s", "solve_time_median_s", "solve_time_p99_s", "solve_time_max_s")
 
@@ -98,11 +153,14 @@ def run(cfg: config.TrackConfig) -> dict:
     metrics, rows, arrays = {}, [], {}
     for case in config.cases(cfg):
         results = simulate(cfg, case)
+        if cfg.task == "tracking" and cfg.path.kind == "paper":
+            results = with_path_metrics(cfg, results)
         metrics[case.name] = {name: m for name, (_, m) in results.items()}
         for name, (traj, m) in results.items():
             rows.append(summary_row(m, case=case.name, controller=name))
             for field in ("time", "state", "eta_ref", "command", "applied", "solve_time",
-                          "fallback", "estimate", "estimate_var", "skipped"):  # fmt: skip
+                          "fallback", "estimate", "estimate_var", "skipped", "progress",
+                          "completed"):  # fmt: skip
                 if getattr(traj, field) is not None:
                     arrays[f"{case.name}/{name}/{field}"] = np.asarray(getattr(traj, field))
         common.write_json(outdir / "metrics.json", metrics)  # after each case: nothing lost

@@ -123,3 +123,42 @@ def test_controller_and_task_must_fit(line, path_nmpc):
         LOSGuidance(vehicle, lookahead=0.0)
     with pytest.raises(ValueError, match="controller.frozen"):
         PathNMPC(path_nmpc.problem, frozen=True)
+
+
+def compose_track(*overrides):
+    import importlib
+    import pathlib
+
+    from hydra import compose, initialize_config_dir
+
+    config = importlib.import_module("experiments.config")
+    conf = pathlib.Path(__file__).resolve().parents[1] / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base=None):
+        return config, config.to_object(compose(config_name="track", overrides=list(overrides)))
+
+
+def test_config_task_path_builds_the_path_controllers():
+    """task=path on the paper path: the sections' path (342 m), a PathNMPC and the ALOS; the
+    waypoint path; the keys named in the errors."""
+    config, cfg = compose_track("task=path", "controller.horizon=5")
+    assert cfg.task == "path" and compose_track()[1].task == "tracking"
+    vehicle = config.build_vehicle(cfg.vehicle)
+    built = config.build_path_controllers(cfg, vehicle, config.cases(cfg)[0])
+    assert isinstance(built["nmpc"], PathNMPC) and isinstance(built["alos"], LOSGuidance)
+    assert float(config.build_path(cfg, vehicle).length) == pytest.approx(342.0)
+    points = "path.points=[[0.0,0.0],[100.0,0.0],[100.0,150.0]]"
+    _, cfg = compose_track("task=path", "path.kind=waypoints", points, "path.speed=1.0",
+                           "los.mode=ilos")  # fmt: skip
+    path = config.build_path(cfg, vehicle)
+    assert float(path.length) == pytest.approx(250.0 - 20.0 + 10.0 * np.pi / 2)
+    assert "ilos" in config.build_path_controllers(cfg, vehicle, config.cases(cfg)[0])
+    WAY = "path.kind=waypoints"
+    for overrides, message in [
+        (["task=paths"], "task: unknown option"),
+        ([WAY, "path.points=[[0.0,0.0],[10.0,0.0]]"], "path.speed: a "),
+        ([WAY, "path.points=[[0.0,0.0],[0.0,0.0]]", "path.speed=1.0"], "path.points"),
+        (["task=path", "los.lookahead=-1"], "los.lookahead: must be"),
+    ]:  # fmt: skip
+        _, bad = compose_track(*(["task=path"] if overrides[0] == WAY else []), *overrides)
+        with pytest.raises(ValueError, match=message):
+            config.validate(bad)
