@@ -105,9 +105,16 @@ def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
             traj = nj.closed_loop(controller, plant, task, s0, key, steps=steps, **observe)
         jax.block_until_ready(traj)
         log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
+        # the tracking metrics (about the target) over the record up to completion, as over
+        # a stopped run's; `stopped_at_s` is the stop rule's alone
+        stopped = np.asarray(traj.stopped)
+        held = traj._replace(stopped=traj.stopped | traj.completed)
         metrics = nj.tracking_metrics(
-            traj, cfg.sample_time, solver=name == "nmpc", current=case.current, vehicle=vehicle,
+            held, cfg.sample_time, solver=name == "nmpc", current=case.current, vehicle=vehicle,
             fixed_iterations=config.build_options(cfg).fixed_iterations)  # fmt: skip
+        metrics["stopped_at_s"] = (
+            float(np.asarray(traj.time)[np.argmax(stopped)]) if stopped.any() else None
+        )
         out[name] = (traj, metrics | nj.path_metrics(traj.state[:, :2], cfg.sample_time,
                                                      task.path))  # fmt: skip
     if cfg.path.kind == "paper":
