@@ -269,6 +269,7 @@ class PathConfig:
     turn_radius: float = 10.0  # [m]
     speed: float | None = None  # [m/s]; null: the sections' speeds
     time_factor: float = 1.5  # the run lasts this many times the scheduled time
+    speed_scale: float = 0.1  # the path NMPC's Bryson scale of v_e [m/s] (docs/design.md)
 
 
 @dataclasses.dataclass
@@ -842,13 +843,16 @@ def build_path_task(cfg: TrackConfig, vehicle, case: Case):
 def build_path_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
     """{"nmpc": PathNMPC, "alos": LOSGuidance} on the path (controller.kind=lqr: the LOS
     alone): the path NMPC with the `controller` and `solver` settings and the default path
-    weights; the LOS of `los`."""
+    weights but the speed scale `path.speed_scale`; the LOS of `los`."""
     c, path = cfg.controller, build_path(cfg, vehicle)
     out = {}
     if c.kind == "nmpc":
-        prob = nj.PathFollowingProblem(
-            vehicle, path, horizon=c.horizon, sample_time=cfg.sample_time, integral=c.integral
-        )
+        with named({"speed": "path.speed_scale"}):
+            weights = nj.path_weights(c.integral, speed=cfg.path.speed_scale, vehicle=vehicle,
+                                      sample_time=cfg.sample_time)  # fmt: skip
+        prob = nj.PathFollowingProblem(vehicle, path, horizon=c.horizon, weights=weights,
+                                       sample_time=cfg.sample_time,
+                                       integral=c.integral)  # fmt: skip
         out["nmpc"] = nj.PathNMPC(prob, build_options(cfg), gradient=c.gradient, tail=c.tail,
                                   keep_hessian=c.keep_hessian, integral_limit=c.integral_limit,
                                   integral_gate=c.integral_gate)  # fmt: skip

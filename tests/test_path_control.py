@@ -35,7 +35,8 @@ def start(plant, task, eta):
 @pytest.fixture(scope="module")
 def path_nmpc(line):
     vehicle, path, _, _ = line
-    prob = nj.PathFollowingProblem(vehicle, path, horizon=5, sample_time=TS)
+    weights = nj.path_weights(True, speed=0.1, vehicle=vehicle, sample_time=TS)
+    prob = nj.PathFollowingProblem(vehicle, path, horizon=5, sample_time=TS, weights=weights)
     return PathNMPC(prob, integral_limit=10.0, integral_gate=2.0)
 
 
