@@ -111,14 +111,14 @@ def _setup(horizon: int):
     """(cfg, nmpc, plant, ref, s0) of the paper's no-current case, as experiments/track.py
     builds them."""
     cfg = default_config(horizon)
-    from experiments import config
+    from experiments import builders, config
 
     case = {c.name: c for c in config.cases(cfg)}["no_current"]
-    vehicle = config.build_vehicle(cfg.vehicle)
-    ref = config.build_reference(cfg, vehicle, case)
-    nmpc = config.build_controllers(cfg, vehicle, case)["nmpc"]
-    plant = config.build_plant(cfg, vehicle, case)
-    return cfg, nmpc, plant, ref, config.build_initial_state(cfg, plant, ref)
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    ref = builders.build_reference(cfg, vehicle, case)
+    nmpc = builders.build_controllers(cfg, vehicle, case)["nmpc"]
+    plant = builders.build_plant(cfg, vehicle, case)
+    return cfg, nmpc, plant, ref, builders.build_initial_state(cfg, plant, ref)
 
 
 def _cast(tree, dtype):

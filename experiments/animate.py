@@ -5,7 +5,7 @@ pose (LF + WF), the reference, the path flown, and in waves the elevation field 
 
 CASE defaults to the run's first case, CONTROLLER to `nmpc`; one frame every K samples
 (default 10, 2 s at T_s = 0.2 s); the GIF goes to RUN_DIR/<case>_<controller>.gif unless --out
-says where. The sea is rebuilt from the run's .hydra/config.yaml (`config.build_waves`, the
+says where. The sea is rebuilt from the run's .hydra/config.yaml (`builders.build_waves`, the
 same key), so the elevation is the one the plant saw. Matplotlib's Pillow writer; no new
 dependency.
 """
@@ -26,7 +26,7 @@ from matplotlib import animation
 from omegaconf import OmegaConf
 
 import nmpc_jax as nj
-from experiments import common, config
+from experiments import builders, common, config
 
 #: half the side of the elevation field around the craft [m], and its grid points per side
 FIELD_HALF_WIDTH, FIELD_POINTS = 12.0, 41
@@ -65,8 +65,8 @@ def main(argv=None) -> None:
     time = data[prefix + "time"]
     wave = data[prefix + "wave_motion"] if prefix + "wave_motion" in data else None
     cfg = load_config(args.run_dir)
-    length = float(nj.model.craft.hull_length(config.build_vehicle(cfg.vehicle)))
-    comp = config.build_waves(cfg)
+    length = float(nj.model.craft.hull_length(builders.build_vehicle(cfg.vehicle)))
+    comp = builders.build_waves(cfg)
     if comp is not None:
         grid = np.linspace(-FIELD_HALF_WIDTH, FIELD_HALF_WIDTH, FIELD_POINTS)
         elevation = jax.jit(jax.vmap(nj.wave_elevation, in_axes=(None, None, 0)))

@@ -67,7 +67,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 import nmpc_jax as nj
-from experiments import common, config
+from experiments import builders, common, config
 from nmpc_jax.extend import is_int, is_number
 from nmpc_jax.extend import require as need
 
@@ -157,7 +157,7 @@ def craft(cfg: CompareGradientsConfig):
     if not isinstance(vcfg, config.VehicleConfig):
         schema = OmegaConf.structured(config.VehicleConfig)
         vcfg = OmegaConf.to_object(OmegaConf.merge(schema, vcfg))
-    return config.build_vehicle(vcfg)
+    return builders.build_vehicle(vcfg)
 
 
 def craft_name(cfg: CompareGradientsConfig) -> str:

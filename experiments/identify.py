@@ -30,7 +30,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 import nmpc_jax as nj
-from experiments import common, config, track
+from experiments import builders, common, config, track
 from nmpc_jax.analysis import plotting
 from nmpc_jax.learning import identification as ident
 
@@ -66,7 +66,7 @@ ConfigStore.instance().store(name="identify_schema", node=IdentifyConfig)
 def validate(cfg: IdentifyConfig, vehicle=None) -> tuple[str, ...]:
     """The coefficient names, checked against `vehicle`'s (default: the configured craft's)."""
     if vehicle is None:
-        vehicle = config.build_vehicle(cfg.vehicle)
+        vehicle = builders.build_vehicle(cfg.vehicle)
     names = ident.check_names(cfg.coefficients, vehicle)
     for key in cfg.truth:
         if key not in names:
@@ -109,7 +109,7 @@ def record(cfg: IdentifyConfig, plant: nj.Plant):
 
 def run(cfg: IdentifyConfig) -> dict:
     common.enable_x64()
-    vehicle = config.build_vehicle(cfg.vehicle)
+    vehicle = builders.build_vehicle(cfg.vehicle)
     names = validate(cfg, vehicle)
     outdir = common.output_dir()
     nominal = nj.Plant(vehicle)

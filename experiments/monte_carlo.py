@@ -104,7 +104,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 import nmpc_jax as nj
-from experiments import common, config, track
+from experiments import builders, common, config, track
 from experiments.monte_carlo_summary import (
     COLUMNS,
     current_figure,
@@ -427,10 +427,10 @@ def build_observer(cfg: MonteCarloConfig, vehicle, name: str):
 
 
 def setup(cfg: MonteCarloConfig) -> Setup:
-    vehicle = config.build_vehicle(cfg.vehicle)
+    vehicle = builders.build_vehicle(cfg.vehicle)
     case = config.Case("monte_carlo", (0.0, 0.0, 0.0), "blind")
-    ref = config.build_reference(cfg, vehicle, case)
-    trims = nj.section_trims(vehicle, config.build_sections(cfg))
+    ref = builders.build_reference(cfg, vehicle, case)
+    trims = nj.section_trims(vehicle, builders.build_sections(cfg))
     controllers, observers = {}, {}
     for name in cfg.monte_carlo.controllers:
         base, estimated, recovery = kind(name)
@@ -443,11 +443,11 @@ def setup(cfg: MonteCarloConfig) -> Setup:
             one = dataclasses.replace(
                 one, weights=dataclasses.replace(cfg.weights, terminal=terminal)
             )
-        prob = config.build_problem(one, vehicle, case, trims)
+        prob = builders.build_problem(one, vehicle, case, trims)
         if base == "lqr":
-            controllers[name] = config.build_lqr(one, prob, trims)
+            controllers[name] = builders.build_lqr(one, prob, trims)
         else:
-            controllers[name] = config.build_nmpc(one, prob, trims)
+            controllers[name] = builders.build_nmpc(one, prob, trims)
         observers[name] = build_observer(cfg, vehicle, name)
     fields = campaign_fields(vehicle)
     return Setup(vehicle, ref, controllers, config.steps(cfg, ref), observers, fields)

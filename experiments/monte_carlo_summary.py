@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import nmpc_jax as nj
-from experiments import config
+from experiments import builders
 from nmpc_jax.analysis import plotting
 from nmpc_jax.analysis.metrics import SOLVE_FAILURES, budget_hit_codes, settle_index
 from nmpc_jax.estimation.estimator import CURRENT
@@ -237,7 +237,7 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
                       f"monte_carlo.replay={i}",
         })  # fmt: skip
     steps = int(runs["result_counts"][0].sum())
-    budget = list(budget_hit_codes(config.build_options(cfg).fixed_iterations))
+    budget = list(budget_hit_codes(builders.build_options(cfg).fixed_iterations))
     failures = list(SOLVE_FAILURES)
     hits_per_run = runs["result_counts"][:, budget].sum(axis=1)
     censored = lambda key: np.where(lost, np.inf, runs[key])  # noqa: E731

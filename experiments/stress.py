@@ -39,7 +39,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 import nmpc_jax as nj
-from experiments import common, config, track
+from experiments import builders, common, config, track
 from nmpc_jax.analysis import plotting
 from nmpc_jax.extend import require as need
 from nmpc_jax.sim.realtime import check_abort_policy, check_runner_arguments
@@ -126,13 +126,13 @@ def command(case: config.Case, policy: str, budget: float, overrides=()) -> str:
 
 def simulate_case(cfg: StressConfig, case: config.Case) -> list[dict]:
     """Every policy × budget on one case: one row of metrics per run."""
-    vehicle = config.build_vehicle(cfg.vehicle)
-    ref = config.build_reference(cfg, vehicle, case)
-    plant = config.build_plant(cfg, vehicle, case)
-    s0 = config.build_initial_state(cfg, plant, ref)
-    trims = nj.section_trims(vehicle, config.build_sections(cfg))
-    controller = config.build_nmpc(cfg, config.build_problem(cfg, vehicle, case, trims), trims)
-    fixed = config.build_options(cfg).fixed_iterations  # for the budget hits
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    ref = builders.build_reference(cfg, vehicle, case)
+    plant = builders.build_plant(cfg, vehicle, case)
+    s0 = builders.build_initial_state(cfg, plant, ref)
+    trims = nj.section_trims(vehicle, builders.build_sections(cfg))
+    controller = builders.build_nmpc(cfg, builders.build_problem(cfg, vehicle, case, trims), trims)
+    fixed = builders.build_options(cfg).fixed_iterations  # for the budget hits
     key = jax.random.PRNGKey(cfg.seed)
     steps = config.steps(cfg, ref)
     c = cfg.controller

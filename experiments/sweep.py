@@ -34,7 +34,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 import nmpc_jax as nj
-from experiments import common, config, track
+from experiments import builders, common, config, track
 from nmpc_jax.analysis import plotting
 from nmpc_jax.extend import require as need
 from nmpc_jax.sim.batch import check_batch_arguments
@@ -110,26 +110,26 @@ def grid(cfg: SweepConfig) -> list[Run]:
 
 def build_batch(cfg: SweepConfig, runs: list[Run], kind: str):
     """(controllers, plants, s0) batched over the runs, and the shared reference."""
-    vehicle = config.build_vehicle(cfg.vehicle)
+    vehicle = builders.build_vehicle(cfg.vehicle)
     n_max = max(r.horizon for r in runs) or cfg.controller.horizon  # the LQR's runs carry 0
     base = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, horizon=n_max))
-    ref = config.build_reference(base, vehicle, runs[0].case)
-    trims = nj.section_trims(vehicle, config.build_sections(base))
+    ref = builders.build_reference(base, vehicle, runs[0].case)
+    trims = nj.section_trims(vehicle, builders.build_sections(base))
     padded = kind == "nmpc" and len({r.horizon for r in runs}) > 1
     cache, controllers, plants, states = {}, [], [], []
     for r in runs:
         key = (r.scale, r.horizon)
         if key not in cache:
             scaled = dataclasses.replace(base, weights=scaled_weights(cfg, r.scale))
-            prob = config.build_problem(scaled, vehicle, r.case, trims)
+            prob = builders.build_problem(scaled, vehicle, r.case, trims)
             if padded:  # every run masked, so that all share one pytree structure
                 prob = prob.replace(active_horizon=jnp.asarray(r.horizon, jnp.int32))
             if kind == "nmpc":
-                cache[key] = config.build_nmpc(cfg, prob, trims)
+                cache[key] = builders.build_nmpc(cfg, prob, trims)
             else:
-                cache[key] = config.build_lqr(cfg, prob, trims)
+                cache[key] = builders.build_lqr(cfg, prob, trims)
         controllers.append(cache[key])
-        plant = config.build_plant(cfg, vehicle, r.case)
+        plant = builders.build_plant(cfg, vehicle, r.case)
         plants.append(plant)
         pose = jnp.asarray([r.pose[0], r.pose[1], math.radians(r.pose[2])])
         states.append(
@@ -141,7 +141,7 @@ def build_batch(cfg: SweepConfig, runs: list[Run], kind: str):
 def sweep(cfg: SweepConfig, runs: list[Run], kind: str) -> tuple[list[dict], float]:
     """Run every run of the grid for one controller kind; (rows of metrics, wall seconds)."""
     ctrl, plants, s0, ref = build_batch(cfg, runs, kind)
-    vehicle = config.build_vehicle(cfg.vehicle)  # its `invalid_commands`: validity violations
+    vehicle = builders.build_vehicle(cfg.vehicle)  # its `invalid_commands`: validity violations
     base = dataclasses.replace(
         cfg.controller, horizon=max(r.horizon for r in runs) or cfg.controller.horizon
     )
@@ -157,7 +157,7 @@ def sweep(cfg: SweepConfig, runs: list[Run], kind: str) -> tuple[list[dict], flo
         devices=cfg.sweep.devices, progress=progress,
     )  # fmt: skip
     wall = time.perf_counter() - t0
-    fixed = config.build_options(cfg).fixed_iterations  # for the budget hits
+    fixed = builders.build_options(cfg).fixed_iterations  # for the budget hits
     rows = []
     for k, r in enumerate(runs):
         one = jax.tree_util.tree_map(lambda a, k=k: a[k], traj)

@@ -35,7 +35,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 import nmpc_jax as nj
-from experiments import common, config
+from experiments import builders, common, config
 from nmpc_jax.analysis import plotting
 
 log = logging.getLogger(__name__)
@@ -46,18 +46,18 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
     `task=path`, `simulate_path`'s."""
     if cfg.task == "path":
         return simulate_path(cfg, case)
-    vehicle = config.build_vehicle(cfg.vehicle)
-    ref = config.build_reference(cfg, vehicle, case)
-    plant = config.build_plant(cfg, vehicle, case)
-    s0 = config.build_initial_state(cfg, plant, ref)
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    ref = builders.build_reference(cfg, vehicle, case)
+    plant = builders.build_plant(cfg, vehicle, case)
+    s0 = builders.build_initial_state(cfg, plant, ref)
     key = jax.random.PRNGKey(cfg.seed)
     steps = config.steps(cfg, ref)
     c = cfg.controller
-    sensors = config.build_sensors(cfg)
-    estimator = config.build_estimator(cfg, vehicle, case)
+    sensors = builders.build_sensors(cfg)
+    estimator = builders.build_estimator(cfg, vehicle, case)
     observe = dict(sensors=sensors, estimator=estimator)
     out = {}
-    for name, controller in config.build_controllers(cfg, vehicle, case).items():
+    for name, controller in builders.build_controllers(cfg, vehicle, case).items():
         t0 = time.perf_counter()
         if name == "nmpc" and c.realtime:
             timed = dict(
@@ -76,7 +76,7 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
         log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
         metrics = nj.tracking_metrics(
             traj, cfg.sample_time, solver=name == "nmpc", current=case.current, vehicle=vehicle,
-            fixed_iterations=config.build_options(cfg).fixed_iterations)  # fmt: skip
+            fixed_iterations=builders.build_options(cfg).fixed_iterations)  # fmt: skip
         out[name] = (traj, metrics)
     return out
 
@@ -87,18 +87,18 @@ def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
     ("nmpc_tracking", "lqr") on its timed reference, all measured with spec §11's metrics
     (`nmpc_jax.path_metrics`) besides the tracking metrics (about the reference or, on a path,
     the target the controller chose)."""
-    vehicle = config.build_vehicle(cfg.vehicle)
-    task = config.build_path_task(cfg, vehicle, case)
-    plant = config.build_plant(cfg, vehicle, case)
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    task = builders.build_path_task(cfg, vehicle, case)
+    plant = builders.build_plant(cfg, vehicle, case)
     init = cfg.scenario.initial
     s0 = nj.plant_initial_state(plant, np.asarray(init.eta), np.asarray(init.nu), task.start_input)
     key = jax.random.PRNGKey(cfg.seed)
-    steps = config.path_steps(cfg, task)
+    steps = builders.path_steps(cfg, task)
     c = cfg.controller
-    observe = dict(sensors=config.build_sensors(cfg), estimator=config.build_estimator(
+    observe = dict(sensors=builders.build_sensors(cfg), estimator=builders.build_estimator(
         cfg, vehicle, case))  # fmt: skip
     out = {}
-    for name, controller in config.build_path_controllers(cfg, vehicle, case).items():
+    for name, controller in builders.build_path_controllers(cfg, vehicle, case).items():
         t0 = time.perf_counter()
         if name == "nmpc" and c.realtime:
             timed = dict(budget=c.budget, chunk=c.chunk, abort_policy=c.abort_policy,
@@ -115,7 +115,7 @@ def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
         held = traj._replace(stopped=traj.stopped | traj.completed)
         metrics = nj.tracking_metrics(
             held, cfg.sample_time, solver=name == "nmpc", current=case.current, vehicle=vehicle,
-            fixed_iterations=config.build_options(cfg).fixed_iterations)  # fmt: skip
+            fixed_iterations=builders.build_options(cfg).fixed_iterations)  # fmt: skip
         metrics["stopped_at_s"] = (
             float(np.asarray(traj.time)[np.argmax(stopped)]) if stopped.any() else None
         )
@@ -132,7 +132,7 @@ def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
 def with_path_metrics(cfg: config.TrackConfig, results: dict) -> dict:
     """The results with spec §11's path metrics added to each tracking run's (the paper's
     sections as the path)."""
-    path = config.build_path(cfg, config.build_vehicle(cfg.vehicle))
+    path = builders.build_path(cfg, builders.build_vehicle(cfg.vehicle))
     return {name: (traj, m | nj.path_metrics(traj.state[:, :2], cfg.sample_time, path))
             for name, (traj, m) in results.items()}  # fmt: skip
 
@@ -193,7 +193,7 @@ def write_figures(cfg: config.TrackConfig, case: config.Case, results: dict, out
         "trajectory": plotting.trajectories_figure(runs, f"2-D trajectory — {title}"),
         "position_error": plotting.position_error_figure(runs, f"Position error — {title}"),
         "actuation": plotting.actuation_figure(
-            runs, f"Actuation — {title}", config.build_vehicle(cfg.vehicle)
+            runs, f"Actuation — {title}", builders.build_vehicle(cfg.vehicle)
         ),
     }
     if "nmpc" in results and np.all(np.isfinite(np.asarray(results["nmpc"][0].solve_time))):

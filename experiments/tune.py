@@ -68,7 +68,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
 import nmpc_jax as nj
-from experiments import checkpoints, common, config, track, tune_plots
+from experiments import builders, checkpoints, common, config, track, tune_plots
 from experiments.checkpoints import TrainState
 from nmpc_jax.analysis import plotting
 from nmpc_jax.extend import require as need
@@ -209,9 +209,9 @@ def validate(cfg: TuneConfig) -> None:
         "weights.input_scale": "weights.input",
     }
     with config.named(keys):
-        vehicle = config.build_vehicle(cfg.vehicle)
-        trims = nj.section_trims(vehicle, config.build_sections(tc))
-        nmpc = config.build_nmpc(tc, config.build_problem(tc, vehicle, case, trims))
+        vehicle = builders.build_vehicle(cfg.vehicle)
+        trims = nj.section_trims(vehicle, builders.build_sections(tc))
+        nmpc = builders.build_nmpc(tc, builders.build_problem(tc, vehicle, case, trims))
         unrolled = UnrolledOptions(cfg.unrolled.iterations, cfg.unrolled.trials)
         DifferentiableNMPC(nmpc, cfg.gradient, unrolled)
         LossWeights(cfg.loss.heading, cfg.loss.effort, 0, cfg.loss.position)
@@ -247,12 +247,12 @@ def build(cfg: TuneConfig) -> dict:
     each scenario flies its own sections (or those) and, in mode aware, their current-aware
     reference. The references are cut to a common K + N + 1 samples and stacked."""
     tc = _track_view(cfg)
-    vehicle = config.build_vehicle(cfg.vehicle)
-    trims = nj.section_trims(vehicle, config.build_sections(tc))
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    trims = nj.section_trims(vehicle, builders.build_sections(tc))
     # the predictor's error model is current-free: blind, or aware through the reference
     case = config.Case("tune", (0.0, 0.0, 0.0), "blind")
-    ref = config.build_reference(tc, vehicle, case)
-    nmpc = config.build_nmpc(tc, config.build_problem(tc, vehicle, case, trims))
+    ref = builders.build_reference(tc, vehicle, case)
+    nmpc = builders.build_nmpc(tc, builders.build_problem(tc, vehicle, case, trims))
     weights = nmpc.problem.weights
     plant = nj.Plant(vehicle)
     length = cfg.samples + cfg.horizon + 1
@@ -263,7 +263,7 @@ def build(cfg: TuneConfig) -> dict:
             view = _track_view(cfg, s.sections)
             sc_case = config.Case(f"{group}[{i}]", tuple(s.current), s.mode)
             try:
-                r = config.build_reference(view, vehicle, sc_case)
+                r = builders.build_reference(view, vehicle, sc_case)
             except ValueError as err:
                 raise ValueError(f"{group}[{i}].sections: {err}") from None
             available = r.time.shape[0] - 1 - cfg.horizon
@@ -271,7 +271,7 @@ def build(cfg: TuneConfig) -> dict:
                 raise ValueError(f"samples: must be ≤ {available} for the sections of "
                                  f"{group}[{i}], got {cfg.samples}")  # fmt: skip
             refs.append(r)
-            lqr_trims.append(nj.section_trims(vehicle, config.build_sections(view)))
+            lqr_trims.append(nj.section_trims(vehicle, builders.build_sections(view)))
         s0 = [
             nj.plant_initial_state(plant, jnp.asarray(s.eta, float), jnp.asarray(s.nu, float),
                                    r.n[0])
@@ -372,7 +372,7 @@ def evaluate(parts: dict, weights, cfg: TuneConfig, loss: LossWeights) -> dict:
     nmpc = with_weights(parts["nmpc"], weights)
     out = {}
     sc = parts["heldout"]
-    lqrs = [config.build_lqr(parts["track"], nmpc.problem, t) for t in parts["heldout_trims"]]
+    lqrs = [builders.build_lqr(parts["track"], nmpc.problem, t) for t in parts["heldout_trims"]]
     for name in ("nmpc", "lqr"):
         objectives, metrics = [], []
         for i, (current, s0) in enumerate(zip(sc.current, sc.s0)):

@@ -12,6 +12,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 import nmpc_jax as nj
+from experiments import builders
 from nmpc_jax.model.catamaran.parameters import VEHICLES
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -62,15 +63,15 @@ def test_option_composes_and_builds(config, group, option, tmp_path, default_wei
         cfg = compose(config_name="track", overrides=overrides)
     typed = config.to_object(cfg)
     config.validate(typed)
-    vehicle = config.build_vehicle(typed.vehicle)
+    vehicle = builders.build_vehicle(typed.vehicle)
     cases = config.cases(typed)
     assert cases
     case = cases[-1]
-    ref = config.build_reference(typed, vehicle, case)
-    controllers = config.build_controllers(typed, vehicle, case)
+    ref = builders.build_reference(typed, vehicle, case)
+    controllers = builders.build_controllers(typed, vehicle, case)
     assert set(controllers) <= {"nmpc", "lqr"} and controllers
-    plant = config.build_plant(typed, vehicle, case)
-    s0 = config.build_initial_state(typed, plant, ref)
+    plant = builders.build_plant(typed, vehicle, case)
+    s0 = builders.build_initial_state(typed, plant, ref)
     assert s0.shape == (8,)
     assert 1 <= config.steps(typed, ref) <= ref.time.shape[0]
 
@@ -79,13 +80,13 @@ def test_option_composes_and_builds(config, group, option, tmp_path, default_wei
 def test_vehicle_options_are_the_library_builtins(config, name):
     """`vehicle=<name>` is `nmpc_jax.load_vehicle(name)`, number for number; a key changed on
     the command line changes that number only."""
-    assert config.build_vehicle(typed_track(config, [f"vehicle={name}"]).vehicle) == (
+    assert builders.build_vehicle(typed_track(config, [f"vehicle={name}"]).vehicle) == (
         nj.load_vehicle(name)
     )
     vcfg = typed_track(config, [f"vehicle={name}", "vehicle.N_r=-400"]).vehicle
     assert vcfg.name == name
     want = nj.load_vehicle(name)._asdict() | {"N_r": -400.0}
-    assert config.build_vehicle(vcfg) == nj.vehicle_from_mapping(want)
+    assert builders.build_vehicle(vcfg) == nj.vehicle_from_mapping(want)
 
 
 def test_a_vehicle_file_can_start_from_a_builtin(config, tmp_path):
@@ -98,7 +99,7 @@ def test_a_vehicle_file_can_start_from_a_builtin(config, tmp_path):
     cfg = typed_track(config, [f"hydra.searchpath=[file://{tmp_path}]", "vehicle=sister"])
     assert cfg.vehicle.name == "sister"
     want = nj.delfimx()._asdict() | {"m": 520.0, "I_z": 450.0, "l": 1.2}
-    assert config.build_vehicle(cfg.vehicle) == nj.vehicle_from_mapping(want)
+    assert builders.build_vehicle(cfg.vehicle) == nj.vehicle_from_mapping(want)
 
 
 def test_grid_current_expands_speed_by_direction(config):
@@ -155,12 +156,12 @@ def test_every_solver_key_reaches_the_solver(config):
     values = dict(cost_tol=0.5, grad_tol=1e-3, max_iterations=7, max_evaluations=70, c1=1e-3,
                   c2=0.8, max_linesearch_steps=9, first_step=0.25, approx_wolfe=10.0)  # fmt: skip
     cfg = typed_track(config, [f"solver.{k}={v}" for k, v in values.items()])
-    vehicle = config.build_vehicle(cfg.vehicle)
-    nmpc = config.build_controllers(cfg, vehicle, config.cases(cfg)[0])["nmpc"]
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    nmpc = builders.build_controllers(cfg, vehicle, config.cases(cfg)[0])["nmpc"]
     assert nmpc.options == nj.BFGSOptions(**values)
-    tight = config.build_options(typed_track(config, ["solver=tight"]))
+    tight = builders.build_options(typed_track(config, ["solver=tight"]))
     assert (tight.cost_tol, tight.max_iterations, tight.max_evaluations) == (0.0, 500, 5000)
-    assert config.build_options(typed_track(config, [])) == nj.BFGSOptions()
+    assert builders.build_options(typed_track(config, [])) == nj.BFGSOptions()
 
 
 def test_gauss_newton_solver_and_real_time_iteration(config):
@@ -175,17 +176,17 @@ def test_gauss_newton_solver_and_real_time_iteration(config):
     cfg = typed_track(config, ["controller.solver=gauss_newton"]
                       + [f"solver.{k}={v}" for k, v in values.items()])  # fmt: skip
     config.validate(cfg)
-    vehicle = config.build_vehicle(cfg.vehicle)
-    nmpc = config.build_controllers(cfg, vehicle, config.cases(cfg)[0])["nmpc"]
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    nmpc = builders.build_controllers(cfg, vehicle, config.cases(cfg)[0])["nmpc"]
     assert nmpc.options == nj.GaussNewtonOptions(**values)
-    gn = config.build_options(typed_track(config, ["controller.solver=gauss_newton",
+    gn = builders.build_options(typed_track(config, ["controller.solver=gauss_newton",
                                                    "solver=gauss_newton"]))  # fmt: skip
     assert gn == nj.GaussNewtonOptions()
-    rti = config.build_options(typed_track(config, ["controller.solver=gauss_newton",
+    rti = builders.build_options(typed_track(config, ["controller.solver=gauss_newton",
                                                     "solver=rti"]))  # fmt: skip
     assert rti == nj.RealTimeIteration(nj.GaussNewtonOptions.real_time(1), 1)
     assert rti.real_time_options() == nj.GaussNewtonOptions.real_time(1)
-    bfgs_rti = config.build_options(typed_track(config, ["solver.iterations_per_sample=3"]))
+    bfgs_rti = builders.build_options(typed_track(config, ["solver.iterations_per_sample=3"]))
     assert bfgs_rti == nj.BFGSOptions(max_iterations=3, cost_tol=0.0, grad_tol=0.0)
     for override, match in [
         ("controller.solver=newton",
@@ -201,7 +202,7 @@ def test_gauss_newton_solver_and_real_time_iteration(config):
     cfg = typed_track(config, [])
     cfg.controller.solver = "newton"
     with pytest.raises(ValueError, match="^controller.solver: unknown option 'newton'"):
-        config.build_options(cfg)
+        builders.build_options(cfg)
 
 
 @pytest.mark.parametrize(
@@ -215,11 +216,11 @@ def test_each_current_mode_builds_what_it_claims(config, mode, predictor_current
     import numpy as np
 
     cfg = typed_track(config, ["current=paper", f"current.modes=[{mode}]"])
-    vehicle = config.build_vehicle(cfg.vehicle)
+    vehicle = builders.build_vehicle(cfg.vehicle)
     (case,) = config.cases(cfg)
-    nmpc = config.build_controllers(cfg, vehicle, case)["nmpc"]
+    nmpc = builders.build_controllers(cfg, vehicle, case)["nmpc"]
     np.testing.assert_allclose(np.asarray(nmpc.problem.current)[:2], predictor_current)
-    ref = config.build_reference(cfg, vehicle, case)
+    ref = builders.build_reference(cfg, vehicle, case)
     crab = float(ref.eta[0, 2])  # the first line points north: ψ_c = 0 without the crab angle
     assert (abs(crab) > 0.1) == current_aware
 
@@ -231,9 +232,9 @@ def test_bounds_reach_the_predictor_as_the_papers_penalty(config):
     import jax.numpy as jnp
 
     cfg = typed_track(config, ["+bounds.state.y=[-0.5,0.5,10.0]", "+bounds.input.n_d=[-3,3,2]"])
-    vehicle = config.build_vehicle(cfg.vehicle)
+    vehicle = builders.build_vehicle(cfg.vehicle)
     (case, *_) = config.cases(cfg)
-    prob = config.build_controllers(cfg, vehicle, case)["nmpc"].problem
+    prob = builders.build_controllers(cfg, vehicle, case)["nmpc"].problem
     b = prob.bounds
     assert np.asarray(b.state_weight).tolist() == [0, 0, 0, 0, 10.0, 0, 0, 0, 0, 0]
     assert (float(b.state_lower[4]), float(b.state_upper[4])) == (-0.5, 0.5)
@@ -244,7 +245,7 @@ def test_bounds_reach_the_predictor_as_the_papers_penalty(config):
     plain, _, _ = nj.stage_cost(prob.weights, None, x, jnp.asarray([0.0, 4.0]))
     np.testing.assert_allclose(float(value - plain), 0.5 * 10 * 1.0**2 + 0.5 * 2 * 1.0**2)
     plain_cfg = typed_track(config, [])
-    assert config.build_controllers(plain_cfg, vehicle, case)["nmpc"].problem.bounds is None
+    assert builders.build_controllers(plain_cfg, vehicle, case)["nmpc"].problem.bounds is None
 
 
 # ---------------------------------------------------------------------- weights from a file
@@ -257,9 +258,9 @@ def test_weights_from_file_reach_the_nmpc_and_the_lqr(config, tmp_path, default_
     path = _weights_file(tmp_path / "w.json", default_weights, P=P.tolist())
     cfg = typed_track(config, ["weights=from_file", f"weights.file={path}", "controller.horizon=5"])
     config.validate(cfg)
-    vehicle = config.build_vehicle(cfg.vehicle)
+    vehicle = builders.build_vehicle(cfg.vehicle)
     case = config.cases(cfg)[0]
-    controllers = config.build_controllers(cfg, vehicle, case)
+    controllers = builders.build_controllers(cfg, vehicle, case)
     np.testing.assert_array_equal(controllers["nmpc"].problem.weights.P, P)
     np.testing.assert_array_equal(controllers["nmpc"].problem.weights.Q, default_weights.Q)
     np.testing.assert_array_equal(controllers["lqr"].problem.weights.R, default_weights.R)

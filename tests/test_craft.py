@@ -164,13 +164,14 @@ def test_otter_config_names_the_bad_field():
     from test_experiments import typed_config as typed
 
     config = pytest.importorskip("experiments.config")
+    builders = pytest.importorskip("experiments.builders")
     cfg = typed("track", ["vehicle=otter", "scenario=otter"])
-    assert isinstance(config.build_vehicle(cfg.vehicle), nj.Otter)
-    assert config.build_vehicle(cfg.vehicle) == OTTER
+    assert isinstance(builders.build_vehicle(cfg.vehicle), nj.Otter)
+    assert builders.build_vehicle(cfg.vehicle) == OTTER
     with pytest.raises(ValueError, match=r"vehicle\.n_max: must be > 0"):
-        config.build_vehicle(typed("track", ["vehicle=otter", "vehicle.n_max=-1"]).vehicle)
+        builders.build_vehicle(typed("track", ["vehicle=otter", "vehicle.n_max=-1"]).vehicle)
     with pytest.raises(ValueError, match=r"vehicle\.k_T: not a parameter of craft otter"):
-        config.build_vehicle(typed("track", ["vehicle=otter", "vehicle.k_T=0.1"]).vehicle)
+        builders.build_vehicle(typed("track", ["vehicle=otter", "vehicle.k_T=0.1"]).vehicle)
     with pytest.raises(ValueError, match=r"scenario.sections\[1\]: infeasible"):
         config.validate(typed("track", ["scenario=otter"]))  # the catamaran cannot fly it
 
@@ -229,9 +230,10 @@ def test_otter_mismatch_reaches_the_plant_from_the_config():
     from test_experiments import typed_config as typed
 
     config = pytest.importorskip("experiments.config")
+    builders = pytest.importorskip("experiments.builders")
     cfg = typed("track", ["vehicle=otter", "scenario=otter", "scenario.plant.mismatch=0.1"])
     config.validate(cfg)
-    vehicle = config.build_vehicle(cfg.vehicle)
-    plant = config.build_plant(cfg, vehicle, config.cases(cfg)[0])
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    plant = builders.build_plant(cfg, vehicle, config.cases(cfg)[0])
     assert plant.vehicle == nj.perturb_vehicle(OTTER, 0.1) != OTTER
     assert plant.vehicle.C_d == OTTER.C_d * 1.1 and plant.vehicle.k_pos == OTTER.k_pos * 0.9

@@ -14,6 +14,7 @@ import pytest
 from scipy import stats
 
 import nmpc_jax as nj
+from experiments import builders
 
 TS = 0.2
 CURRENT = jnp.asarray([0.3, -0.2, 0.0])
@@ -350,22 +351,22 @@ def test_estimated_config_builds(config):
         _compose(["sensors=gnss", "current=paper", "current.modes=[estimated]"])
     )
     config.validate(typed)
-    vehicle = config.build_vehicle(typed.vehicle)
+    vehicle = builders.build_vehicle(typed.vehicle)
     (case,) = config.cases(typed)
     assert case.name == "current_estimated"
-    ekf = config.build_estimator(typed, vehicle, case)
+    ekf = builders.build_estimator(typed, vehicle, case)
     assert ekf.suite == "gnss"
     np.testing.assert_allclose(np.asarray(ekf.measurement_noise), np.asarray(GNSS_NOISE))
-    sensors = config.build_sensors(typed)
+    sensors = builders.build_sensors(typed)
     assert sensors.suite == "gnss"
     paper = config.to_object(_compose(["current=paper", "current.modes=[estimated]"]))
-    assert config.build_sensors(paper) is None  # the plant's measure, as before
+    assert builders.build_sensors(paper) is None  # the plant's measure, as before
     noisy = config.to_object(_compose(["sensors.noise=[0.1,0.2,0.01,0.02,0.03,0.004]"]))
     config.validate(noisy)
-    plant = config.build_plant(noisy, vehicle, config.cases(noisy)[0])
+    plant = builders.build_plant(noisy, vehicle, config.cases(noisy)[0])
     np.testing.assert_array_equal(np.asarray(plant.pose_noise), [0.1, 0.2, 0.01])
     np.testing.assert_array_equal(np.asarray(plant.velocity_noise), [0.02, 0.03, 0.004])
-    assert config.build_estimator(paper, vehicle, config.cases(paper)[0]).suite == "paper"
+    assert builders.build_estimator(paper, vehicle, config.cases(paper)[0]).suite == "paper"
 
 
 def test_riccati_split_terminal_weight(vehicle):

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import nmpc_jax as nj
+from experiments import builders
 from nmpc_jax.control.los import LOSGuidance
 from nmpc_jax.control.path_nmpc import PathNMPC
 from nmpc_jax.ocp.path_task import path_task
@@ -143,16 +144,16 @@ def test_config_task_path_builds_the_path_controllers():
     waypoint path; the keys named in the errors."""
     config, cfg = compose_track("task=path", "controller.horizon=5")
     assert cfg.task == "path" and compose_track()[1].task == "tracking"
-    vehicle = config.build_vehicle(cfg.vehicle)
-    built = config.build_path_controllers(cfg, vehicle, config.cases(cfg)[0])
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    built = builders.build_path_controllers(cfg, vehicle, config.cases(cfg)[0])
     assert isinstance(built["nmpc"], PathNMPC) and isinstance(built["alos"], LOSGuidance)
-    assert float(config.build_path(cfg, vehicle).length) == pytest.approx(342.0)
+    assert float(builders.build_path(cfg, vehicle).length) == pytest.approx(342.0)
     points = "path.points=[[0.0,0.0],[100.0,0.0],[100.0,150.0]]"
     _, cfg = compose_track("task=path", "path.kind=waypoints", points, "path.speed=1.0",
                            "los.mode=ilos")  # fmt: skip
-    path = config.build_path(cfg, vehicle)
+    path = builders.build_path(cfg, vehicle)
     assert float(path.length) == pytest.approx(250.0 - 20.0 + 10.0 * np.pi / 2)
-    assert "ilos" in config.build_path_controllers(cfg, vehicle, config.cases(cfg)[0])
+    assert "ilos" in builders.build_path_controllers(cfg, vehicle, config.cases(cfg)[0])
     WAY = "path.kind=waypoints"
     for overrides, message in [
         (["task=paths"], "task: unknown option"),

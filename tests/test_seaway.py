@@ -21,6 +21,7 @@ import scipy.linalg
 from scipy import stats
 
 import nmpc_jax as nj
+from experiments import builders
 from nmpc_jax.estimation import innovation_gate as gate
 from nmpc_jax.estimation import wave_model as wm
 from nmpc_jax.estimation.estimator import WAVE_POSE
@@ -245,17 +246,17 @@ def test_the_waves_group_builds_the_plant_and_the_filter(config, vehicle):
     typed = config.to_object(_compose([*ESTIMATED, "waves=moderate", "estimator.waves=true"]))
     config.validate(typed)
     (case,) = config.cases(typed)
-    plant = config.build_plant(typed, vehicle, case)
+    plant = builders.build_plant(typed, vehicle, case)
     assert plant.waves.frequencies.shape == (64,)
     assert float(plant.waves.mean_direction) == pytest.approx(math.pi / 4)
     sea = nj.sea_state("moderate", direction=math.pi / 4)
     expected = nj.wave_components(sea, jax.random.PRNGKey(0))
     np.testing.assert_array_equal(np.asarray(plant.waves.amplitudes), expected.amplitudes)
-    ekf = config.build_estimator(typed, vehicle, case)
+    ekf = builders.build_estimator(typed, vehicle, case)
     assert ekf.waves.frequency == pytest.approx(2 * math.pi / 4.0)
     calm = config.to_object(_compose(ESTIMATED))
-    assert config.build_plant(calm, vehicle, case).waves is None
-    assert config.build_estimator(calm, vehicle, case).waves is None
+    assert builders.build_plant(calm, vehicle, case).waves is None
+    assert builders.build_estimator(calm, vehicle, case).waves is None
 
 
 @pytest.mark.parametrize(
@@ -302,12 +303,12 @@ def test_the_fault_keys_build_the_sensors_and_the_gate(config, vehicle):
             "estimator.gate=0.999"]  # fmt: skip
     typed = config.to_object(_compose(over))
     config.validate(typed)
-    faults = config.build_sensors(typed).faults
+    faults = builders.build_sensors(typed).faults
     np.testing.assert_array_equal(np.asarray(faults.outage), [100.0, 10.0])
     assert (faults.outlier_rate, faults.outlier_size) == (0.01, 30.0)
     (case,) = config.cases(typed)
-    assert config.build_estimator(typed, vehicle, case).gate == 0.999
-    assert config.build_sensors(config.to_object(_compose(ESTIMATED))).faults is None
+    assert builders.build_estimator(typed, vehicle, case).gate == 0.999
+    assert builders.build_sensors(config.to_object(_compose(ESTIMATED))).faults is None
     for bad, key in ((["sensors.outliers=[2,30]"], "sensors.outliers"),
                      (["sensors.outage=[1,-1]"], "sensors.outage"),
                      (["estimator.gate=1.5"], "estimator.gate")):  # fmt: skip

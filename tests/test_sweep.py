@@ -46,8 +46,8 @@ def test_batched_sweep_matches_runs_one_at_a_time(sweep, monkeypatch, tmp_path):
         assert (tmp_path / name).stat().st_size > 0, name
     assert json.loads((tmp_path / "metrics.json").read_text())["timing"]["nmpc"]["runs"] == 4
 
-    config = sweep.config
-    vehicle = config.build_vehicle(cfg.vehicle)
+    config, builders = sweep.config, sweep.builders
+    vehicle = builders.build_vehicle(cfg.vehicle)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), 4)
     for k, (row, run) in enumerate(zip(rows[:4], sweep.grid(cfg))):
         assert (row["controller"], row["case"], row["horizon"]) == (
@@ -59,10 +59,10 @@ def test_batched_sweep_matches_runs_one_at_a_time(sweep, monkeypatch, tmp_path):
         one = dataclasses.replace(
             cfg, controller=dataclasses.replace(cfg.controller, horizon=run.horizon)
         )
-        ref = config.build_reference(one, vehicle, run.case)
-        plant = config.build_plant(one, vehicle, run.case)
-        s0 = config.build_initial_state(one, plant, ref)
-        nmpc = config.build_controllers(one, vehicle, run.case)["nmpc"]
+        ref = builders.build_reference(one, vehicle, run.case)
+        plant = builders.build_plant(one, vehicle, run.case)
+        s0 = builders.build_initial_state(one, plant, ref)
+        nmpc = builders.build_controllers(one, vehicle, run.case)["nmpc"]
         traj = nj.closed_loop(nmpc, plant, ref, s0, keys[k], steps=config.steps(one, ref))
         alone = nj.tracking_metrics(traj, cfg.sample_time)
         for metric in ("position_error_mean_m", "position_error_max_m", "control_effort"):
