@@ -54,7 +54,7 @@ from nmpc_jax.sim.realtime import DEFAULT_ABORT_POLICY, check_runner_arguments
 KINDS = ("nmpc", "lqr")
 MODES = ("blind", "aware", "told", "estimated")
 WEIGHT_SOURCES = ("bryson", "file")
-TASKS = ("tracking", "path")
+TASKS = ("tracking", "path_following")
 PATHS = ("paper", "waypoints")
 
 
@@ -299,7 +299,8 @@ class BoundsConfig:
 
 @dataclasses.dataclass
 class PathConfig:
-    """The path of `task=path` (spec §11): `paper`, the scenario's sections as a path (their
+    """The path of `task=path_following` (spec §11): `paper`, the scenario's sections as a path
+    (their
     speeds the assignment); `waypoints`, legs through `points` joined by arcs of `turn_radius`,
     at `speed` (required there; on `paper` it replaces the sections' speeds)."""
 
@@ -313,7 +314,7 @@ class PathConfig:
 
 @dataclasses.dataclass
 class LOSConfig:
-    """The line-of-sight baseline of `task=path` (`nmpc_jax.LOSGuidance`)."""
+    """The line-of-sight baseline of `task=path_following` (`nmpc_jax.LOSGuidance`)."""
 
     mode: str = "alos"  # alos | ilos
     lookahead: float = 8.0  # Δ [m]
@@ -341,7 +342,7 @@ class TrackConfig:
     # JAX's persistent compilation cache (common.compile_cache); conf/*.yaml default it to
     # ${jax_compile_cache:}; None: off
     compile_cache: str | None = None
-    task: str = "tracking"  # tracking (the paper's) | path (path following, spec §11)
+    task: str = "tracking"  # tracking (the paper's) | path_following (spec §11)
     path: PathConfig = dataclasses.field(default_factory=PathConfig)
     los: LOSConfig = dataclasses.field(default_factory=LOSConfig)
 
@@ -484,7 +485,7 @@ def validate(cfg: TrackConfig) -> dict:
     choice("task", cfg.task, TASKS)
     choice("path.kind", cfg.path.kind, PATHS)
     out = check_library(cfg)
-    if cfg.task == "path":
+    if cfg.task == "path_following":
         number("path.time_factor", cfg.path.time_factor, "> 0", lambda v: v > 0)
         for case in cases(cfg):
             build_path_controllers(cfg, out["vehicle"], case)

@@ -43,8 +43,8 @@ log = logging.getLogger(__name__)
 
 def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
     """Run the selected controllers on one case; return {"nmpc": (traj, metrics), ...}. With
-    `task=path`, `simulate_path`'s."""
-    if cfg.task == "path":
+    `task=path_following`, `simulate_path`'s."""
+    if cfg.task == "path_following":
         return simulate_path(cfg, case)
     vehicle = builders.build_vehicle(cfg.vehicle)
     ref = builders.build_reference(cfg, vehicle, case)
@@ -82,11 +82,11 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
 
 
 def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
-    """`task=path`: the path-following NMPC ("nmpc") and the LOS baseline ("alos" | "ilos") on
-    the path's `PathTask`, and on the paper path the trajectory-tracking runs of `task=tracking`
-    ("nmpc_tracking", "lqr") on its timed reference, all measured with spec §11's metrics
-    (`nmpc_jax.path_metrics`) besides the tracking metrics (about the reference or, on a path,
-    the target the controller chose)."""
+    """`task=path_following`: the path-following NMPC ("nmpc") and the LOS baseline ("alos" |
+    "ilos") on the path's `PathTask`, and on the paper path the trajectory-tracking runs of
+    `task=tracking` ("nmpc_tracking", "lqr") on its timed reference, all measured with spec
+    §11's metrics (`nmpc_jax.path_metrics`) besides the tracking metrics (about the reference
+    or, on a path, the target the controller chose)."""
     vehicle = builders.build_vehicle(cfg.vehicle)
     task = builders.build_path_task(cfg, vehicle, case)
     plant = builders.build_plant(cfg, vehicle, case)

@@ -140,16 +140,16 @@ def compose_track(*overrides):
 
 
 def test_config_task_path_builds_the_path_controllers():
-    """task=path on the paper path: the sections' path (342 m), a PathNMPC and the ALOS; the
-    waypoint path; the keys named in the errors."""
-    config, cfg = compose_track("task=path", "controller.horizon=5")
-    assert cfg.task == "path" and compose_track()[1].task == "tracking"
+    """task=path_following on the paper path: the sections' path (342 m), a PathNMPC and the
+    ALOS; the waypoint path; the keys named in the errors."""
+    config, cfg = compose_track("task=path_following", "controller.horizon=5")
+    assert cfg.task == "path_following" and compose_track()[1].task == "tracking"
     vehicle = builders.build_vehicle(cfg.vehicle)
     built = builders.build_path_controllers(cfg, vehicle, config.cases(cfg)[0])
     assert isinstance(built["nmpc"], PathNMPC) and isinstance(built["alos"], LOSGuidance)
     assert float(builders.build_path(cfg, vehicle).length) == pytest.approx(342.0)
     points = "path.points=[[0.0,0.0],[100.0,0.0],[100.0,150.0]]"
-    _, cfg = compose_track("task=path", "path.kind=waypoints", points, "path.speed=1.0",
+    _, cfg = compose_track("task=path_following", "path.kind=waypoints", points, "path.speed=1.0",
                            "los.mode=ilos")  # fmt: skip
     path = builders.build_path(cfg, vehicle)
     assert float(path.length) == pytest.approx(250.0 - 20.0 + 10.0 * np.pi / 2)
@@ -159,8 +159,10 @@ def test_config_task_path_builds_the_path_controllers():
         (["task=paths"], "task: unknown option"),
         ([WAY, "path.points=[[0.0,0.0],[10.0,0.0]]"], "path.speed: a "),
         ([WAY, "path.points=[[0.0,0.0],[0.0,0.0]]", "path.speed=1.0"], "path.points"),
-        (["task=path", "los.lookahead=-1"], "los.lookahead: must be"),
+        (["task=path_following", "los.lookahead=-1"], "los.lookahead: must be"),
     ]:  # fmt: skip
-        _, bad = compose_track(*(["task=path"] if overrides[0] == WAY else []), *overrides)
+        _, bad = compose_track(
+            *(["task=path_following"] if overrides[0] == WAY else []), *overrides
+        )
         with pytest.raises(ValueError, match=message):
             config.validate(bad)
