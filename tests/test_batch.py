@@ -289,6 +289,7 @@ def sharded_child(request):
         proc.communicate()
 
 
+@pytest.mark.slow
 def test_sharded_over_two_host_devices_equals_unsharded(sharded_child):
     stdout, stderr = sharded_child.communicate(timeout=600)
     assert sharded_child.returncode == 0, stderr[-4000:]

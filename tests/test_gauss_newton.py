@@ -209,6 +209,7 @@ def test_linear_quadratic_problem_is_solved_in_one_step():
     assert int(sol.result) == nj.Result.CONVERGED and int(sol.iterations) <= 2
 
 
+@pytest.mark.slow
 def test_vmap_over_two_problems_equals_a_loop():
     cases = [random_case(3, N, True, current=(0.0, 0.0, 0.0)),
              random_case(5, N, True, current=(0.1, -0.2, 0.0))]  # fmt: skip
@@ -226,6 +227,7 @@ def test_vmap_over_two_problems_equals_a_loop():
     assert int(loop[0].iterations) != int(loop[1].iterations)  # each lane its own count
 
 
+@pytest.mark.slow
 def test_resume_budget_nonfinite_and_no_recompile():
     prob, U0, x0, ref = make_case("random", True, 3)
     args = (prob, x0, ref)
@@ -310,6 +312,7 @@ def test_closed_loop_tracks_as_bfgs_when_both_solve_tight():
     np.testing.assert_allclose(rti.state[:, :2], gn.state[:, :2], rtol=0, atol=0.1)
 
 
+@pytest.mark.slow
 def test_real_time_iteration_solver_skips_only_the_last_linearisation():
     """`RealTimeIteration(k)` gives the iterate of `GaussNewtonOptions.real_time(k)` with one
     linearisation fewer, alone and under vmap (lane by lane)."""

@@ -37,6 +37,7 @@ def reference_solve(solver, prob, U0, x0, window):
     [nj.BFGSOptions(), nj.GaussNewtonOptions(), nj.RealTimeIteration(nj.GaussNewtonOptions(), 2)],
     ids=["bfgs", "gauss_newton", "rti2"],
 )
+@pytest.mark.slow
 def test_host_solve_equals_the_jitted_solve(case, solver):
     prob, U0, x0, window = case
     host = nj.HostSolver(prob, solver).compile()

@@ -107,6 +107,7 @@ def test_bfgs_on_the_padded_problem_gives_the_short_solution(active, integral):
     np.testing.assert_allclose(sol_ad.x[:active], sol0.x, rtol=0, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_vmap_over_active_horizons_matches_separate_runs():
     prob, U, x0, ref = random_case(3, PADDED, True, current=(-0.1, 0.2, 0.0))
     actives = jnp.array([1, 3, 5, 8], dtype=jnp.int32)

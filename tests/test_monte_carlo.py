@@ -140,6 +140,7 @@ def test_shards_split_the_chunks_and_a_plain_run_sums_up(mc, monkeypatch, tmp_pa
         str(tmp_path), str(tmp_path / "sharded")))  # fmt: skip
 
 
+@pytest.mark.slow
 def test_replay_alone_through_closed_loop(mc, monkeypatch, tmp_path):
     """With vectorize = 1 the campaign runs each run unbatched (lax.map), and the replay is a
     plain `closed_loop` of the run: bitwise the same."""

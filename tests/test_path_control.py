@@ -63,6 +63,7 @@ def test_on_the_line_on_schedule_no_iteration_and_completion_holds(line, path_nm
     assert m["completion_time_s"] == pytest.approx(29.6) and not m["lost"]
 
 
+@pytest.mark.slow
 def test_path_nmpc_joins_the_line_and_the_loops_agree(line, path_nmpc):
     """From 1 m to port the path NMPC joins the line (cross-track < 0.3 m after 20 s, never
     worse than the start), and the batched loop gives the scan's records (to rounding: the
@@ -81,6 +82,7 @@ def test_path_nmpc_joins_the_line_and_the_loops_agree(line, path_nmpc):
     np.testing.assert_allclose(np.asarray(both.progress[0]), np.asarray(traj.progress), atol=1e-9)
 
 
+@pytest.mark.slow
 def test_wall_clock_runner_equals_the_scan(line, path_nmpc):
     """With an unbounded budget the wall-clock runner decides what the scan decides."""
     _, _, task, plant = line
@@ -91,6 +93,7 @@ def test_wall_clock_runner_equals_the_scan(line, path_nmpc):
     np.testing.assert_allclose(np.asarray(timed.progress), np.asarray(scan.progress), atol=1e-10)
 
 
+@pytest.mark.slow
 def test_alos_crab_estimate_cancels_a_cross_current(line):
     """On the line in a 0.2 m/s cross current the ALOS joins the path and its crab estimate
     β̂ settles at χ − ψ, the heading offset that holds the line (y_e → 0, ψ_d = χ − β̂)."""

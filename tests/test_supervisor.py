@@ -88,6 +88,7 @@ def test_recovering_sends_the_recovery_law_and_both_states_follow_it(setup, step
     np.testing.assert_array_equal(new.primary.integral, new.recovery.integral)
 
 
+@pytest.mark.slow
 def test_the_wall_clock_runner_equals_the_jitted_loop(setup):
     sup, plant, ref, s0, traj = setup
     steps = 60  # past the hand-back

@@ -174,6 +174,7 @@ def test_a_resumed_run_equals_an_uninterrupted_one(modules, monkeypatch, tmp_pat
     assert summary["steps"] == 3 and summary["train_loss_best"] == a["train_loss"]
 
 
+@pytest.mark.slow
 def test_resume_extends_a_finished_run_and_refuses_another_config(modules, monkeypatch, tmp_path):
     tune, cfg = typed(modules, "tune", "tune", [*TINY, "steps=1"])
     monkeypatch.chdir(tmp_path)
