@@ -157,6 +157,7 @@ def test_realtime_with_a_huge_budget_matches_closed_loop(ctrl, plant, ref, s0, t
     assert m["solve_time_max_s"] == pytest.approx(float(times.max()))
 
 
+@pytest.mark.slow
 def test_realtime_with_no_budget_keeps_the_previous_command(ctrl, plant, ref, s0):
     ticks = itertools.count()
     clock = lambda: float(next(ticks))  # 1 s per reading: every check is over budget

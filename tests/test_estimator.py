@@ -118,6 +118,7 @@ def test_the_filter_state_is_read_through_names():
     np.testing.assert_array_equal(nj.EKFState(z, P).variance, z + 0.1)
 
 
+@pytest.mark.slow
 def test_nees_lies_in_its_chi_square_band(vehicle):
     """With the truth drawn from the filter's own model (Q, R), the normalised estimation error
     squared ε_k = eᵀP⁻¹e, averaged over R runs and K samples, has R K ε̄ ~ χ²(8 R K)."""

@@ -98,6 +98,7 @@ def loop_case():
 
 
 @pytest.mark.parametrize("kind", ["rti", "lqr"])
+@pytest.mark.slow
 def test_host_controller_steps_as_the_jitted_controller(loop_case, kind):
     prob, ref, ys = loop_case
     if kind == "rti":

@@ -38,6 +38,7 @@ def loss_fn(data):
     return lambda th: ident.prediction_error(th, nominal, NAMES, states, modes, 0.2)
 
 
+@pytest.mark.slow
 def test_prediction_error_vanishes_at_the_truth_and_its_gradient(data):
     loss = loss_fn(data)
     truth = data[1]

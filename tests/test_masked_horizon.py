@@ -66,6 +66,7 @@ def test_padded_cost_and_gradients_equal_the_short_problem(active, integral, pen
 
 
 @pytest.mark.parametrize("active", [3, 5])
+@pytest.mark.slow
 def test_padded_stages_do_not_change_anything(active):
     """Whatever the padded entries of U hold, cost and gradient stay the same."""
     padded, _, U, x0, ref, _ = cases(active, True, True)

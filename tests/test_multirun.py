@@ -73,6 +73,7 @@ def expected_rows(run_dir):
     return {(case, ctrl) for case, ctrls in metrics.items() for ctrl in ctrls}
 
 
+@pytest.mark.slow
 def test_basic_multirun_one_folder_per_run(basic_sweep):
     assert (basic_sweep / "multirun.yaml").is_file()
     for num, horizon in (("0", 4), ("1", 5)):
@@ -83,6 +84,7 @@ def test_basic_multirun_one_folder_per_run(basic_sweep):
         assert (run / "summary.md").is_file()
 
 
+@pytest.mark.slow
 def test_collect_gives_one_row_per_run_case_controller(basic_sweep, collect, tmp_path, capsys):
     out = tmp_path / "collected"
     assert collect.main([str(basic_sweep), "--out", str(out)]) == 0
@@ -106,6 +108,7 @@ def test_collect_gives_one_row_per_run_case_controller(basic_sweep, collect, tmp
     assert "skipped run" not in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_collect_skips_a_broken_run(basic_sweep, collect, tmp_path, capsys):
     sweep = tmp_path / "sweep"
     shutil.copytree(basic_sweep, sweep)

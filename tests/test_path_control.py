@@ -41,6 +41,7 @@ def path_nmpc(line):
     return PathNMPC(prob, integral_limit=10.0, integral_gate=2.0)
 
 
+@pytest.mark.slow
 def test_on_the_line_on_schedule_no_iteration_and_completion_holds(line, path_nmpc):
     """From the path's start at its trim, the target rides with the craft (x = V t, y = 0, no
     iteration); at s* ≥ S − 0.5 m (t = 29.5 s) the run is held: the state stays, applied 0."""

@@ -33,6 +33,7 @@ def setup():
     return ctrl, plant, ref, s0
 
 
+@pytest.mark.slow
 def test_a_solve_within_the_first_chunk_costs_one_call(setup, monkeypatch):
     ctrl, plant, ref, s0 = setup
     calls = {"start": 0, "iterate": 0, "end": 0}
@@ -253,6 +254,7 @@ def test_abort_code_by_policy_and_aborts_in_a_row(policy, codes):
     assert [realtime.abort_code(policy, n) for n in (1, 2, 3, 100)] == codes
 
 
+@pytest.mark.slow
 def test_a_non_finite_previous_command_is_never_kept(hard):
     ctrl, _, ref, s0 = hard
     state = ctrl.init(ref, None)

@@ -105,6 +105,7 @@ def test_tune_config_errors(modules):
         tune.validate(cfg)
 
 
+@pytest.mark.slow
 def test_identify_tiny_run(modules, monkeypatch, tmp_path):
     identify, cfg = typed(
         modules, "identify", "identify", ["duration=6", "steps=150", "plots=false"]
