@@ -52,33 +52,35 @@ def simulate(cfg: config.TrackConfig, case: config.Case) -> dict:
     s0 = builders.build_initial_state(cfg, plant, ref)
     key = jax.random.PRNGKey(cfg.seed)
     steps = config.steps(cfg, ref)
-    c = cfg.controller
     sensors = builders.build_sensors(cfg)
     estimator = builders.build_estimator(cfg, vehicle, case)
     observe = dict(sensors=sensors, estimator=estimator)
     out = {}
     for name, controller in builders.build_controllers(cfg, vehicle, case).items():
-        t0 = time.perf_counter()
-        if name == "nmpc" and c.realtime:
-            timed = dict(
-                budget=c.budget,
-                chunk=c.chunk,
-                abort_policy=c.abort_policy,
-                clock=nj.slowed_clock(c.slowdown),
-                **observe,
-            )
-            # compile outside the timed loop: one warm-up step
-            nj.run_realtime(controller, plant, ref, s0, key, steps=1, **timed)
-            traj = nj.run_realtime(controller, plant, ref, s0, key, steps=steps, **timed)
-        else:
-            traj = nj.closed_loop(controller, plant, ref, s0, key, steps=steps, **observe)
-        jax.block_until_ready(traj)
-        log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
+        traj = fly(cfg, case, name, controller, plant, ref, s0, key, steps, observe)
         metrics = nj.tracking_metrics(
             traj, cfg.sample_time, solver=name == "nmpc", current=case.current, vehicle=vehicle,
             fixed_iterations=builders.build_options(cfg).fixed_iterations)  # fmt: skip
         out[name] = (traj, metrics)
     return out
+
+
+def fly(cfg, case, name, controller, plant, ref, s0, key, steps, observe):
+    """One closed loop of `controller` on `ref` (a reference or a `PathTask`): the NMPC under
+    the wall-clock runner with `controller.realtime` (one untimed warm-up step first, so that
+    nothing compiles inside the timed loop), anything else in the jitted loop; logs its time."""
+    c = cfg.controller
+    t0 = time.perf_counter()
+    if name == "nmpc" and c.realtime:
+        timed = dict(budget=c.budget, chunk=c.chunk, abort_policy=c.abort_policy,
+                     clock=nj.slowed_clock(c.slowdown), **observe)  # fmt: skip
+        nj.run_realtime(controller, plant, ref, s0, key, steps=1, **timed)
+        traj = nj.run_realtime(controller, plant, ref, s0, key, steps=steps, **timed)
+    else:
+        traj = nj.closed_loop(controller, plant, ref, s0, key, steps=steps, **observe)
+    jax.block_until_ready(traj)
+    log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
+    return traj
 
 
 def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
@@ -94,21 +96,11 @@ def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
     s0 = nj.plant_initial_state(plant, np.asarray(init.eta), np.asarray(init.nu), task.start_input)
     key = jax.random.PRNGKey(cfg.seed)
     steps = builders.path_steps(cfg, task)
-    c = cfg.controller
     observe = dict(sensors=builders.build_sensors(cfg), estimator=builders.build_estimator(
         cfg, vehicle, case))  # fmt: skip
     out = {}
     for name, controller in builders.build_path_controllers(cfg, vehicle, case).items():
-        t0 = time.perf_counter()
-        if name == "nmpc" and c.realtime:
-            timed = dict(budget=c.budget, chunk=c.chunk, abort_policy=c.abort_policy,
-                         clock=nj.slowed_clock(c.slowdown), **observe)  # fmt: skip
-            nj.run_realtime(controller, plant, task, s0, key, steps=1, **timed)
-            traj = nj.run_realtime(controller, plant, task, s0, key, steps=steps, **timed)
-        else:
-            traj = nj.closed_loop(controller, plant, task, s0, key, steps=steps, **observe)
-        jax.block_until_ready(traj)
-        log.info("%s / %s: %.1f s", case.name, name, time.perf_counter() - t0)
+        traj = fly(cfg, case, name, controller, plant, task, s0, key, steps, observe)
         # the tracking metrics (about the target) over the record up to completion, as over
         # a stopped run's; `stopped_at_s` is the stop rule's alone
         stopped = np.asarray(traj.stopped)
