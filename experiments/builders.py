@@ -431,9 +431,10 @@ def build_path_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
     c, path = cfg.controller, build_path(cfg, vehicle)
     out = {}
     if c.kind == "nmpc":
+        scale = {} if cfg.path.speed_scale is None else {"speed": cfg.path.speed_scale}
         with named({"speed": "path.speed_scale"}):
-            weights = nj.path_weights(c.integral, speed=cfg.path.speed_scale, vehicle=vehicle,
-                                      sample_time=cfg.sample_time)  # fmt: skip
+            weights = nj.path_weights(c.integral, vehicle=vehicle, sample_time=cfg.sample_time,
+                                      **scale)  # fmt: skip
         prob = nj.PathFollowingProblem(vehicle, path, horizon=c.horizon, weights=weights,
                                        sample_time=cfg.sample_time,
                                        integral=c.integral)  # fmt: skip

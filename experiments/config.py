@@ -309,7 +309,8 @@ class PathConfig:
     turn_radius: float = 10.0  # [m]
     speed: float | None = None  # [m/s]; null: the sections' speeds
     time_factor: float = 1.5  # the run lasts this many times the scheduled time
-    speed_scale: float = 0.1  # the path NMPC's Bryson scale of v_e [m/s] (docs/design.md)
+    # the path NMPC's Bryson scale of v_e [m/s] (null: nj.PATH_SCALES["speed"]; docs/design.md)
+    speed_scale: float | None = None
 
 
 @dataclasses.dataclass

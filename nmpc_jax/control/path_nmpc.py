@@ -27,7 +27,10 @@ V̂_f: zero for a blind controller, the estimate where an estimator runs):
    then the trims with a_s = 0), and x_i,k+1 by `integrate_position_error` on the error to
    the target (the same anti-windup rules).
 6. The new plan from x_k's (s_0, v_0) and the chosen a_s column: v_{i+1} = v_i + 0.01 T_s a_s,i,
-   s_{i+1} = s_i + T_s v_i (the path states' dynamics, exactly: `path_model`).
+   s_{i+1} = s_i + T_s v_i (the path states' dynamics, exactly: `path_model`). A skipped step
+   (active=False: the run stopped or the path completed) keeps the state as it was, plan
+   included, and takes its window at the stored plan unshifted, so that a held run's target
+   and trim stay those of its last active sample.
 
 `ControlOutput.target` reports the target at stages 0 and 1 (pose [p(s), χ(s) − δ], trim, s,
 and whether stage 0's trim was flown without projection), which the closed loop records as the
@@ -74,13 +77,16 @@ class PathNMPCState(NamedTuple):
 class PathPrepared(NamedTuple):
     """A path-following solve set up at one step (`NMPC`'s `Prepared` and the target's):
     solver, args = (problem, x0, window), eta_e: (3,) the error to the target; speed: () the
-    target's v_0 at this sample; feasible: () bool, stage 0's trim flown without projection."""
+    target's v_0 at this sample; feasible: () bool, stage 0's trim flown without projection;
+    active: () bool, False where the step is skipped (a stopped or completed run: `finish`
+    then keeps the state, plan included, so that a held run's target stays where it was)."""
 
     solver: Any
     args: tuple
     eta_e: jax.Array
     speed: jax.Array
     feasible: jax.Array
+    active: jax.Array
 
 
 @frozen_pytree
@@ -135,6 +141,9 @@ class PathNMPC(NMPC):
         del k
         prob = self.problem
         progress, speed = self._plan(state, y)
+        held = ~jnp.asarray(active, bool) & state.anchored  # a held run keeps its target
+        progress = jnp.where(held, state.progress, progress)
+        speed = jnp.where(held, state.speed, speed)
         window, feasible = path_window(prob, progress, speed, task.current)
         stage = jax.tree_util.tree_map(lambda a: a[0], window)
         nu_e, eta_e = path_error(prob.path, progress[0], y[:3], y[3:6], stage)
@@ -147,7 +156,7 @@ class PathNMPC(NMPC):
             U0, H0 = self._padded_warm_start(state, window)
         args = (prob, x0, window)
         solver = self._start_solver(U0, H0, args, active)
-        return PathPrepared(solver, args, eta_e, speed[0], feasible[0])
+        return PathPrepared(solver, args, eta_e, speed[0], feasible[0], jnp.asarray(active, bool))
 
     def _input_trims(self, window):
         """[n_c,i, 0]: (N, 3), stages 1 … N (a_s has no trim)."""
@@ -163,7 +172,8 @@ class PathNMPC(NMPC):
             [zero, jnp.cumsum(commands[:, 2])]
         )
         s = window.progress[0] + ts * jnp.concatenate([zero, jnp.cumsum(v[:-1])])
-        return PathNMPCState(commands, H, integral, decided, s, v, jnp.ones((), bool))
+        new = PathNMPCState(commands, H, integral, decided, s, v, jnp.ones((), bool))
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(prepared.active, a, b), new, state)
 
     def _target(self, prepared: PathPrepared) -> Target:
         """The target at stages 0 and 1 of the window (`ControlOutput.target`)."""

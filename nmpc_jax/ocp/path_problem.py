@@ -55,7 +55,7 @@ from nmpc_jax.ocp.problem import (
 
 # Bryson-style scales of the path terms (Q_jj = 1/scale², R_ll = 1/scale²): s_e [m] (the
 # departure from the planned progress), v_e [m/s] (the speed assignment), a_s [cm/s²].
-PATH_SCALES = dict(progress=50.0, speed=0.5, acceleration=50.0)
+PATH_SCALES = dict(progress=50.0, speed=0.25, acceleration=50.0)
 PATH_TERMINALS = ("riccati", "scaled")
 _UNITS = dict(progress="m", speed="m/s", acceleration="cm/s²")
 
