@@ -553,6 +553,94 @@ def test_files(module: str) -> list[str]:
     return hits
 
 
+IMPORT_TIME = ""  # the coverage context of lines run while importing (no test)
+
+
+def coverage_map(scratch: Scratch, path: pathlib.Path, timeout: float) -> dict:
+    """{module: {line: [test node ids]}} of the unmutated tree, from one coverage run of the
+    default test set (`pytest -m "not slow" --cov=nmpc_jax --cov-context=test`, with
+    NMPC_TRACE_EACH_TEST=1 so that every test traces the code it runs afresh: a trace that jax
+    has cached runs no Python and would be credited to the first test only). A line run only
+    while importing (module level, a default, a decorator) has the context IMPORT_TIME. Kept
+    in `path` (per tree) and read back when it exists."""
+    if path.exists():
+        return json.loads(path.read_text())
+    data_file = scratch.dir / ".coverage"
+    env = dict(scratch.env, NMPC_TRACE_EACH_TEST="1", COVERAGE_FILE=str(data_file))
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "not slow",
+           "--cov=nmpc_jax", "--cov-context=test", "--cov-report="]  # fmt: skip
+    start = time.monotonic()
+    proc = subprocess.run(cmd, cwd=scratch.dir, env=env, capture_output=True, text=True,
+                          timeout=timeout)  # fmt: skip
+    tail = (proc.stdout + proc.stderr).strip().splitlines()[-3:]
+    print(f"coverage map: pytest {proc.returncode} in {time.monotonic() - start:.0f} s: "
+          f"{' / '.join(tail)}", flush=True)  # fmt: skip
+    if proc.returncode != 0:
+        raise SystemExit("the coverage run failed: the unmutated tests must pass")
+    import coverage  # the `mutation` extra
+
+    data = coverage.CoverageData(basename=str(data_file))
+    data.read()
+    out = {}
+    for measured in data.measured_files():
+        module = pathlib.Path(measured).resolve().relative_to(scratch.dir.resolve()).as_posix()
+        by_line = data.contexts_by_lineno(measured)
+        out[module] = {
+            str(line): sorted({c.split("|")[0] for c in ctx}) for line, ctx in by_line.items()
+        }
+    from experiments import common
+
+    common.write_json(path, out)
+    return out
+
+
+def scope_lines(module: str) -> dict[str, tuple[int, int]]:
+    """{scope: (first line, last line)} of each function and class of `module`, by the names
+    `Mutant.scope` uses ("Class.method")."""
+    out = {}
+
+    def visit(node, scope):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                inner = child.name if scope == "<module>" else f"{scope}.{child.name}"
+                out[inner] = (child.lineno, child.end_lineno)
+                visit(child, inner)
+            else:
+                visit(child, scope)
+
+    visit(ast.parse((ROOT / module).read_text()), "<module>")
+    return out
+
+
+def selected_tests(m: Mutant, cmap: dict | None) -> list[str]:
+    """The pytest arguments that run the tests covering mutant `m`, the most specific first.
+
+    With a coverage map: the tests that ran m's line; for a line run only at import time (a
+    module-level constant, a default of an argument or a field, which act wherever the scope
+    is used) the tests that ran any line of its scope (its function or class; the whole
+    module at module level); grouped by test file, the files of the TESTS table first, then
+    by how many of the tests cover it. No map, or nothing covered: the files of `test_files`."""
+    fallback = [f"tests/{f}" for f in test_files(m.path)]
+    lines = (cmap or {}).get(m.path)
+    if not lines:
+        return fallback
+    ids = set(lines.get(str(m.line), [])) - {IMPORT_TIME}
+    if not ids:
+        first, last = scope_lines(m.path).get(m.scope, (1, 10**9))
+        for line, ctx in lines.items():
+            if first <= int(line) <= last:
+                ids |= set(ctx) - {IMPORT_TIME}
+    if not ids:
+        return fallback
+    by_file: dict[str, list[str]] = {}
+    for node in sorted(ids):
+        by_file.setdefault(node.split("::")[0], []).append(node)
+    table = [f"tests/{f}" for f in TESTS.get(m.path, [])]
+    order = sorted(by_file, key=lambda f: (table.index(f) if f in table else len(table),
+                                           -len(by_file[f]), f))  # fmt: skip
+    return [node for f in order for node in by_file[f]]
+
+
 def check_table() -> list[str]:
     """Problems of the TESTS table: listed files that do not exist, modules it names that do
     not exist, modules of the tree it does not name (these fall back on names and imports)."""
@@ -616,10 +704,11 @@ class Scratch:
         if not all(pathlib.Path(p).resolve().is_relative_to(self.dir.resolve()) for p in probe):
             raise SystemExit(f"the scratch copy is not the one imported: {probe}")
 
-    def run(self, files, timeout):
-        """(outcome, seconds, the first failure line) of pytest on tests/<files>."""
+    def run(self, tests, timeout):
+        """(outcome, seconds, the first failure line) of pytest on `tests` (files or node ids,
+        relative to the root)."""
         cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
-               "-m", "not slow", *(f"tests/{f}" for f in files)]  # fmt: skip
+               "-m", "not slow", *tests]  # fmt: skip
         start = time.monotonic()
         proc = subprocess.Popen(
             cmd, cwd=self.dir, env=self.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -686,6 +775,13 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--only", type=int, nargs="+", help="run these numbers of the draw")
     ap.add_argument("--resume", action="store_true", help="skip mutants done in --out")
+    ap.add_argument(
+        "--select",
+        choices=("coverage", "table"),
+        default="coverage",
+        help="the tests run for a mutant: those that cover its line (a coverage map "
+        "of the unmutated tree, made once per tree) or the module's files of TESTS",
+    )
     ap.add_argument("--skip-baselines", action="store_true",
                     help="trust that the tests pass on the tree (no unmutated run); the "
                     "timeout is then --timeout-floor")  # fmt: skip
@@ -739,11 +835,15 @@ def main(argv=None) -> int:
 
     a.cache.mkdir(parents=True, exist_ok=True)
     scratch = Scratch(files, a.cache)
+    cmap = None
+    if a.select == "coverage":
+        cmap = coverage_map(scratch, out.parent / f"coverage-{digest}.json", timeout=4 * 3600)
     started, loads = time.time(), [_load()]
     record = {
         "argv": sys.argv if argv is None else ["benchmarks/mutation.py", *argv],
         "machine": machine_info(), "tree": digest, "seed": a.seed, "sample": a.sample,
         "candidates": len(pool), "drawn": len(chosen), "skip_baselines": a.skip_baselines,
+        "select": a.select,
     }  # fmt: skip
 
     def save():
@@ -755,10 +855,12 @@ def main(argv=None) -> int:
         for i, m in numbered:
             if i in results:
                 continue
-            tests = test_files(m.path)
+            tests = selected_tests(m, cmap)
             key = " ".join(tests)
+            chosen_files = list(dict.fromkeys(t.split("::")[0] for t in tests))
             row = dict(number=i, key=m.key, where=m.where, operator=m.operator,
-                       before=m.before, after=m.after, tests=tests)  # fmt: skip
+                       before=m.before, after=m.after, tests=chosen_files,
+                       test_count=len(tests))  # fmt: skip
             if not tests:
                 results[i] = dict(row, outcome="survived", seconds=0.0, detail="no test file")
                 continue
