@@ -73,6 +73,11 @@ COLUMNS = [
 def check(cfg: config.TrackConfig) -> None:
     """`config.validate` plus this job's own rules; raises ValueError naming the key."""
     config.validate(cfg)
+    if cfg.task != "tracking":
+        raise ValueError(
+            f"task: the sea trial flies the paper's timed reference (task=tracking), got "
+            f"{cfg.task!r}; a path-following run: experiments/track.py task=path_following"
+        )
     if cfg.controller.baseline or cfg.controller.kind != "nmpc":
         raise ValueError(
             "controller.baseline: the sea trial compares the NMPC with and without integral "

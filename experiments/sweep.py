@@ -74,6 +74,9 @@ def validate(cfg: SweepConfig) -> None:
     """`config.validate` plus the sweep's own keys; the library checks the horizons (the
     problem's) and the batched loop's options. ValueError naming the key."""
     prob = config.validate(cfg)["problem"]
+    need(cfg.task == "tracking", "task", "the batched sweep runs trajectory tracking "
+         "(task=tracking); a path-following run: experiments/track.py task=path_following",
+         cfg.task)  # fmt: skip
     s = cfg.sweep
     ok = len(s.weight_scales) > 0 and all(v > 0 for v in s.weight_scales)
     need(ok, "sweep.weight_scales", "a non-empty list of numbers > 0", s.weight_scales)

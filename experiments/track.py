@@ -31,6 +31,7 @@ import time
 
 import hydra
 import jax
+import jax.numpy as jnp
 import numpy as np
 from omegaconf import DictConfig
 
@@ -181,8 +182,12 @@ def write_figures(cfg: config.TrackConfig, case: config.Case, results: dict, out
     """The paper's Fig. 2 panels for one case."""
     runs = {name.upper(): traj for name, (traj, _) in results.items()}
     title = case.name.replace("_", " ")
+    path_xy, path_figures = None, {}
+    if cfg.task == "path_following":
+        path = builders.build_path(cfg, builders.build_vehicle(cfg.vehicle))
+        path_xy, path_figures = path_following_figures(cfg, path, runs, title)
     figures = {
-        "trajectory": plotting.trajectories_figure(runs, f"2-D trajectory — {title}"),
+        "trajectory": plotting.trajectories_figure(runs, f"2-D trajectory — {title}", path_xy),
         "position_error": plotting.position_error_figure(runs, f"Position error — {title}"),
         "actuation": plotting.actuation_figure(
             runs, f"Actuation — {title}", builders.build_vehicle(cfg.vehicle)
@@ -192,11 +197,27 @@ def write_figures(cfg: config.TrackConfig, case: config.Case, results: dict, out
         figures["solve_time"] = plotting.solve_time_figure(
             results["nmpc"][0], cfg.sample_time, f"NMPC solve time — {title}"
         )
+    figures |= path_figures
     if cfg.waves.name != "none":
         figures |= wave_figures(cfg, runs, title)
     for fname, fig in figures.items():
         common.write_figure(outdir / f"{case.name}_{fname}.png", fig, dpi=120)
         plotting.plt.close(fig)
+
+
+def path_following_figures(cfg: config.TrackConfig, path, runs: dict, title: str):
+    """On a path: its points (M, 2) for the trajectory figure, and <case>_path_following.png
+    (the cross-track error, the progress against the schedule, the speed along the path of
+    every run, `nmpc_jax.path_records`)."""
+    s = np.linspace(0.0, float(path.length), 600)
+    xy = np.asarray(jax.vmap(path.point)(jnp.asarray(s)).position)
+    records = {}
+    for label, traj in runs.items():
+        e, progress = nj.path_records(np.asarray(traj.state)[:, :2], path)
+        records[label] = (np.asarray(traj.time), e, progress)
+    schedule = (np.asarray(jax.vmap(path.scheduled_time)(jnp.asarray(s))), s)
+    fig = plotting.path_following_figure(records, schedule, f"Path following — {title}")
+    return xy, {"path_following": fig}
 
 
 #: the time window [s] of the figures in waves

@@ -11,7 +11,7 @@ problems, references, paths) < `solvers` < `estimation` < `control` < `sim` < `l
 """
 
 from nmpc_jax.analysis.metrics import heading_error, position_error, tracking_metrics
-from nmpc_jax.analysis.path_metrics import path_metrics
+from nmpc_jax.analysis.path_metrics import path_metrics, path_records
 from nmpc_jax.control.baseline import LQRState, LQRSwitching
 from nmpc_jax.control.controller import (
     Abort,
@@ -285,6 +285,7 @@ __all__ = [
     "path_from_sections",
     "path_input_jacobian",
     "path_metrics",
+    "path_records",
     "path_state_dim",
     "path_step",
     "path_step_jacobian",

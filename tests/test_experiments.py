@@ -192,3 +192,5 @@ def test_sea_trial_rules(modules):
         sea_trial.check(typed_config("sea_trial", ["controller.baseline=true"]))
     with pytest.raises(ValueError, match="^current:"):
         sea_trial.check(typed_config("sea_trial", ["current=paper_pair"]))
+    with pytest.raises(ValueError, match="^task:"):
+        sea_trial.check(typed_config("sea_trial", ["task=path_following"]))

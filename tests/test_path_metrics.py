@@ -38,6 +38,33 @@ def test_a_parallel_offset():
     json.dumps(m)
 
 
+def test_records_of_a_parallel_offset_and_a_stop():
+    """e = |d| at every sample, s* = t up to the stop (60 m), then 60 m."""
+    e, s = nj.path_records(cruise(-1.5, stop_at=60.0, steps=160), LINE)
+    t = np.arange(161) * TS
+    np.testing.assert_allclose(e, 1.5, atol=1e-12)
+    np.testing.assert_allclose(s, np.minimum(t, 60.0), atol=1e-12)
+    with pytest.raises(ValueError, match="^positions"):
+        nj.path_records(np.zeros((3, 3)), LINE)
+
+
+def test_the_path_following_figure_draws_each_record_and_the_schedule():
+    from nmpc_jax.analysis import plotting
+
+    t = np.arange(161) * TS
+    e, s = nj.path_records(cruise(1.0, steps=160), LINE)
+    sched = (np.asarray(jax.vmap(nj.line_arc_path([100.0], [0.0], speeds=[0.8]).scheduled_time)(
+        jnp.linspace(0.0, 100.0, 11))), np.linspace(0.0, 100.0, 11))  # fmt: skip
+    fig = plotting.path_following_figure({"A": (t, e, s), "B": (t, 2 * e, s)}, sched)
+    _, progress, speed = fig.axes
+    assert [len(ax.lines) for ax in fig.axes] == [2, 3, 3]
+    np.testing.assert_allclose(progress.lines[-1].get_xdata(), np.linspace(0, 125, 11))
+    np.testing.assert_allclose(speed.lines[-1].get_ydata(), 0.8)  # the assigned speed
+    # the craft's own speed along the path, 1 m/s, away from the ends of the smoothing
+    np.testing.assert_allclose(speed.lines[0].get_ydata()[10:150], 1.0, atol=1e-9)
+    plotting.plt.close(fig)
+
+
 def test_a_craft_that_stops_never_completes():
     m = nj.path_metrics(cruise(-1.0, stop_at=60.0), TS, LINE)
     assert m["completion_time_s"] is None and m["along_track_speed_mean_mps"] is None

@@ -75,6 +75,7 @@ def test_bad_sweep_values_are_named(sweep):
         ("sweep.horizons=[0]", "sweep.horizons"),
         ("sweep.chunk_size=0", "sweep.chunk_size"),
         ("current.modes=[aware]", "current.modes"),
+        ("task=path_following", "task"),
     ]:
         with pytest.raises(ValueError, match=f"^{key}"):
             sweep.validate(typed(sweep, [override]))

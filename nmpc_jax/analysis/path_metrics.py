@@ -40,6 +40,16 @@ def _records(path: Path, positions):
 _batch_records = jax.jit(jax.vmap(_records, in_axes=(None, 0)))  # (B, K + 1) each
 
 
+def path_records(positions, path: Path):
+    """(e, s*): the cross-track error [m] and the progress [m] of each sample (module
+    docstring), numpy arrays (K + 1,) for positions: (K + 1, 2) [m]."""
+    pos = np.asarray(positions, float)
+    require(pos.ndim == 2 and pos.shape[-1] == 2 and pos.shape[0] >= 1, "positions",
+            "must be an array (K + 1, 2)", pos.shape)  # fmt: skip
+    e, s = _batch_records(path, jnp.asarray(pos[None]))
+    return np.asarray(e[0]), np.asarray(s[0])
+
+
 def path_metrics(positions, sample_time: float, path: Path, settle_time: float = 30.0) -> dict:
     """The metrics of the module docstring, JSON-ready (floats, ints, bools, None).
 

@@ -25,12 +25,14 @@ def colour(label: str, i: int) -> str:
     return _COLOURS.get(label, _OTHERS[i % len(_OTHERS)])
 
 
-def trajectories_figure(runs: Mapping[str, object], title: str = ""):
-    """The 2-D paths (east y horizontal, north x vertical, as a chart) against the reference."""
+def trajectories_figure(runs: Mapping[str, object], title: str = "", path_xy=None):
+    """The 2-D tracks (east y horizontal, north x vertical, as a chart) against the reference
+    (the first run's), or against the path: path_xy (M, 2) [x, y] points along it."""
     fig, ax = plt.subplots(figsize=(6.5, 6.0))
     first = next(iter(runs.values()))
-    ref = np.asarray(first.eta_ref)
-    ax.plot(ref[:, 1], ref[:, 0], "k--", lw=1.2, label="reference")
+    ref, label = (np.asarray(first.eta_ref), "reference") if path_xy is None else (
+        np.asarray(path_xy), "path")  # fmt: skip
+    ax.plot(ref[:, 1], ref[:, 0], "k--", lw=1.2, label=label)
     for i, (label, tr) in enumerate(runs.items()):
         s = np.asarray(tr.state)
         ax.plot(s[:, 1], s[:, 0], color=colour(label, i), lw=1.3, label=label)
@@ -97,6 +99,40 @@ def actuation_figure(runs: Mapping[str, object], title: str = "", vehicle=None):
         ax.legend(loc="upper right", fontsize=8, ncol=4)
     axes[-1, 0].set_xlabel("t [s]")
     axes[0, 0].set_title(title or "Actuation (commanded)")
+    fig.tight_layout()
+    return fig
+
+
+def path_following_figure(records: Mapping[str, tuple], schedule, title: str = "",
+                          smoothing: float = 2.0):  # fmt: skip
+    """Three panels over time: the cross-track error, the progress s* against the schedule,
+    and the speed along the path ds*/dt (a centred mean over `smoothing` seconds).
+
+    records: label → (t: (K + 1,) [s], e: (K + 1,) [m], s*: (K + 1,) [m]) (e.g.
+    `nmpc_jax.path_records`); schedule: (t: (M,), s: (M,)) the scheduled progress."""
+    fig, axes = plt.subplots(3, 1, figsize=(8.0, 7.5), sharex=True)
+    for i, (label, (t, e, s)) in enumerate(records.items()):
+        t, e, s = (np.asarray(a, float) for a in (t, e, s))
+        c = colour(label, i)
+        axes[0].plot(t, e, color=c, lw=1.1, label=label)
+        axes[1].plot(t, s, color=c, lw=1.1, label=label)
+        dt = float(t[1] - t[0]) if t.size > 1 else 1.0
+        width = max(1, int(round(smoothing / dt)))
+        speed = np.gradient(s, t) if t.size > 1 else np.zeros_like(s)
+        axes[2].plot(t, np.convolve(speed, np.ones(width) / width, mode="same"), color=c,
+                     lw=1.1, label=label)  # fmt: skip
+    axes[1].plot(*(np.asarray(a) for a in schedule), "k--", lw=1.0, label="schedule")
+    ts, ss = (np.asarray(a, float) for a in schedule)
+    if ts.size > 1:
+        axes[2].plot(ts[1:], np.diff(ss) / np.diff(ts), "k--", lw=1.0, label="assigned")
+    for ax, name in zip(axes, ("cross-track error [m]", "progress s* [m]",
+                               "speed along the path [m/s]")):  # fmt: skip
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best")
+    axes[1].legend(loc="best")
+    axes[-1].set_xlabel("t [s]")
+    axes[0].set_title(title or "Path following")
     fig.tight_layout()
     return fig
 
