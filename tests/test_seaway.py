@@ -314,3 +314,93 @@ def test_the_fault_keys_build_the_sensors_and_the_gate(config, vehicle):
                      (["estimator.gate=1.5"], "estimator.gate")):  # fmt: skip
         with pytest.raises(ValueError, match=f"^{key}:"):
             config.validate(config.to_object(_compose([*ESTIMATED, *bad])))
+
+
+def _wave_truth(ekf, key, steps, command):
+    """Truth from the wave filter's own model: z_{k+1} = F(z_k, n_k) + w_k, w_k ~ N(0, Q) with
+    Q = diag(process_noise²) ⊕ the wave model's Q_w per degree of freedom (built here from
+    `wave_process_noise`), y_k = h(z_k) + R noise; z_0 drawn from the filter's prior at the
+    noise-free first measurement. (states (K, 14), measurements (K, 6), the prior)."""
+    w = ekf.waves
+    q_w = wm.wave_process_noise(jnp.asarray(w.frequency), w.damping, jnp.asarray(w.std), TS)
+    Q = jax.scipy.linalg.block_diag(jnp.diag(jnp.asarray(ekf.process_noise) ** 2), *q_w)
+    LQ = jnp.linalg.cholesky(Q)
+    r = jnp.asarray(ekf.measurement_noise)
+    centre = jnp.asarray([0.0, 0.0, 0.3, 1.0, 0.0, 0.0, -0.1, 0.2, *([0.0] * 6)])
+    prior = ekf.init(ekf.observation(centre))
+    z0 = prior.mean + jnp.linalg.cholesky(prior.cov) @ jax.random.normal(
+        jax.random.fold_in(key, 9999), (14,)
+    )
+
+    def body(z, k):
+        kw, kv = jax.random.split(jax.random.fold_in(key, k))
+        y = ekf.observation(z) + r * jax.random.normal(kv, (6,))
+        return ekf.transition(z, command(k)) + LQ @ jax.random.normal(kw, (14,)), (z, y)
+
+    _, (zs, ys) = jax.lax.scan(body, z0, jnp.arange(steps))
+    return zs, ys, prior
+
+
+def test_the_wave_filter_nees_lies_in_its_chi_square_band(vehicle):
+    """With the truth drawn from the wave filter's own model, R · ε̄_k ~ χ²(14 R) per sample
+    over R runs (Bar-Shalom's test) at ≥ 90 % of the samples, and the mean ε̄ near 14."""
+    ekf = nj.CurrentEKF(
+        vehicle, TS, measurement_noise=GNSS_NOISE, suite="gnss",
+        process_noise=jnp.asarray([2e-2, 2e-2, 2e-3, 1e-2, 1e-2, 2e-3, 2e-3, 2e-3]),
+        waves=nj.WaveModel(2 * math.pi / 5.0),
+    )  # fmt: skip
+
+    def command(k):
+        return jnp.stack([jnp.asarray(55.0), 8.0 * jnp.sin(0.02 * jnp.asarray(k, float))])
+
+    runs, steps, skip = 8, 200, 50
+
+    def one(key):
+        zs, ys, prior = _wave_truth(ekf, key, steps, command)
+
+        def body(p, k):
+            post, _ = ekf.update(p, ys[k])
+            return ekf.predict(post, command(k)), (post.mean, post.cov)
+
+        _, (means, covs) = jax.lax.scan(body, prior, jnp.arange(steps))
+        e = zs - means
+        e = e.at[:, 2].set(nj.wrap_angle(e[:, 2]))
+        return jax.vmap(lambda err, P: err @ jnp.linalg.solve(P, err))(e, covs)
+
+    nees = np.asarray(jax.vmap(one)(jax.random.split(jax.random.PRNGKey(3), runs)))[:, skip:]
+    lo, hi = stats.chi2.ppf([0.025, 0.975], 14 * runs) / runs
+    inside = np.mean((nees.mean(axis=0) > lo) & (nees.mean(axis=0) < hi))
+    assert inside >= 0.9, (inside, lo, hi)
+    assert 12.5 < nees.mean() < 15.5, nees.mean()
+
+
+@pytest.mark.slow
+def test_a_wave_closed_loop_vmapped_over_sea_realisations_equals_a_loop(vehicle):
+    """Runs that draw their own sea (components from the run's key) and their own noise,
+    vmapped, equal the same runs one at a time (the LQR, 20 samples, 4 components)."""
+    ref = nj.piecewise_reference(vehicle, nj.paper_sections(), TS, 5)
+    trims = nj.section_trims(vehicle, nj.paper_sections())
+    prob = nj.TrackingProblem(vehicle=vehicle, horizon=5, sample_time=TS, integral=True,
+                              weights=nj.default_weights(True))  # fmt: skip
+    lqr = nj.LQRSwitching.from_trims(prob, trims, integral_limit=10.0, integral_gate=2.0)
+    sea = nj.sea_state("moderate", direction=math.pi / 4, components=4)
+    sensors = nj.Sensors(GNSS_NOISE, suite="gnss")
+    ekf = nj.CurrentEKF(vehicle, TS, measurement_noise=GNSS_NOISE, suite="gnss",
+                        waves=nj.WaveModel(2 * math.pi / sea.Tp))  # fmt: skip
+
+    def run(key):
+        plant = nj.Plant(vehicle, current=jnp.asarray([-0.1, 0.2, 0.0]),
+                         waves=nj.wave_components(sea, jax.random.fold_in(key, 1)))  # fmt: skip
+        s0 = nj.plant_initial_state(plant, jnp.asarray([0.0, -1.0, -0.5]),
+                                    jnp.asarray([0.8, 0.0, 0.0]), ref.n[0])  # fmt: skip
+        return nj.closed_loop(lqr, plant, ref, s0, key, steps=20, sensors=sensors, estimator=ekf)
+
+    keys = jax.random.split(jax.random.PRNGKey(8), 2)
+    batched = jax.vmap(run)(keys)
+    assert not np.allclose(np.asarray(batched.wave_motion)[0], np.asarray(batched.wave_motion)[1])
+    for i, key in enumerate(keys):
+        one = run(key)
+        for field in ("state", "estimate", "command", "wave_motion"):
+            np.testing.assert_allclose(np.asarray(getattr(batched, field))[i],
+                                       np.asarray(getattr(one, field)), rtol=1e-10, atol=1e-10,
+                                       err_msg=field)  # fmt: skip
