@@ -78,3 +78,20 @@ class HorizonProblem(Protocol):
     def stage_cost_hessians(self, X, U, window) -> tuple[Any, Any]: ...
 
     def terminal_cost_hessian(self, x, window) -> jax.Array: ...
+
+
+def check_horizon_shapes(problem, U, x0, window, stages: dict, name: str = "window") -> None:
+    """The shapes of `HorizonProblem.check_shapes`, stated once: U: (N, n_u), x0: (n_x,) and
+    each field of the window with N + 1 stages, `stages` its trailing shape (e.g. {"nu": (3,),
+    "psi": ()}); ValueError naming the argument (`name`.field for the window's)."""
+    n, nx, nu = problem.horizon, problem.state_dim, problem.input_dim
+    if U.shape != (n, nu):
+        raise ValueError(f"U: expected shape (horizon, {nu}) = ({n}, {nu}), got {U.shape}")
+    if x0.shape != (nx,):
+        raise ValueError(f"x0: expected shape (state_dim,) = ({nx},), got {x0.shape}")
+    for field, trailing in stages.items():
+        shape, got = (n + 1, *trailing), getattr(window, field).shape
+        if got != shape:
+            raise ValueError(
+                f"{name}.{field}: expected shape {shape} (horizon + 1 stages), got {got}"
+            )

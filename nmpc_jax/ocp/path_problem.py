@@ -35,6 +35,7 @@ from nmpc_jax.model.craft import Craft
 from nmpc_jax.model.craft import trim as make_trim
 from nmpc_jax.ocp import cost
 from nmpc_jax.ocp.cost import Bounds, Weights
+from nmpc_jax.ocp.horizon import check_horizon_shapes
 from nmpc_jax.ocp.lqr import check_gain, lqr_gain
 from nmpc_jax.ocp.path import Path, line_arc_path
 from nmpc_jax.ocp.path_model import (
@@ -198,21 +199,10 @@ class PathFollowingProblem:
     # PathStages of N + 1 stages.
     def check_shapes(self, U, x0, window: PathStages) -> None:
         """Raise ValueError naming the argument whose shape does not fit the problem."""
-        n, nx = self.horizon, self.state_dim
-        if U.shape != (n, INPUT_DIM):
-            raise ValueError(f"U: expected shape (horizon, 3) = ({n}, 3), got {U.shape}")
-        if x0.shape != (nx,):
-            raise ValueError(f"x0: expected shape (state_dim,) = ({nx},), got {x0.shape}")
         if not isinstance(window, PathStages):
             raise ValueError(f"window: expected nmpc_jax.PathStages, got {type(window)}")
-        want = dict(nu=(n + 1, 3), n=(n + 1, 2), progress=(n + 1,), speed=(n + 1,),
-                    crab=(n + 1,), current=(n + 1, 2))  # fmt: skip
-        for field, shape in want.items():
-            got = getattr(window, field).shape
-            if got != shape:
-                raise ValueError(
-                    f"window.{field}: expected shape {shape} (horizon + 1 stages), got {got}"
-                )
+        stages = dict(nu=(3,), n=(2,), progress=(), speed=(), crab=(), current=(2,))
+        check_horizon_shapes(self, U, x0, window, stages)
 
     def step(self, x, u, stage: PathStages, stage_next: PathStages):
         """x_{i+1} = f(x_i, u_i) (`path_model.path_step`)."""

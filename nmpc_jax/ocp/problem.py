@@ -38,6 +38,7 @@ from nmpc_jax.ocp import cost
 from nmpc_jax.ocp.cost import Bounds, Weights, check_bounds, check_spd
 from nmpc_jax.ocp.error_model import StageReference, check_craft, error_step, error_step_jacobian
 from nmpc_jax.ocp.error_model import state_dim as _state_dim
+from nmpc_jax.ocp.horizon import check_horizon_shapes
 
 # Bryson-style scales (the largest acceptable excursion of each error; Q_jj = 1/scale²).
 # State order: ν_e [u, v, r], η_e [x, y, ψ], x_i [x, y] (integral only), x_n [n_c, n_d].
@@ -233,18 +234,7 @@ class TrackingProblem:
 
     def check_shapes(self, U, x0, ref: StageReference) -> None:
         """Raise ValueError naming the argument whose shape does not fit the problem."""
-        n, nx = self.horizon, self.state_dim
-        if U.shape != (n, 2):
-            raise ValueError(f"U: expected shape (horizon, 2) = ({n}, 2), got {U.shape}")
-        if x0.shape != (nx,):
-            raise ValueError(f"x0: expected shape (state_dim,) = ({nx},), got {x0.shape}")
-        want = {"nu": (n + 1, 3), "n": (n + 1, 2), "psi": (n + 1,)}
-        for field, shape in want.items():
-            got = getattr(ref, field).shape
-            if got != shape:
-                raise ValueError(
-                    f"ref.{field}: expected shape {shape} (horizon + 1 stages), got {got}"
-                )
+        check_horizon_shapes(self, U, x0, ref, {"nu": (3,), "n": (2,), "psi": ()}, name="ref")
 
     def step(self, x, u, ref_i: StageReference, ref_next: StageReference):
         """x_{i+1} = f(x_i, u_i) (`error_model.error_step`)."""
