@@ -564,15 +564,16 @@ IMPORT_TIME = ""  # the coverage context of lines run while importing (no test)
 
 def coverage_map(scratch: Scratch, path: pathlib.Path, timeout: float) -> dict:
     """{module: {line: [test node ids]}} of the unmutated tree, from one coverage run of the
-    default test set (`pytest -m "not slow" --cov=nmpc_jax --cov-context=test`, with
-    NMPC_TRACE_EACH_TEST=1 so that every test traces the code it runs afresh: a trace that jax
-    has cached runs no Python and would be credited to the first test only). A line run only
-    while importing (module level, a default, a decorator) has the context IMPORT_TIME. Kept
-    in `path` (per tree) and read back when it exists."""
+    default test set (`pytest -m "not slow" --cov=nmpc_jax --cov-context=test`). A trace jax
+    has cached runs no Python, so a line is credited to the first test of a test file that
+    traces it (tests/conftest.py drops jax's caches after each file, and each file runs in
+    one process); `selected_tests` therefore selects whole files. A line run only while
+    importing (module level, a default, a decorator) has the context IMPORT_TIME. Kept in
+    `path` (per tree) and read back when it exists."""
     if path.exists():
         return json.loads(path.read_text())
     data_file = scratch.dir / ".coverage"
-    env = dict(scratch.env, NMPC_TRACE_EACH_TEST="1", COVERAGE_FILE=str(data_file))
+    env = dict(scratch.env, COVERAGE_FILE=str(data_file))
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "not slow",
            "--cov=nmpc_jax", "--cov-context=test", "--cov-report="]  # fmt: skip
     start = time.monotonic()
@@ -619,13 +620,13 @@ def scope_lines(module: str) -> dict[str, tuple[int, int]]:
 
 
 def selected_tests(m: Mutant, cmap: dict | None) -> list[str]:
-    """The pytest arguments that run the tests covering mutant `m`, the most specific first.
+    """The test files that run mutant `m`, the most specific first.
 
-    With a coverage map: the tests that ran m's line; for a line run only at import time (a
-    module-level constant, a default of an argument or a field, which act wherever the scope
-    is used) the tests that ran any line of its scope (its function or class; the whole
-    module at module level); grouped by test file, the files of the TESTS table first, then
-    by how many of the tests cover it. No map, or nothing covered: the files of `test_files`."""
+    With a coverage map: the files whose tests ran m's line; for a line run only at import
+    time (a module-level constant, a default of an argument or a field, which act wherever
+    the scope is used) the files whose tests ran any line of its scope (its function or
+    class; the whole module at module level); the files of the TESTS table first, then by
+    how many of their tests cover it. No map, or nothing covered: the files of `test_files`."""
     fallback = [f"tests/{f}" for f in test_files(m.path)]
     lines = (cmap or {}).get(m.path)
     if not lines:
@@ -638,13 +639,12 @@ def selected_tests(m: Mutant, cmap: dict | None) -> list[str]:
                 ids |= set(ctx) - {IMPORT_TIME}
     if not ids:
         return fallback
-    by_file: dict[str, list[str]] = {}
-    for node in sorted(ids):
-        by_file.setdefault(node.split("::")[0], []).append(node)
+    count: dict[str, int] = {}
+    for node in ids:
+        count[node.split("::")[0]] = count.get(node.split("::")[0], 0) + 1
     table = [f"tests/{f}" for f in TESTS.get(m.path, [])]
-    order = sorted(by_file, key=lambda f: (table.index(f) if f in table else len(table),
-                                           -len(by_file[f]), f))  # fmt: skip
-    return [node for f in order for node in by_file[f]]
+    return sorted(count, key=lambda f: (table.index(f) if f in table else len(table),
+                                        -count[f], f))  # fmt: skip
 
 
 def check_table() -> list[str]:
@@ -863,10 +863,8 @@ def main(argv=None) -> int:
                 continue
             tests = selected_tests(m, cmap)
             key = " ".join(tests)
-            chosen_files = list(dict.fromkeys(t.split("::")[0] for t in tests))
             row = dict(number=i, key=m.key, where=m.where, operator=m.operator,
-                       before=m.before, after=m.after, tests=chosen_files,
-                       test_count=len(tests))  # fmt: skip
+                       before=m.before, after=m.after, tests=tests)  # fmt: skip
             if not tests:
                 results[i] = dict(row, outcome="survived", seconds=0.0, detail="no test file")
                 continue

@@ -33,13 +33,3 @@ def _release_compiled_programs():
     yield
     jax.clear_caches()
     gc.collect()
-
-
-@pytest.fixture(autouse=True)
-def _trace_each_test_afresh():
-    """With NMPC_TRACE_EACH_TEST=1 (the coverage map of benchmarks/mutation.py), drop jax's
-    traces before each test, so that every test traces the library code it runs and its
-    coverage records those lines (a cached trace runs no Python)."""
-    if os.environ.get("NMPC_TRACE_EACH_TEST") == "1":
-        jax.clear_caches()
-    yield
