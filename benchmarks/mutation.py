@@ -29,8 +29,12 @@ of EXCLUDED (with the reason). The draw is uniform over every (site, edit) of nm
 Each mutant runs in a scratch copy of the tree (the files git tracks or would track), never
 in the working tree: the mutated module is written there (by `ast.unparse` of the edited
 tree; every module's unparse is checked to parse back to the same tree), the tests run from
-there (`python -m pytest -x -q -m "not slow"` on the module's test files: the TESTS table,
-else a test file named after the module, else the files that import it), with PYTHONPATH and
+there (`python -m pytest -x -q -m "not slow"` on the test files that reach the mutant: by
+default, `--select coverage`, the files whose tests ran its line in one coverage run of the
+unmutated default set, made once per tree and kept (`coverage_map`; a line run only at
+import time takes the files that ran its function, class or module), the TESTS table's files
+first; with `--select table`, or for a line no test ran, the TESTS table, else a test file
+named after the module, else the files that import it), with PYTHONPATH and
 the working directory on the copy, so that `import nmpc_jax` and every subprocess of a test
 read the mutant (checked at the start), and the module is restored after the run. Outcomes:
 killed (a test failed or errored), timeout (over `--timeout-factor` times the tests' own
