@@ -1,6 +1,7 @@
 """The CasADi formulation of the benchmark peers (benchmarks/peers/casadi_problem.py) against
-our horizon cost: the same J̄(U) for the same U, x0 and window, to 1e-9 relative. Skipped
-unless the `bench` extra (casadi) is installed."""
+our horizon cost: the same J̄(U) for the same U, x0 and window, to 1e-9 relative (the
+path-following problem's: to 1e-10, and its gradient to 1e-8). Skipped unless the `bench`
+extra (casadi) is installed."""
 
 from __future__ import annotations
 
@@ -125,3 +126,77 @@ def test_otter_casadi_cost_and_ipopt_optimum():
     tight = nj.BFGSOptions(cost_tol=0.0, grad_tol=1e-9, max_iterations=500)
     bfgs = nj.bfgs_solve(prob, U0, x0, window, tight)
     assert_reaches_ipopt(prob, U0, x0, window, bfgs)
+
+
+# ---- the path-following problem ------------------------------------------------------------
+
+from benchmarks.peers.casadi_problem import CasadiPathProblem  # noqa: E402
+
+PAPER_PATH = nj.path_from_sections(nj.paper_sections(), nj.delfimx())
+
+
+def _path_bounds(nx):
+    """Bounds that the random cases violate: the lateral error within ±0.2 m, the absolute
+    path speed v_s in [0.9, 1.1] m/s and progress s ≤ 100 m, the inputs within ±[8, 3, 20]."""
+    lower, upper, weight = np.full(nx, -np.inf), np.full(nx, np.inf), np.zeros(nx)
+    lower[4], upper[4], weight[4] = -0.2, 0.2, 10.0
+    upper[nx - 2], weight[nx - 2] = 100.0, 1.0
+    lower[nx - 1], upper[nx - 1], weight[nx - 1] = 0.9, 1.1, 50.0
+    return nj.Bounds(jnp.asarray(lower), jnp.asarray(upper), jnp.asarray(weight),
+                     jnp.asarray([-8.0, -3.0, -20.0]), jnp.asarray([8.0, 3.0, 20.0]),
+                     jnp.asarray([0.02, 0.05, 1e-4]))  # fmt: skip
+
+
+def _path_case(integral, penalties, start, speed, seed):
+    """(problem, window) on the paper's path with a current, the plan from s = start at the
+    plan speed `speed` (off the assignment: v_e ≠ 0), and random (U: (N, 3), x0)."""
+    nx = nj.path_state_dim(integral)
+    prob = nj.PathFollowingProblem(nj.delfimx(), PAPER_PATH, horizon=N, sample_time=TS,
+                                   integral=integral,
+                                   bounds=_path_bounds(nx) if penalties else None)  # fmt: skip
+    progress = start + TS * speed * np.arange(N + 1)
+    window, _ = nj.path_window(prob, progress, speed, jnp.asarray([0.1, -0.2]))
+    rng = np.random.default_rng(seed)
+    U = np.concatenate([rng.normal(scale=6.0, size=(N, 2)), rng.normal(scale=30.0, size=(N, 1))],
+                       axis=1)  # fmt: skip
+    scale = [0.3, 0.1, 0.05, 1.0, 1.0, 0.2, *([3.0, 3.0] if integral else []), 10.0, 10.0,
+             0.5, 0.2]  # fmt: skip
+    return prob, window, U, rng.normal(size=nx) * np.asarray(scale)
+
+
+@pytest.mark.parametrize(
+    "integral, penalties, start",
+    [(True, False, 70.8), (False, True, 115.6), (True, True, 30.0)],
+)  # the line→arc join, the arc→circle join (both crossed inside the window), the line
+def test_casadi_path_cost_and_gradient_equal_ours(integral, penalties, start):
+    """The CasADi build of `PathFollowingProblem`: J̄(U) to 1e-10 and ∂J̄/∂U to 1e-8 of our
+    AD (relative, float64), with a current, the target off its assignment, a join crossed,
+    and (with penalties) F_S active on the craft, the absolute s, v_s and the inputs."""
+    prob, window, U, x0 = _path_case(integral, penalties, start, 1.2, 5 + integral)
+    peer = CasadiPathProblem(prob)
+    for seed in range(2):
+        Uk = U * (1.0 + 0.5 * seed)
+        ours, grad = nj.ad_value_and_gradient(prob, jnp.asarray(Uk), jnp.asarray(x0), window)
+        assert peer.cost(Uk, x0, *window) == pytest.approx(float(ours), rel=1e-10)
+        theirs = peer.gradient(Uk, x0, *window)
+        scale = float(jnp.max(jnp.abs(grad)))
+        np.testing.assert_allclose(theirs, np.asarray(grad), rtol=0, atol=1e-8 * scale)
+        if penalties:
+            plain = nj.horizon_cost(prob.replace(bounds=None), jnp.asarray(Uk),
+                                    jnp.asarray(x0), window)  # fmt: skip
+            assert float(ours) > float(plain) * (1 + 1e-6)  # the penalties are active
+
+
+def test_gauss_newton_reaches_ipopt_optimum_on_the_path():
+    """`gauss_newton_solve` (tight) on the path problem reaches IPOPT's optimum of its CasADi
+    build from the same start: the cost to 1e-8 relative, U to 1e-4."""
+    prob, window, _, _ = _path_case(True, False, 20.0, 1.0, 3)
+    x0 = jnp.zeros(prob.state_dim).at[3:6].set(jnp.asarray([0.0, 1.0, 0.3]))  # 1 m off, 17°
+    U0 = jnp.zeros((N, 3))
+    tight = nj.GaussNewtonOptions(cost_tol=0.0, grad_tol=1e-9, max_iterations=200)
+    ours = nj.gauss_newton_solve(prob, U0, x0, window, tight)
+    assert int(ours.result) == nj.Result.CONVERGED, nj.result_name(ours.result)
+    U, cost, iterations, status = IpoptSolver(prob).solve(np.asarray(U0), np.asarray(x0), *window)
+    assert status == "Solve_Succeeded" and iterations > 0
+    assert cost == pytest.approx(float(ours.cost), rel=1e-8)
+    np.testing.assert_allclose(U, ours.x, rtol=0, atol=1e-4)
