@@ -3,6 +3,7 @@
     python benchmarks/run.py            # everything (~5 min on a quiet 2-core machine)
     python benchmarks/run.py --quick    # the same tables, fewer samples and sizes (~3 min)
     python benchmarks/run.py --only nmpc peers --out outputs/benchmarks
+    python benchmarks/run.py --only path   # the path-following problem (not in the default set)
 
 Sections (each runs in fresh worker processes, this script re-invoked with `--worker`, so
 that compiled code, thread pools and x64 mode never leak between measurements):
@@ -32,6 +33,13 @@ that compiled code, thread pools and x64 mode never leak between measurements):
   solver pinned to one core (`taskset -c 0`; IPOPT is single-threaded either way). Rows
   marked "host" call `nj.HostSolver` (problem and options compiled in, NumPy in, one array
   back), the way a deployed controller calls a code-generated solver.
+- path (run with `--only path`; ~4 min a worker, as is and pinned): the path-following horizon
+  problem (`nj.PathFollowingProblem`, task=path_following's path NMPC on the paper path)
+  against CasADi + IPOPT (`benchmarks.peers.casadi_problem.CasadiPathProblem`): a cold solve
+  and the closed loop's sequence of problems, BFGS and Gauss–Newton (the problem as an
+  argument, and compiled into the program) warm started from their shifted solutions, per
+  step time (median, p95) and cost gap to IPOPT's; and the warm closed-loop step of the path
+  NMPC against the tracking NMPC's (the same solver, horizon and initial state).
 - kernels (pinned to one core): the building blocks of a real-time-iteration step, each
   timed inside a jitted scan (window, linearisation, Riccati, a cost rollout, the adjoint,
   plant, measurement, one whole solve), and the cost per lane of a 10 × 10 product alone
@@ -61,7 +69,8 @@ from benchmarks.machine import machine_info
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 XLA_SINGLE = "--xla_cpu_multi_thread_eigen=false"
 TIGHT = dict(cost_tol=0.0, grad_tol=1e-8, max_iterations=1000, max_evaluations=10000)
-SECTIONS = ("nmpc", "threads", "gradients", "batched", "peers", "kernels")
+SECTIONS = ("nmpc", "threads", "gradients", "batched", "peers", "path", "kernels")
+DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "path")  # path: --only path
 
 
 def _stats_ms(seconds) -> dict:
@@ -69,8 +78,8 @@ def _stats_ms(seconds) -> dict:
 
     a = 1e3 * np.asarray(seconds, dtype=float)
     return {"median": float(np.median(a)), "p90": float(np.percentile(a, 90)),
-            "p99": float(np.percentile(a, 99)), "max": float(a.max()), "mean": float(a.mean()),
-            "n": int(a.size)}  # fmt: skip
+            "p95": float(np.percentile(a, 95)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()), "mean": float(a.mean()), "n": int(a.size)}  # fmt: skip
 
 
 def _median_s(fn, repeats):
@@ -87,10 +96,10 @@ def _median_s(fn, repeats):
 # ------------------------------------------------------------------------------ workers
 
 
-def default_config(horizon: int):
+def default_config(horizon: int, extra=()):
     """The main job's default config (conf/track.yaml with its default groups, composed with
     Hydra's compose API and typed as `config.TrackConfig`), with controller.horizon = N, the
-    blind paper cases only and no LQR baseline."""
+    blind paper cases only and no LQR baseline; `extra`: more overrides."""
     from hydra import compose, initialize_config_dir
 
     from experiments import config  # registers the schema
@@ -100,6 +109,7 @@ def default_config(horizon: int):
         "controller.baseline=false",
         "current=paper_pair",
         "current.modes=[blind]",
+        *extra,
     ]
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         cfg = config.to_object(compose(config_name="track", overrides=overrides))
@@ -184,6 +194,43 @@ def _solver_label(solver: str, iterations_per_sample=None) -> str:
     return f"gauss-newton RTI {iterations_per_sample}"
 
 
+def _jit_step(controller, plant, ref, s0, acting, key, steps: int, ts) -> dict:
+    """The closed loop's step (measure, controller step, plant step) as one jitted call per
+    sample from Python, timed call by call with its dispatch, over `steps` samples from s0
+    (`acting`: the command acting during the first sample; ref: a reference or a path task):
+    {"ms": stats, "ms_warm": stats without the first 10 samples, "iterations_mean"}."""
+    import jax
+    import numpy as np
+
+    from nmpc_jax.sim.plant import measure, plant_step
+    from nmpc_jax.sim.realtime import device_leaves
+
+    treedef, leaves = device_leaves((controller, plant, ref))
+
+    @jax.jit
+    def step(leaves, carry, k):
+        controller_, plant_, ref_ = jax.tree_util.tree_unflatten(treedef, leaves)
+        s, ctrl, acting_, key_ = carry
+        key_, sub = jax.random.split(key_)
+        y = measure(plant_, s, sub)
+        ctrl, o = controller_.step(ctrl, y, ref_, k)
+        nxt = plant_step(plant_, s, acting_, ts)
+        return (nxt.state, ctrl, o.command, key_), o.iterations
+
+    carry = (s0, controller.init(ref, None), acting, key)
+    ks = [jax.device_put(np.int32(k)) for k in range(steps)]
+    jax.block_until_ready(step(leaves, carry, ks[0]))
+    times, iters = [], []
+    for k in range(steps):
+        t0 = time.perf_counter()
+        carry, n_it = step(leaves, carry, ks[k])
+        jax.block_until_ready(carry)
+        times.append(time.perf_counter() - t0)
+        iters.append(n_it)
+    return {"ms": _stats_ms(times), "iterations_mean": float(np.mean(np.asarray(iters))),
+            "ms_warm": _stats_ms(times[10:])}  # fmt: skip
+
+
 def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian=False,
                 solver="bfgs", iterations_per_sample=None) -> dict:  # fmt: skip
     import dataclasses
@@ -195,7 +242,6 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     import nmpc_jax as nj
     from nmpc_jax.analysis.metrics import budget_hit_codes
     from nmpc_jax.sim.plant import measure, plant_step
-    from nmpc_jax.sim.realtime import device_leaves
 
     # float32: built in float64 (the Riccati terminal weight needs it), then every floating
     # leaf cast to float32; x64 stays on, and the dtype of the results is recorded as a check
@@ -237,32 +283,7 @@ def worker_nmpc(horizon: int, steps: int | None, cold_repeats: int, keep_hessian
     }
 
     # the same step, one jitted call per sample, timed call by call
-    treedef, leaves = device_leaves((nmpc, plant, ref))
-
-    @jax.jit
-    def step(leaves, carry, k):
-        controller, plant_, ref_ = jax.tree_util.tree_unflatten(treedef, leaves)
-        s, ctrl, acting, key_ = carry
-        key_, sub = jax.random.split(key_)
-        y = measure(plant_, s, sub)
-        ctrl, o = controller.step(ctrl, y, ref_, k)
-        nxt = plant_step(plant_, s, acting, ts)
-        return (nxt.state, ctrl, o.command, key_), (o.iterations, o.cost)
-
-    carry = (s0, nmpc.init(ref, None), ref.n[0], key)
-    ks = [jax.device_put(np.int32(k)) for k in range(steps)]
-    jax.block_until_ready(step(leaves, carry, ks[0]))
-    times, iters, costs = [], [], []
-    for k in range(steps):
-        t0 = time.perf_counter()
-        carry, (n_it, cost) = step(leaves, carry, ks[k])
-        jax.block_until_ready(carry)
-        times.append(time.perf_counter() - t0)
-        iters.append(n_it)
-        costs.append(cost)
-    out["jit_step"] = {"ms": _stats_ms(times),
-                       "iterations_mean": float(np.mean(np.asarray(iters)))}  # fmt: skip
-    out["jit_step"]["ms_warm"] = _stats_ms(times[10:])  # without the first 2 s (transient)
+    out["jit_step"] = _jit_step(nmpc, plant, ref, s0, ref.n[0], key, steps, ts)
 
     # the controller step alone through nj.HostController (controller and reference compiled
     # in, its state kept on the device), the plant and the sensors simulated outside the timer
@@ -485,12 +506,216 @@ def worker_batched(batches, steps: int, solvers=("bfgs",), modes=("vmap", "map")
 
 def _shift(U_prev, n_prev, n_next):
     """The warm start of every solver: the previous solution in absolute commands shifted by
-    one stage (last repeated) and re-referenced to the new window's trims (NMPC._warm_start)."""
+    one stage (last repeated) and re-referenced to the new window's trims (NMPC._warm_start;
+    U: (N, n_u), the trims n: (N + 1, 2) of the craft's inputs, a path problem's a_s column
+    has no trim)."""
     import numpy as np
 
-    commands = np.asarray(U_prev) + np.asarray(n_prev)[1:]
+    U_prev = np.asarray(U_prev)
+    extra = ((0, 0), (0, U_prev.shape[1] - 2))
+    trims_prev, trims_next = (np.pad(np.asarray(n)[1:], extra) for n in (n_prev, n_next))
+    commands = U_prev + trims_prev
     shifted = np.concatenate([commands[1:], commands[-1:]])
-    return shifted - np.asarray(n_next)[1:]
+    return shifted - trims_next
+
+
+def _problem_sequence(controller, plant_, ref_, s0_, acting, key, steps_, ts):
+    """(x0_k: (K, n_x), window_k stacked: (K, N + 1, …)) of the closed loop's K problems from
+    s0 (the controller's prepare, iterate and finish at every sample; ref_: a reference or a
+    path task; `acting`: the command acting during the first sample). Jit it with
+    static_argnames="steps_"."""
+    import jax
+    import jax.numpy as jnp
+
+    from nmpc_jax.sim.plant import measure, plant_step
+
+    ctrl0 = controller.init(ref_, None)
+
+    def body(carry, k):
+        s, ctrl, acting_, key_ = carry
+        key_, sub = jax.random.split(key_)
+        y = measure(plant_, s, sub)
+        prepared = controller.prepare(ctrl, y, ref_, k)
+        ctrl, o = controller.finish(ctrl, controller.iterate(prepared))
+        nxt = plant_step(plant_, s, acting_, ts)
+        return (nxt.state, ctrl, o.command, key_), prepared.args[1:]
+
+    return jax.lax.scan(body, (s0_, ctrl0, acting, key), jnp.arange(steps_))[1]
+
+
+def _race(solvers: dict, U0, x0s, windows, trims, cold_repeats: int, reference: str):
+    """(cold, sequence) of each solver fn(U, x0, window) → (U, cost, iterations): a cold solve
+    from U0 at the first problem (median of cold_repeats after one call that compiles or
+    builds), then the K problems (x0s[k], windows[k]) in turn, each solver warm started from
+    its own shifted solution (`_shift`, trims[k]: window k's n: (N + 1, 2)); the solvers take
+    turns at every step, so that a change of machine load hits them alike. gap = (J − J_ref)
+    / |J_ref| per step against the solver named `reference`."""
+    import numpy as np
+
+    cold = {}
+    for name, fn in solvers.items():
+        fn(U0, x0s[0], windows[0])  # compile / build
+        t = _median_s(lambda fn=fn: fn(U0, x0s[0], windows[0]), cold_repeats)
+        _, f, it = fn(U0, x0s[0], windows[0])
+        cold[name] = {"ms": 1e3 * t, "cost": f, "iterations": it}
+    seq = {name: {"times": [], "costs": [], "iterations": []} for name in solvers}
+    current = dict.fromkeys(solvers, U0)
+    for k in range(len(windows)):
+        for name, fn in solvers.items():
+            U = current[name]
+            if k > 0:
+                U = _shift(U, trims[k - 1], trims[k])
+            t0 = time.perf_counter()
+            U, f, it = fn(U, x0s[k], windows[k])
+            seq[name]["times"].append(time.perf_counter() - t0)
+            seq[name]["costs"].append(f)
+            seq[name]["iterations"].append(it)
+            current[name] = U
+    ref_cost = np.asarray(seq[reference]["costs"])
+    ref_cold = cold[reference]["cost"]
+    for c in cold.values():
+        c["gap"] = (c["cost"] - ref_cold) / abs(ref_cold)
+    summary = {}
+    for name, r in seq.items():
+        gap = (np.asarray(r["costs"]) - ref_cost) / np.abs(ref_cost)
+        summary[name] = {
+            "ms": _stats_ms(r["times"]),
+            "ms_warm": _stats_ms(r["times"][10:]),
+            "iterations_mean": float(np.mean(r["iterations"])),
+            "gap_median": float(np.median(gap)),
+            "gap_max": float(gap.max()),
+            "within_0p1pct": float(np.mean(gap <= 1e-3)),
+        }
+    return cold, summary
+
+
+def _jax_runner(prob, solve, opts):
+    """fn(U, x0, window) → (U, cost, iterations) of the jitted solve(prob, U, x0, window,
+    opts), the problem and options as device arrays (not Python floats converted at every
+    call), the results fetched in one transfer."""
+    import jax
+    import jax.numpy as jnp
+
+    opts = jax.tree_util.tree_map(jax.device_put, opts)
+
+    def fn(U, x, w):
+        sol = solve(prob, jnp.asarray(U), jnp.asarray(x), w, opts)
+        U, f, it = jax.device_get((sol.x, sol.cost, sol.iterations))
+        return U, float(f), int(it)
+
+    return fn
+
+
+def _path_setup(horizon: int):
+    """(cfg, path NMPC, plant, task, s0) of `task=path_following` on the paper path without
+    current, as experiments/track.py's `simulate_path` builds them (the paper's initial
+    state, the path NMPC's default weights and the paper's stop rule)."""
+    import jax.numpy as jnp
+
+    import nmpc_jax as nj
+
+    cfg = default_config(horizon, ["task=path_following"])
+    from experiments import builders, config
+
+    case = {c.name: c for c in config.cases(cfg)}["no_current"]
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    task = builders.build_path_task(cfg, vehicle, case)
+    nmpc = builders.build_path_controllers(cfg, vehicle, case)["nmpc"]
+    plant = builders.build_plant(cfg, vehicle, case)
+    init = cfg.scenario.initial
+    s0 = nj.plant_initial_state(plant, jnp.asarray(init.eta), jnp.asarray(init.nu),
+                                task.start_input)  # fmt: skip
+    return cfg, nmpc, plant, task, s0
+
+
+def _scan_ms(controller, plant, ref, s0, key, steps: int, ts) -> dict:
+    """The whole closed loop as one jitted `closed_loop` scan: compile (first call − second)
+    and the fastest of three runs per step [ms]."""
+    import jax
+
+    from nmpc_jax.sim.closed_loop import closed_loop_unchecked
+
+    loop = jax.jit(closed_loop_unchecked, static_argnames="steps")
+    t0 = time.perf_counter()
+    jax.block_until_ready(loop(controller, plant, ref, s0, key, steps, ts))
+    first = time.perf_counter() - t0
+    best = min(_median_s(lambda: jax.block_until_ready(
+        loop(controller, plant, ref, s0, key, steps, ts)), 1) for _ in range(3))  # fmt: skip
+    return {"mean_ms": 1e3 * best / steps, "compile_s": first - best}
+
+
+def worker_path(horizon: int, steps: int, cold_repeats: int, loop_steps: int | None) -> dict:
+    """The path-following horizon problem against CasADi + IPOPT on the paper path, and the
+    path NMPC's closed-loop step against the tracking NMPC's (docs/benchmarks.md)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import nmpc_jax as nj
+    from benchmarks.peers.casadi_problem import IpoptSolver
+
+    cfg, nmpc, plant, task, s0 = _path_setup(horizon)
+    prob = nmpc.problem
+    ts = cfg.sample_time
+    key = jax.random.PRNGKey(cfg.seed)
+    out = {"horizon": horizon, "steps": steps}
+
+    # the sequence of problems of the path NMPC's closed loop (paper's stop rule)
+    record = jax.jit(_problem_sequence, static_argnames="steps_")
+    x0s, stacked = record(nmpc, plant, task, s0, task.start_input, key, steps, ts)
+    x0s = np.asarray(x0s)
+    wnp = [nj.PathStages(*(np.asarray(a[k]) for a in stacked)) for k in range(steps)]
+    windows = [jax.tree_util.tree_map(jnp.asarray, w) for w in wnp]
+    out["progress"] = [float(w.progress[0]) for w in wnp]  # the target's s at each problem
+
+    ipopt = IpoptSolver(prob)
+    statuses = []
+
+    def run_ipopt(U, x, w):
+        U, f, it, status = ipopt.solve(U, x, *(np.asarray(a) for a in w))
+        statuses.append(status)
+        return U, f, it
+
+    device_prob = jax.tree_util.tree_map(jax.device_put, prob)
+    solve_bfgs = jax.jit(lambda p, U, x, w, o: nj.bfgs_solve(p, U, x, w, o))
+    _, _, solve_gn = _options("gauss_newton")
+    paper, gn = nmpc.options, nj.GaussNewtonOptions()
+
+    def compiled_in(solve, opts):
+        # the problem and the options constants of the program: only U, x0 and the window
+        # cross at a call (`nj.HostSolver` takes tracking problems only)
+        inner = jax.jit(lambda U, x, w: solve(prob, U, x, w, opts))
+        return _jax_runner(None, lambda _, U, x, w, o: inner(U, x, w), None)
+
+    solvers = {
+        "bfgs (paper rule)": _jax_runner(device_prob, solve_bfgs, paper),
+        "bfgs (tight)": _jax_runner(device_prob, solve_bfgs, paper._replace(**TIGHT)),
+        "gauss-newton (paper rule)": _jax_runner(device_prob, solve_gn, gn),
+        "gauss-newton (tight)": _jax_runner(device_prob, solve_gn, gn._replace(**TIGHT)),
+        "bfgs (paper rule), compiled in": compiled_in(nj.bfgs_solve, paper),
+        "gauss-newton (paper rule), compiled in": compiled_in(nj.gauss_newton_solve, gn),
+        "casadi+ipopt": run_ipopt,
+    }
+    U0 = np.zeros((horizon, prob.input_dim))
+    trims = [w.n for w in wnp]
+    out["cold"], out["sequence"] = _race(solvers, U0, x0s, windows, trims, cold_repeats,
+                                         "casadi+ipopt")  # fmt: skip
+    names, counts = np.unique(statuses, return_counts=True)
+    out["ipopt_status"] = {str(n): int(c) for n, c in zip(names, counts)}
+
+    # the warm closed-loop step: the path NMPC against the tracking NMPC (the same solver,
+    # horizon, plant and initial state), over the same number of samples
+    _, tracking, plant_t, ref, s0_t = _setup(horizon)
+    available = min(ref.time.shape[0] - 1 - horizon, task.time.shape[0] - 1)
+    n_loop = available if loop_steps is None else min(loop_steps, available)
+    out["loop_steps"] = n_loop
+    out["closed_loop"] = {
+        "tracking": _jit_step(tracking, plant_t, ref, s0_t, ref.n[0], key, n_loop, ts)
+        | {"scan": _scan_ms(tracking, plant_t, ref, s0_t, key, n_loop, ts)},
+        "path": _jit_step(nmpc, plant, task, s0, task.start_input, key, n_loop, ts)
+        | {"scan": _scan_ms(nmpc, plant, task, s0, key, n_loop, ts)},
+    }
+    return out
 
 
 def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
@@ -502,29 +727,15 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
     from benchmarks.peers.casadi_problem import IpoptSolver
     from benchmarks.peers.jax_peers import optax_lbfgs, scipy_bfgs
     from nmpc_jax.ocp.reference import horizon_window
-    from nmpc_jax.sim.plant import measure, plant_step
 
     cfg, nmpc, plant, ref, s0 = _setup(horizon)
     prob = nmpc.problem
     out = {"horizon": horizon, "steps": steps}
 
     # the sequence of problems of our closed loop (paper's stop rule): x0_k and window_k
-    def record(controller, plant_, ref_, s0_, key, steps_, ts):
-        ctrl0 = controller.init(ref_, None)
-
-        def body(carry, k):
-            s, ctrl, acting, key_ = carry
-            key_, sub = jax.random.split(key_)
-            y = measure(plant_, s, sub)
-            prepared = controller.prepare(ctrl, y, ref_, k)
-            ctrl, o = controller.finish(ctrl, controller.iterate(prepared))
-            nxt = plant_step(plant_, s, acting, ts)
-            return (nxt.state, ctrl, o.command, key_), prepared.args[1]
-
-        return jax.lax.scan(body, (s0_, ctrl0, ref_.n[0], key), jnp.arange(steps_))[1]
-
-    x0s = np.asarray(jax.jit(record, static_argnames="steps_")(
-        nmpc, plant, ref, s0, jax.random.PRNGKey(cfg.seed), steps, cfg.sample_time))  # fmt: skip
+    record = jax.jit(_problem_sequence, static_argnames="steps_")
+    x0s = np.asarray(record(nmpc, plant, ref, s0, ref.n[0], jax.random.PRNGKey(cfg.seed), steps,
+                            cfg.sample_time)[0])  # fmt: skip
     windows = [horizon_window(ref, k, horizon, prob.sample_time, False) for k in range(steps)]
     windows = [jax.tree_util.tree_map(jnp.asarray, w) for w in windows]
     wnp = [(np.asarray(w.nu), np.asarray(w.n), np.asarray(w.psi)) for w in windows]
@@ -540,14 +751,7 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
     _, _, solve_gn = _options("gauss_newton")
 
     def run_ours(opts, solve=solve):
-        opts = jax.tree_util.tree_map(jax.device_put, opts)
-
-        def fn(U, x, w):
-            sol = solve(prob, jnp.asarray(U), jnp.asarray(x), w, opts)
-            U, f, it = jax.device_get((sol.x, sol.cost, sol.iterations))
-            return U, float(f), int(it)
-
-        return fn
+        return _jax_runner(prob, solve, opts)
 
     def run_ipopt(U, x, w):
         U, f, it, _ = ipopt.solve(U, x, *(np.asarray(a) for a in w))
@@ -591,42 +795,11 @@ def worker_peers(horizon: int, steps: int, cold_repeats: int) -> dict:
         "scipy bfgs": run_scipy,
         "optax lbfgs": run_optax(1e-5),
     }
-    # cold: from U = 0 at the paper's initial state (the first problem of the sequence)
-    cold = {}
-    for name, fn in solvers.items():
-        fn(U0, x0s[0], windows[0])  # compile / build
-        t = _median_s(lambda fn=fn: fn(U0, x0s[0], windows[0]), cold_repeats)
-        _, f, it = fn(U0, x0s[0], windows[0])
-        cold[name] = {"ms": 1e3 * t, "cost": f, "iterations": it}
-    out["cold"] = cold
-    # the closed loop's sequence, warm started from each solver's own shifted solution; the
-    # solvers take turns at every step, so that a change of machine load hits them alike
-    seq = {name: {"times": [], "costs": [], "iterations": []} for name in solvers}
-    current = dict.fromkeys(solvers, U0)
-    for k in range(steps):
-        for name, fn in solvers.items():
-            U = current[name]
-            if k > 0:
-                U = _shift(U, wnp[k - 1][1], wnp[k][1])
-            t0 = time.perf_counter()
-            U, f, it = fn(U, x0s[k], windows[k])
-            seq[name]["times"].append(time.perf_counter() - t0)
-            seq[name]["costs"].append(f)
-            seq[name]["iterations"].append(it)
-            current[name] = U
-    ref_cost = np.asarray(seq["casadi+ipopt"]["costs"])
-    summary = {}
-    for name, r in seq.items():
-        gap = (np.asarray(r["costs"]) - ref_cost) / np.abs(ref_cost)
-        summary[name] = {
-            "ms": _stats_ms(r["times"]),
-            "ms_warm": _stats_ms(r["times"][10:]),
-            "iterations_mean": float(np.mean(r["iterations"])),
-            "gap_median": float(np.median(gap)),
-            "gap_max": float(gap.max()),
-            "within_0p1pct": float(np.mean(gap <= 1e-3)),
-        }
-    out["sequence"] = summary
+    # cold: from U = 0 at the paper's initial state (the first problem of the sequence); then
+    # the closed loop's sequence, warm started from each solver's own shifted solution
+    trims = [n for _, n, _ in wnp]
+    out["cold"], out["sequence"] = _race(solvers, U0, x0s, windows, trims, cold_repeats,
+                                         "casadi+ipopt")  # fmt: skip
     return out
 
 
@@ -753,7 +926,7 @@ def worker_kernels(horizon: int, length: int, batches) -> dict:
 
 
 WORKERS = {"nmpc": worker_nmpc, "gradients": worker_gradients, "batched": worker_batched,
-           "peers": worker_peers, "kernels": worker_kernels}  # fmt: skip
+           "peers": worker_peers, "path": worker_path, "kernels": worker_kernels}  # fmt: skip
 
 
 def run_worker(name: str, kwargs: dict, out_file: str) -> None:
@@ -838,6 +1011,12 @@ def plan(quick: bool, only):
         jobs.append(("peers", kw, {}, (), "peers"))
         if shutil.which("taskset"):  # every solver on one core, as a real-time process runs
             jobs.append(("peers", kw, {}, ("taskset", "-c", "0"), "peers: taskset -c 0"))
+    if "path" in only:
+        kw = {"horizon": 30, "steps": 60 if quick else 300, "cold_repeats": 5 if quick else 10,
+              "loop_steps": 300 if quick else None}  # fmt: skip
+        jobs.append(("path", kw, {}, (), "path"))
+        if shutil.which("taskset"):
+            jobs.append(("path", kw, {}, ("taskset", "-c", "0"), "path: taskset -c 0"))
     if "kernels" in only:
         kw = {"horizon": 30, "length": 200 if quick else 1000, "batches": [64, 1024]}
         prefix = ("taskset", "-c", "0") if shutil.which("taskset") else ()
@@ -847,6 +1026,49 @@ def plan(quick: bool, only):
 
 def _f(v, spec=".3f"):
     return "—" if v is None else format(v, spec)
+
+
+def _path_report(r: dict) -> list[str]:
+    """The tables of one `path` worker."""
+    ip = r["sequence"]["casadi+ipopt"]["ms"]["median"]
+    ipc = r["cold"]["casadi+ipopt"]["ms"]
+    pinned = r["label"].partition(": ")[2]
+    progress = r["progress"]
+    status = ", ".join(f"{n} {c}" for n, c in r["ipopt_status"].items())
+    lines = ["", f"### The path-following problem against CasADi + IPOPT (N = {r['horizon']}, "
+             f"float64{', ' + pinned if pinned else ''})", "",
+             f"Closed-loop sequence: the {r['steps']} problems (x0_k, window_k) of the path "
+             f"NMPC's closed loop on the paper path from the paper's initial state (the target "
+             f"from s = {progress[0]:.1f} to {progress[-1]:.1f} m), each solver warm started "
+             "from its own shifted solution; gap = (J − J_IPOPT) / |J_IPOPT|; cold: from "
+             f"U = 0 at the first problem. IPOPT's returns (warm and cold calls): {status}.", "",
+             "| solver | warm median [ms] | p95 | IPOPT / this (median) | iter/step | gap median "
+             "| gap max | steps within 0.1 % | cold [ms] | cold gap | IPOPT / this (cold) |",
+             "|" + "---|" * 11]  # fmt: skip
+    for name, s in r["sequence"].items():
+        c = r["cold"][name]
+        lines.append(
+            f"| {name} | {s['ms']['median']:.3f} | {s['ms']['p95']:.3f} | "
+            f"{ip / s['ms']['median']:.1f} | {s['iterations_mean']:.1f} | "
+            f"{s['gap_median']:.1e} | {s['gap_max']:.1e} | {100 * s['within_0p1pct']:.0f} % | "
+            f"{c['ms']:.2f} | {c['gap']:.1e} | {ipc / c['ms']:.1f} |"
+        )
+    loop = r["closed_loop"]
+    base = loop["tracking"]
+    lines += ["", f"Warm closed-loop step, ms: the path NMPC against the tracking NMPC (BFGS, "
+              f"paper's rule, N = {r['horizon']}, the paper's initial state, {r['loop_steps']} "
+              "samples each; jit step: one jitted call a sample from Python; scan: one "
+              "`closed_loop` scan per sample)", "",
+              "| controller | jit step median | p95 | p99 | scan mean | iter/step | "
+              "median / tracking's | scan / tracking's |", "|" + "---|" * 8]  # fmt: skip
+    for name, c in loop.items():
+        lines.append(
+            f"| {name} | {c['ms']['median']:.3f} | {c['ms']['p95']:.3f} | {c['ms']['p99']:.3f} "
+            f"| {c['scan']['mean_ms']:.3f} | {c['iterations_mean']:.2f} | "
+            f"{c['ms']['median'] / base['ms']['median']:.2f} | "
+            f"{c['scan']['mean_ms'] / base['scan']['mean_ms']:.2f} |"
+        )
+    return lines
 
 
 def report(results: dict) -> str:
@@ -943,6 +1165,8 @@ def report(results: dict) -> str:
                 f"{100 * s['within_0p1pct']:.0f} % | {c['ms']:.2f} | {c['cost']:.6g} | "
                 f"{ipc / c['ms']:.1f} |"
             )
+    for r in by("path"):
+        lines += _path_report(r)
     for r in by("kernels"):
         pinned = r["label"].partition(": ")[2]
         lines += ["", f"### Where a real-time-iteration step goes (N = {r['horizon']}, float64"
@@ -968,7 +1192,7 @@ def report(results: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
+    parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(DEFAULT_SECTIONS))
     parser.add_argument("--out", type=pathlib.Path, default=ROOT / "outputs" / "benchmarks")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     parser.add_argument("--kwargs", help=argparse.SUPPRESS)
