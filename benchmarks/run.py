@@ -1050,7 +1050,7 @@ def _path_report(r: dict) -> list[str]:
         lines.append(
             f"| {name} | {s['ms']['median']:.3f} | {s['ms']['p95']:.3f} | "
             f"{ip / s['ms']['median']:.1f} | {s['iterations_mean']:.1f} | "
-            f"{s['gap_median']:.1e} | {s['gap_max']:.1e} | {100 * s['within_0p1pct']:.0f} % | "
+            f"{s['gap_median']:.1e} | {s['gap_max']:.1e} | {100 * s['within_0p1pct']:.1f} % | "
             f"{c['ms']:.2f} | {c['gap']:.1e} | {ipc / c['ms']:.1f} |"
         )
     loop = r["closed_loop"]
