@@ -33,7 +33,7 @@ that compiled code, thread pools and x64 mode never leak between measurements):
   solver pinned to one core (`taskset -c 0`; IPOPT is single-threaded either way). Rows
   marked "host" call `nj.HostSolver` (problem and options compiled in, NumPy in, one array
   back), the way a deployed controller calls a code-generated solver.
-- path (run with `--only path`; ~4 min a worker, as is and pinned): the path-following horizon
+- path (run with `--only path`; ~5 min a worker, as is and pinned): the path-following horizon
   problem (`nj.PathFollowingProblem`, task=path_following's path NMPC on the paper path)
   against CasADi + IPOPT (`benchmarks.peers.casadi_problem.CasadiPathProblem`): a cold solve
   and the closed loop's sequence of problems, BFGS and Gauss–Newton (the problem as an
@@ -1012,7 +1012,8 @@ def plan(quick: bool, only):
         if shutil.which("taskset"):  # every solver on one core, as a real-time process runs
             jobs.append(("peers", kw, {}, ("taskset", "-c", "0"), "peers: taskset -c 0"))
     if "path" in only:
-        kw = {"horizon": 30, "steps": 60 if quick else 300, "cold_repeats": 5 if quick else 10,
+        # 600 samples: the target passes both joins of the paper path (s = 72, 117 m)
+        kw = {"horizon": 30, "steps": 60 if quick else 600, "cold_repeats": 5 if quick else 10,
               "loop_steps": 300 if quick else None}  # fmt: skip
         jobs.append(("path", kw, {}, (), "path"))
         if shutil.which("taskset"):
