@@ -585,6 +585,8 @@ def _race(solvers: dict, U0, x0s, windows, trims, cold_repeats: int, reference: 
             "gap_median": float(np.median(gap)),
             "gap_max": float(gap.max()),
             "within_0p1pct": float(np.mean(gap <= 1e-3)),
+            "cost_median": float(np.median(r["costs"])),
+            "gaps": gap.tolist(),
         }
     return cold, summary
 
