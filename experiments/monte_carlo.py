@@ -107,13 +107,20 @@ import nmpc_jax as nj
 from experiments import builders, common, config, track
 from experiments.monte_carlo_summary import (
     COLUMNS,
+    PATH_COLUMNS,
+    PATH_SPEED_COLUMNS,
+    WAVE_COLUMNS,
     current_figure,
     histogram_figure,
+    path_run_metrics,
+    path_speed_rows,
+    path_table_rows,
     replay_figure,
     run_metrics,
     speed_figure,
     summarise,
     table_rows,
+    wave_rows,
 )
 from nmpc_jax.analysis import plotting
 from nmpc_jax.extend import require
@@ -161,6 +168,25 @@ def kind(name: str) -> Kind:
 
 
 DEFAULT_CONTROLLERS = ("nmpc", "nmpc_integral", "lqr", "nmpc_integral_estimated")
+# task=path_following (module docstring): the path NMPC (`controller.*`, the path weights of
+# track.py) blind to the current, `nmpc_path_estimated` fed by the current EKF (its window
+# re-trimmed for the estimate, as track.py's mode estimated); the LOS baseline (`los.*`, the
+# mode its name says), blind or fed by the same EKF (as track.py flies it in mode estimated)
+PATH_CONTROLLERS = (
+    "nmpc_path",
+    "nmpc_path_estimated",
+    "alos",
+    "alos_estimated",
+    "ilos",
+    "ilos_estimated",
+)
+
+
+def task_controllers(task: str) -> tuple[str, ...]:
+    """The controller names a campaign of `task` may run."""
+    return PATH_CONTROLLERS if task == "path_following" else CONTROLLERS
+
+
 # the catamaran's, each drawn × (1 + U(−m, m)), in this order; a campaign uses its craft's
 # `model_coefficients` (`campaign_fields`)
 MISMATCH_FIELDS = MODEL_COEFFICIENTS
@@ -170,6 +196,20 @@ N_UNIFORMS = 6 + len(MISMATCH_FIELDS)  # the catamaran's: 16
 def campaign_fields(vehicle) -> tuple[str, ...]:
     """The coefficients the campaign perturbs: the craft's `model_coefficients`, in order."""
     return model_coefficients(vehicle)
+
+
+@dataclasses.dataclass
+class SeaStates:
+    """Random sea states (`monte_carlo.waves`, module docstring): each run draws H_s [m], T_p [s]
+    and the direction the waves travel towards [deg, from north] uniformly in these ranges,
+    and its own wave phases; gamma, spreading and components as `waves.*` (conf/waves/)."""
+
+    Hs: list[float] = dataclasses.field(default_factory=lambda: [0.0, 1.0])
+    Tp: list[float] = dataclasses.field(default_factory=lambda: [3.0, 6.0])
+    direction_deg: list[float] = dataclasses.field(default_factory=lambda: [0.0, 360.0])
+    gamma: float = 3.3
+    spreading: str | None = None
+    components: int = 64
 
 
 @dataclasses.dataclass
@@ -197,6 +237,11 @@ class MonteCarloOptions:
     # S: with -m, a multirun of S jobs (shard = [k, S], k < S) into one folder, hydra.sweep.dir;
     # the last to finish sums up (module docstring)
     shards: int | None = None
+    # random sea states: null (calm water, the campaign as without waves) or the fields of
+    # SeaStates, e.g. {Hs: [0.0, 1.0], Tp: [3.0, 6.0], direction_deg: [0.0, 360.0]} (those not
+    # given: SeaStates' defaults); `sea_states` reads it (typed Any: a mapping given on the
+    # command line replaces the null)
+    waves: typing.Any = None
 
 
 @dataclasses.dataclass
@@ -212,17 +257,21 @@ def validate(cfg: MonteCarloConfig) -> None:
     library checks its own options (the batched loop's, the plant's noise)."""
     # the campaign draws its currents (the `current` group is unused), so the track config's
     # rule "gnss needs mode estimated" is checked here per controller instead
-    for key, value, off in (("waves.name", cfg.waves.name, "none"),
-                            ("estimator.waves", cfg.estimator.waves, False),
-                            ("estimator.gate", cfg.estimator.gate, None),
+    o = cfg.monte_carlo
+    for key, value, off in (("estimator.gate", cfg.estimator.gate, None),
                             ("sensors.outage", cfg.sensors.outage, None),
                             ("sensors.outliers", cfg.sensors.outliers, None)):  # fmt: skip
-        require(value == off, key, "the campaign runs in calm water with faultless sensors; "
-                f"leave it {off}", value)  # fmt: skip
+        require(value == off, key, f"the campaign runs with faultless sensors; leave it {off}",
+                value)  # fmt: skip
+    require(cfg.waves.name == "none", "waves.name", "the campaign draws its sea states: leave "
+            "it none and set monte_carlo.waves (ranges of Hs, Tp, direction_deg)",
+            cfg.waves.name)  # fmt: skip
+    require(not cfg.estimator.waves or o.waves is not None, "estimator.waves",
+            "the wave filter needs the campaign's sea states: set monte_carlo.waves (or leave "
+            "it false)", cfg.estimator.waves)  # fmt: skip
     paper = dataclasses.replace(cfg.sensors, suite="paper")
     vehicle = config.validate(dataclasses.replace(cfg, sensors=paper))["vehicle"]
     nj.Sensors(suite=cfg.sensors.suite)
-    o = cfg.monte_carlo
     keys = {"chunk_size": "chunk_size", "vectorize": "vectorize", "stop_error": "lost_m",
             "plant.pose_noise": "pose_noise", "plant.velocity_noise": "velocity_noise"}  # fmt: skip
     with config.named({lib: f"monte_carlo.{key}" for lib, key in keys.items()}):
@@ -233,7 +282,8 @@ def validate(cfg: MonteCarloConfig) -> None:
         require(ok, f"monte_carlo.{key}", rule, got)
 
     def interval(key, value, lo, hi=math.inf):
-        ok = len(value) == 2 and all(math.isfinite(v) for v in value)
+        ok = isinstance(value, (list, tuple)) and len(value) == 2
+        ok = ok and all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
         need(ok and lo <= value[0] <= value[1] <= hi, key,
              f"a range [low, high] with {lo} ≤ low ≤ high ≤ {hi}", value)  # fmt: skip
 
@@ -244,12 +294,13 @@ def validate(cfg: MonteCarloConfig) -> None:
         "an integer ≥ 1 dividing chunk_size (every vmapped group the same size)",
         o.vectorize,
     )
+    allowed = task_controllers(cfg.task)
     need(
         len(o.controllers) >= 1
         and len(set(o.controllers)) == len(o.controllers)
-        and all(c in CONTROLLERS for c in o.controllers),
+        and all(c in allowed for c in o.controllers),
         "controllers",
-        f"a non-empty list of distinct names from {list(CONTROLLERS)}",
+        f"with task={cfg.task} a non-empty list of distinct names from {list(allowed)}",
         o.controllers,
     )
     need(
@@ -322,6 +373,15 @@ def validate(cfg: MonteCarloConfig) -> None:
         f"null or a run index in [0, runs = {o.runs})",
         o.replay,
     )
+    w = sea_states(o)
+    if w is not None:
+        interval("waves.Hs", w.Hs, 0.0)
+        interval("waves.Tp", w.Tp, 0.0)
+        need(w.Tp[0] > 0, "waves.Tp", "a range [low, high] with 0 < low ≤ high", w.Tp)
+        interval("waves.direction_deg", w.direction_deg, -360.0, 720.0)
+        with config.named({"waves": "monte_carlo.waves"}):
+            nj.SeaState(w.Hs[1], w.Tp[1], 0.0, gamma=w.gamma, spreading=w.spreading,
+                        components=w.components)  # fmt: skip
 
 
 # ------------------------------------------------------------------------------ the draws
@@ -349,7 +409,8 @@ def draw(o: MonteCarloOptions, indices, seed: int, fields=MISMATCH_FIELDS) -> di
     """The physical draws of the runs `indices` (see the module docstring), as numpy arrays:
     current (B, 3), factors (B, K) the mismatch scale of each of `fields` (the craft's model
     coefficients, default the catamaran's), motor_time_constant (B,), offset (B, 3) [x, y, ψ]
-    added to the reference's start pose, noise_key (B, 2). The transforms run in Python
+    added to the reference's (the path's) start pose, noise_key (B, 2), and with
+    `monte_carlo.waves` the sea states of `draw_sea_states`. The transforms run in Python
     floats, run by run."""
     k = len(fields)
     u, noise_keys = _uniforms_and_noise_keys(run_keys(seed, indices), 6 + k)
@@ -368,13 +429,61 @@ def draw(o: MonteCarloOptions, indices, seed: int, fields=MISMATCH_FIELDS) -> di
         theta = 2.0 * math.pi * row[4 + k]
         psi = math.radians(o.initial_heading_error_deg) * (2.0 * row[5 + k] - 1.0)
         offset.append([rho * math.cos(theta), rho * math.sin(theta), psi])
+    w = sea_states(o)
+    sea = {} if w is None else draw_sea_states(w, indices, seed)
     return {
         "current": np.asarray(current),
         "factors": np.asarray(factors),
         "motor_time_constant": np.asarray(tau),
         "offset": np.asarray(offset),
         "noise_key": np.asarray(noise_keys),
+        **sea,
     }
+
+
+def sea_states(o: MonteCarloOptions) -> SeaStates | None:
+    """The campaign's `SeaStates` (None: calm water); a key SeaStates has not is named."""
+    if o.waves is None:
+        return None
+    fields = [f.name for f in dataclasses.fields(SeaStates)]
+    require(isinstance(o.waves, dict), "monte_carlo.waves", f"null or a mapping of {fields}",
+            o.waves)  # fmt: skip
+    for key in o.waves:
+        require(key in fields, f"monte_carlo.waves.{key}", f"unknown key; allowed: {fields}", key)
+    return SeaStates(**o.waves)
+
+
+WAVE_STREAM = 1  # run i's sea state comes from fold_in(k_i, WAVE_STREAM), apart from u
+
+
+@jax.jit
+def _sea_uniforms_and_keys(keys):
+    """Per run: the 3 uniforms of its sea state and the key of its wave phases, from
+    k_w = fold_in(k_i, WAVE_STREAM) (integer arithmetic, as `_uniforms_and_noise_keys`)."""
+
+    def one(key):
+        k_draw, k_phases = jax.random.split(jax.random.fold_in(key, WAVE_STREAM))
+        return jax.random.uniform(k_draw, (3,), dtype=jnp.float64), k_phases
+
+    return jax.vmap(one)(keys)
+
+
+def draw_sea_states(w: SeaStates, indices, seed: int) -> dict:
+    """The sea states of the runs `indices` (module docstring): Hs (B,) [m], Tp (B,) [s],
+    wave_direction_deg (B,), wave_key (B, 2) (the key of the run's `wave_components`)."""
+    u, keys = _sea_uniforms_and_keys(run_keys(seed, indices))
+    scaled = [[lo + (hi - lo) * a for a, (lo, hi) in zip(row, (w.Hs, w.Tp, w.direction_deg))]
+              for row in np.asarray(u).tolist()]  # fmt: skip
+    hs, tp, direction = (np.asarray(c) for c in zip(*scaled))
+    return {"Hs": hs, "Tp": tp, "wave_direction_deg": direction, "wave_key": np.asarray(keys)}
+
+
+def sea_components(w: SeaStates, d: dict, b: int):
+    """The plant's `WaveComponents` of run b of the draws d."""
+    sea = nj.SeaState(float(d["Hs"][b]), float(d["Tp"][b]),
+                      math.radians(float(d["wave_direction_deg"][b])), gamma=w.gamma,
+                      spreading=w.spreading, components=w.components)  # fmt: skip
+    return nj.wave_components(sea, jnp.asarray(d["wave_key"][b]))
 
 
 # ------------------------------------------------------------------------- the batch
@@ -382,9 +491,10 @@ def draw(o: MonteCarloOptions, indices, seed: int, fields=MISMATCH_FIELDS) -> di
 
 @dataclasses.dataclass(frozen=True)
 class Setup:
-    """What every run shares: the nominal craft, the reference, the controllers, and per
-    controller its (sensors, estimator) pair ((None, None): the plant's `measure`, no filter);
-    fields: the craft's model coefficients the plants perturb (`campaign_fields`)."""
+    """What every run shares: the nominal craft, the reference (task=path_following: the
+    `PathTask`), the controllers, and per controller its (sensors, estimator) pair ((None,
+    None): the plant's `measure`, no filter); fields: the craft's model coefficients the
+    plants perturb (`campaign_fields`)."""
 
     vehicle: nj.Craft
     ref: nj.Reference
@@ -402,14 +512,20 @@ def measurement_noise(cfg: MonteCarloConfig) -> list[float]:
     return list(cfg.sensors.noise)
 
 
-def build_observer(cfg: MonteCarloConfig, vehicle, name: str):
+def build_observer(cfg: MonteCarloConfig, vehicle, name: str, peak_period=None):
     """(sensors, estimator) of controller `name`: (None, None) unless it is `*_estimated`; then
     the current EKF of the nominal vehicle (`estimator.*`, R = diag(max(std, noise_floor)²) of
-    the campaign's measurement noise) and, for gnss, the `Sensors` suite that measures."""
+    the campaign's measurement noise) and, for gnss, the `Sensors` suite that measures. With
+    `peak_period` T_p [s] (a run's sea state, `estimator.waves=true`) the filter has the wave
+    model of ω_0 = 2π/T_p (`builders.build_wave_model`)."""
     if not kind(name).estimated:
         return None, None
     est = cfg.estimator
     noise = measurement_noise(cfg)
+    waves = None
+    if peak_period is not None:
+        sea = dataclasses.replace(cfg.waves, Tp=float(peak_period))
+        waves = builders.build_wave_model(dataclasses.replace(cfg, waves=sea))
     ekf = nj.CurrentEKF(
         vehicle,
         sample_time=cfg.sample_time,
@@ -419,6 +535,7 @@ def build_observer(cfg: MonteCarloConfig, vehicle, name: str):
         initial_std=jnp.asarray(est.initial_std, dtype=jnp.float64),
         suite=cfg.sensors.suite,
         substeps=est.substeps,
+        **({} if waves is None else {"waves": waves}),
     )
     sensors = None
     if cfg.sensors.suite != "paper":
@@ -426,7 +543,47 @@ def build_observer(cfg: MonteCarloConfig, vehicle, name: str):
     return sensors, ekf
 
 
+def run_observer(cfg: MonteCarloConfig, s: Setup, name: str, d: dict):
+    """(sensors, estimator) of controller `name` for the runs of the draws d: the shared pair
+    of `s.observers`, but with `estimator.waves=true` one filter per run, each with the wave
+    model of its run's T_p (a `Batched`)."""
+    sensors, estimator = s.observers[name]
+    if estimator is None or not cfg.estimator.waves:
+        return sensors, estimator
+    filters = [build_observer(cfg, s.vehicle, name, tp)[1] for tp in d["Tp"]]
+    return sensors, _all_batched(filters)
+
+
+def setup_path(cfg: MonteCarloConfig) -> Setup:
+    """`setup` for task=path_following: the `PathTask` of `path` and the path controllers."""
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    case = config.Case("monte_carlo", (0.0, 0.0, 0.0), "blind")
+    task = builders.build_path_task(cfg, vehicle, case)
+    controllers, observers = {}, {}
+    for name in cfg.monte_carlo.controllers:
+        base = kind(name).base
+        if base == "nmpc_path":
+            one = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller,
+                                                                          kind="nmpc"))  # fmt: skip
+            controllers[name] = builders.build_path_controllers(one, vehicle, case)["nmpc"]
+        else:
+            one = dataclasses.replace(
+                cfg, controller=dataclasses.replace(cfg.controller, kind="lqr"),
+                los=dataclasses.replace(cfg.los, mode=base),
+            )  # fmt: skip
+            controllers[name] = builders.build_path_controllers(one, vehicle, case)[base]
+        observers[name] = build_observer(cfg, vehicle, name)
+    steps = builders.path_steps(cfg, task)
+    return Setup(vehicle, task, controllers, steps, observers, campaign_fields(vehicle))
+
+
+def is_path_task(cfg: MonteCarloConfig) -> bool:
+    return cfg.task == "path_following"
+
+
 def setup(cfg: MonteCarloConfig) -> Setup:
+    if is_path_task(cfg):
+        return setup_path(cfg)
     vehicle = builders.build_vehicle(cfg.vehicle)
     case = config.Case("monte_carlo", (0.0, 0.0, 0.0), "blind")
     ref = builders.build_reference(cfg, vehicle, case)
@@ -456,10 +613,17 @@ def setup(cfg: MonteCarloConfig) -> Setup:
 def plants_and_states(cfg: MonteCarloConfig, s: Setup, d: dict):
     """One Plant and one initial state per run of the draws d; every plant leaf batched."""
     o = cfg.monte_carlo
+    sea = sea_states(o)
     plants, states = [], []
-    eta_start = np.asarray(s.ref.eta[0])
+    if is_path_task(cfg):  # the path's start: its first point, on its course
+        start = s.ref.path.point(0.0)
+        eta_start = np.asarray([*np.asarray(start.position), float(start.course)])
+        n_start = s.ref.start_input
+    else:
+        eta_start, n_start = np.asarray(s.ref.eta[0]), s.ref.n[0]
     nu0 = jnp.asarray(cfg.scenario.initial.nu, dtype=jnp.float64)
     for b in range(d["current"].shape[0]):
+        waves = {} if sea is None else {"waves": sea_components(sea, d, b)}
         true = scale_coefficients(
             s.vehicle, {name: float(f) for name, f in zip(s.fields, d["factors"][b])}
         )
@@ -470,10 +634,11 @@ def plants_and_states(cfg: MonteCarloConfig, s: Setup, d: dict):
             pose_noise=jnp.asarray(o.pose_noise, dtype=jnp.float64),
             velocity_noise=jnp.asarray(o.velocity_noise, dtype=jnp.float64),
             substeps=cfg.scenario.plant.substeps,
+            **waves,
         )
         plants.append(plant)
         eta0 = jnp.asarray(eta_start + d["offset"][b])
-        states.append(nj.plant_initial_state(plant, eta0, nu0, s.ref.n[0]))
+        states.append(nj.plant_initial_state(plant, eta0, nu0, n_start))
     return _all_batched(plants), jnp.stack(states)
 
 
@@ -498,7 +663,7 @@ def simulate(cfg: MonteCarloConfig, s: Setup, name: str, indices, pad_to: int | 
     d = draw(o, indices, cfg.seed, s.fields)
     plants, s0 = plants_and_states(cfg, s, d)
     vectorize = None if o.vectorize >= len(indices) else o.vectorize
-    sensors, estimator = s.observers[name]
+    sensors, estimator = run_observer(cfg, s, name, d)
     traj = nj.batched_closed_loop(
         s.controllers[name], plants, s.ref, s0, d["noise_key"], steps=s.steps,
         chunk_size=len(indices), vectorize=vectorize, stop_error=o.lost_m,
@@ -515,7 +680,9 @@ def replay_alone(cfg: MonteCarloConfig, s: Setup, name: str, index: int):
         d = draw(o, [index], cfg.seed, s.fields)
         plants, s0 = plants_and_states(cfg, s, d)
         plant = plants.run(0)
-        sensors, estimator = s.observers[name]
+        sensors, estimator = run_observer(cfg, s, name, d)
+        if isinstance(estimator, Batched):
+            estimator = estimator.run(0)
         traj = nj.closed_loop(
             s.controllers[name], plant, s.ref, s0[0], jnp.asarray(d["noise_key"][0]), s.steps,
             stop_error=o.lost_m, sensors=sensors, estimator=estimator,
@@ -543,8 +710,13 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
     for key in ("runs", "controllers", "worst", "histogram_bins", "replay", "shard", "shards"):
         o.pop(key)
     k = kind(name)
-    if not k.estimated:
-        o.pop("estimated_terminal")  # it changes only the estimated NMPCs
+    path = is_path_task(cfg)
+    if not k.estimated or path:
+        o.pop("estimated_terminal")  # it changes only the estimated (tracking) NMPCs
+    if o["waves"] is None:  # calm water: the campaigns without waves keep their fingerprints
+        o.pop("waves")
+    else:  # every field of the sea states, defaults included
+        o["waves"] = dataclasses.asdict(sea_states(cfg.monte_carlo))
     controller = dataclasses.asdict(cfg.controller)
     if not k.recovery:  # only the supervised controllers read it (the names say which)
         controller.pop("recovery")
@@ -574,6 +746,20 @@ def fingerprint(cfg: MonteCarloConfig, name: str) -> str:
                 "estimator": estimator_fields(cfg.estimator),
             }
             if k.estimated
+            else {}
+        ),
+        # the path task's (the tracking campaigns keep their fingerprints)
+        **(
+            {
+                "task": cfg.task,
+                "path": dataclasses.asdict(cfg.path),
+                **(
+                    {"los": dataclasses.asdict(dataclasses.replace(cfg.los, mode=k.base))}
+                    if k.base != "nmpc_path"
+                    else {}
+                ),
+            }
+            if path
             else {}
         ),
         "float64": True,
@@ -631,6 +817,18 @@ def load_chunk(path: pathlib.Path, expected: str) -> dict:
     return arrays
 
 
+def metrics(cfg: MonteCarloConfig, s: Setup, name: str, traj, d: dict) -> dict:
+    """The per-run metrics of a batch of controller `name` (`monte_carlo_summary`): the
+    campaign's, and on a path spec §11's (`path_run_metrics`)."""
+    o = cfg.monte_carlo
+    vehicle = None if isinstance(s.vehicle, nj.Vehicle) else s.vehicle
+    if is_path_task(cfg):
+        return path_run_metrics(traj, cfg.sample_time, o.divergence_m, s.ref.path,
+                                d["current"], vehicle=vehicle)  # fmt: skip
+    return run_metrics(traj, cfg.sample_time, o.divergence_m, d["current"], kind(name).recovery,
+                       vehicle=vehicle)  # fmt: skip
+
+
 def mine(o: MonteCarloOptions, j: int) -> bool:
     """Whether chunk j is this process's (all of them without a shard)."""
     return o.shard is None or j % o.shard[1] == o.shard[0]
@@ -670,10 +868,7 @@ def campaign(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
                 continue
             tc = time.perf_counter()
             traj, d = simulate(cfg, s, name, range(a, b), pad_to=o.chunk_size)
-            m = run_metrics(
-                traj, cfg.sample_time, o.divergence_m, d["current"], kind(name).recovery,
-                vehicle=None if isinstance(s.vehicle, nj.Vehicle) else s.vehicle,
-            )  # fmt: skip
+            m = metrics(cfg, s, name, traj, d)
             seconds = time.perf_counter() - tc
             common.write_npz(
                 chunk_path(outdir, name, a, b),
@@ -738,6 +933,14 @@ def gather(cfg: MonteCarloConfig, outdir: pathlib.Path, name: str) -> dict:
 # --------------------------------------------------------------------------------- the job
 
 
+def difference(a, b) -> float:
+    """max |a − b| of two records of a run's metric, 0 where both are the same number (an
+    infinity included) or both NaN (e.g. the completion time of a run that did not complete)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    same = (a == b) | (np.isnan(a) & np.isnan(b))
+    return float(np.max(np.where(same, 0.0, np.abs(a - b)), initial=0.0))
+
+
 def replay(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
     """Simulate run `monte_carlo.replay` alone for each controller; compare with its chunk."""
     o = cfg.monte_carlo
@@ -747,22 +950,14 @@ def replay(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
     stop = min(start + o.chunk_size, o.runs)
     for name in o.controllers:
         traj, d = replay_alone(cfg, s, name, i)
-        m = run_metrics(
-            traj, cfg.sample_time, o.divergence_m, d["current"], kind(name).recovery,
-            vehicle=None if isinstance(s.vehicle, nj.Vehicle) else s.vehicle,
-        )  # fmt: skip
+        m = metrics(cfg, s, name, traj, d)
         one = {k: v[0].tolist() for k, v in m.items()}
         entry = {"metrics": one, "draws": {k: v[0].tolist() for k, v in d.items()}}
         path = chunk_path(outdir, name, start, stop)
         if path.exists():
             saved = load_chunk(path, fingerprint(cfg, name))
             j = i - start
-            diffs = {
-                k: float(
-                    np.max(np.abs(np.asarray(saved[k][j], float) - np.asarray(m[k][0], float)))
-                )
-                for k in m
-            }
+            diffs = {k: difference(saved[k][j], m[k][0]) for k in m}
             entry["campaign_chunk"] = str(path.relative_to(outdir))
             entry["max_abs_difference"] = diffs
             entry["equal"] = all(v == 0.0 for v in diffs.values())
@@ -776,7 +971,7 @@ def replay(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup) -> dict:
         f"{name}/{f}": np.asarray(getattr(tr, f)) for name, tr in runs_traj.items() for f in fields
     }
     for name, tr in runs_traj.items():
-        for f in ("estimate", "reference_feasible"):
+        for f in ("estimate", "reference_feasible", "progress", "completed", "wave_motion"):
             if getattr(tr, f, None) is not None:
                 arrays[f"{name}/{f}"] = np.asarray(getattr(tr, f))
     common.write_npz(outdir / "replay" / f"run_{i:06d}.npz", **arrays)
@@ -819,12 +1014,25 @@ def sum_up(cfg: MonteCarloConfig, outdir: pathlib.Path, s: Setup, timing: dict) 
     tables, the figures); `timing`: this process's computing (`campaign`)."""
     o = cfg.monte_carlo
     per = {name: gather(cfg, outdir, name) for name in o.controllers}
-    summary = {name: summarise(cfg, r, outdir, s.fields) for name, r in per.items()}
+    sea = sea_states(o)
+    hs = None if sea is None else sea.Hs
+    summary = {name: summarise(cfg, r, outdir, s.fields, hs) for name, r in per.items()}
     for t in timing.values():
         n = t["runs_computed"]
         t["step_solves_per_s"] = n * s.steps / t["wall_s"] if n and t["wall_s"] > 0 else None
     rows = table_rows(summary)
     md = common.write_table(rows, outdir / "summary.csv", outdir / "summary.md", COLUMNS)
+    tables = []  # the path task's and the waves' own tables: (name, rows, columns)
+    if is_path_task(cfg):
+        tables += [
+            ("path_summary", path_table_rows(summary), PATH_COLUMNS),
+            ("path_by_current_speed", path_speed_rows(summary), PATH_SPEED_COLUMNS),
+        ]
+    if o.waves is not None:
+        tables.append(("by_wave_height", wave_rows(summary), WAVE_COLUMNS))
+    for fname, table, columns in tables:
+        md += "\n" + common.write_table(table, outdir / f"{fname}.csv", outdir / f"{fname}.md",
+                                        columns)  # fmt: skip
     if cfg.plots:
         fig = histogram_figure(per, o.histogram_bins)
         common.write_figure(outdir / "histograms.png", fig, dpi=120)

@@ -16,19 +16,40 @@ hits and solve failures (`nmpc_jax.analysis.metrics.budget_hit_codes`, `SOLVE_FA
 fallback totals and the worst runs (largest max error, lost ones first) with their keys and
 replay commands. An infinite quantile shows as inf in summary.md and as null in metrics.json
 (JSON has no infinity).
+
+In waves (runs with `Trajectory.wave_motion`), per run also docs/waves.md's figures: the LF
+error after 30 s is `error_mean_after_30s` (the plant's state is the LF motion);
+`total_error_mean_after_30s` the same for the total pose p + p_w; `actuator_activity_rms_after_30s`
+√(mean_k ‖n_k − n_{k−1}‖²) of the applied modes over the record's steps from 30 s on; per
+controller their quantiles and a table by bins of H_s (`by_wave_height`).
+
+On a path (`path_run_metrics`): the campaign's errors are about the target the controller
+chose, over the record up to completion (as track.py's); spec §11's metrics
+(`nmpc_jax.path_metrics`: the cross-track error's mean and max after 30 s, the completion time
+and along-track speed, NaN where not completed) beside them; `lost` is the stop rule's on the
+cross-track error (`lost_m`, spec §11's 50 m by default), `diverged` a cross-track error above
+`divergence_m` anywhere in the record (or a non-finite run). Per controller: the cross-track
+quantiles (a lost or non-finite run an infinite error), the completed and lost fractions, and
+a table by current speed (`path_by_current_speed`).
 """
 
 from __future__ import annotations
 
 import pathlib
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 import nmpc_jax as nj
 from experiments import builders
 from nmpc_jax.analysis import plotting
-from nmpc_jax.analysis.metrics import SOLVE_FAILURES, budget_hit_codes, settle_index
+from nmpc_jax.analysis.metrics import (
+    SOLVE_FAILURES,
+    budget_hit_codes,
+    settle_index,
+    total_position_error,
+)
 from nmpc_jax.estimation.estimator import CURRENT
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
@@ -93,6 +114,13 @@ def run_metrics(
         extra["estimate_updates_skipped"] = np.sum(live & np.asarray(traj.skipped), axis=1)
     if recovery:
         extra["recovery_steps"] = np.sum(live & (traj.fallback == nj.Fallback.RECOVERY), axis=1)
+    if getattr(traj, "wave_motion", None) is not None:
+        total = total_position_error(traj)
+        total = np.where(np.isfinite(total), total, np.inf)
+        extra["total_error_mean_after_30s"] = np.where(
+            after.any(axis=1), _masked_mean(total, after), total[np.arange(B), last]
+        )
+        extra["actuator_activity_rms_after_30s"] = _activity(traj.applied, settle, last)
     return extra | {
         "error_mean": _masked_mean(e_finite, record),
         "error_max": err_max,
@@ -114,6 +142,52 @@ def run_metrics(
         "fallback_counts": falls,  # (B, 3): steps per nmpc_jax.Fallback code 0 … 2
         "validity_violations": np.sum(live & _invalid(vehicle, cmd), axis=1),
         "control_effort": np.sqrt(effort),
+    }
+
+
+def _activity(applied, settle: int, last: np.ndarray) -> np.ndarray:
+    """√(mean_k ‖n_k − n_{k−1}‖²) over the steps max(settle, 1) ≤ k < last of applied: (B, K, 2)
+    (`nmpc_jax.analysis.metrics.actuator_activity`, run by run; 0 for no such step)."""
+    applied = np.asarray(applied)
+    change = np.sum(np.diff(applied, axis=1) ** 2, axis=-1)  # (B, K − 1): steps 1 … K − 1
+    k = np.arange(1, applied.shape[1])[None, :]
+    mask = (k >= max(settle, 1)) & (k < last[:, None])
+    change = np.where(np.isfinite(change), change, np.inf)
+    return np.sqrt(_masked_mean(change, mask))
+
+
+_cross_track = jax.jit(jax.vmap(jax.vmap(nj.cross_track_error, in_axes=(None, 0)),
+                                in_axes=(None, 0)))  # fmt: skip
+
+
+def path_run_metrics(traj, sample_time: float, divergence_m: float, path, current=None,
+                     vehicle=None) -> dict:  # fmt: skip
+    """Per-run metrics of a batched Trajectory on `path` (module docstring): `run_metrics` over
+    each run's record up to its completion, with `lost`, `stop_step` and `diverged` on the
+    cross-track error, and spec §11's `cross_track_error_mean_after_30s`, `_max_after_30s`,
+    `cross_track_error_max` (the whole record), `completed`, `completion_time` [s] and
+    `along_track_speed_mean` [m/s] (NaN where not completed)."""
+    stopped = np.asarray(traj.stopped, bool)
+    held = traj._replace(stopped=stopped | np.asarray(traj.completed, bool))
+    m = run_metrics(held, sample_time, divergence_m, current, vehicle=vehicle)
+    pos = np.asarray(traj.state)[..., :2]
+    spec = nj.path_metrics(pos, sample_time, path)
+    e = np.asarray(_cross_track(path, jnp.asarray(pos)))
+    e = np.where(np.isfinite(e), e, np.inf)
+    lost = stopped.any(axis=1)
+    nan = lambda values: np.asarray([np.nan if v is None else v for v in values])  # noqa: E731
+    completion = nan(spec["completion_time_s"])
+    xte_max = e.max(axis=1)
+    return m | {
+        "lost": lost,
+        "stop_step": np.where(lost, np.argmax(stopped, axis=1), -1),
+        "diverged": m["nonfinite"] | (xte_max > divergence_m),
+        "cross_track_error_max": xte_max,
+        "cross_track_error_mean_after_30s": np.asarray(spec["cross_track_error_mean_after_30s_m"]),
+        "cross_track_error_max_after_30s": np.asarray(spec["cross_track_error_max_after_30s_m"]),
+        "completed": np.isfinite(completion),
+        "completion_time": completion,
+        "along_track_speed_mean": nan(spec["along_track_speed_mean_mps"]),
     }
 
 
@@ -209,9 +283,10 @@ def _by_current(runs: dict, speed_range, bins: int = SPEED_BINS) -> dict:
     }
 
 
-def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
+def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names, hs_range=None) -> dict:
     """The campaign's figures for one controller from its per-run arrays; each worst run
-    with its replay command (add the campaign's own overrides, .hydra/overrides.yaml)."""
+    with its replay command (add the campaign's own overrides, .hydra/overrides.yaml).
+    hs_range: the range [m] of the drawn H_s in waves (its bins, `wave_summary`)."""
     o = cfg.monte_carlo
     n = runs["index"].size
     lost = runs["lost"]
@@ -285,8 +360,76 @@ def summarise(cfg, runs: dict, outdir: pathlib.Path, factor_names) -> dict:
             if "current_estimate_error_rms_after_30s" in runs
             else {}
         ),
+        **(path_summary(runs, o.current_speed) if "completed" in runs else {}),
+        **(wave_summary(runs, hs_range) if "total_error_mean_after_30s" in runs else {}),
         "worst": worst,
     }
+
+
+def _censored(runs: dict, key: str, inside=None) -> np.ndarray:
+    """runs[key] with a lost run's value infinite (restricted to the runs `inside`)."""
+    x = np.where(runs["lost"], np.inf, runs[key])
+    return x if inside is None else x[inside]
+
+
+def _quantiles_or_none(x: np.ndarray):
+    return _quantiles(x) if x.size else None
+
+
+def path_summary(runs: dict, speed_range, bins: int = SPEED_BINS) -> dict:
+    """A path campaign's figures for one controller (module docstring)."""
+    done = runs["completed"]
+    edges, row = _speed_bins(runs, speed_range, bins)
+    by_speed = []
+    for i in range(bins):
+        inside = row == i
+        n = int(inside.sum())
+        q = _quantiles_or_none(_censored(runs, "cross_track_error_mean_after_30s", inside))
+        by_speed.append({
+            "speed_m_s": [float(edges[i]), float(edges[i + 1])], "runs": n,
+            "cross_track_error_mean_after_30s_m": q,
+            "completed_fraction": float(done[inside].mean()) if n else None,
+            "lost_fraction": float(runs["lost"][inside].mean()) if n else None,
+            "nonfinite_runs": int(runs["nonfinite"][inside].sum()),
+        })  # fmt: skip
+    return {
+        "cross_track_error_mean_after_30s_m": _quantiles(
+            _censored(runs, "cross_track_error_mean_after_30s")
+        ),
+        "cross_track_error_max_after_30s_m": _quantiles(
+            _censored(runs, "cross_track_error_max_after_30s")
+        ),
+        "cross_track_error_max_m": _quantiles(_censored(runs, "cross_track_error_max")),
+        "completed": int(done.sum()),
+        "completed_fraction": float(done.mean()),
+        "completion_time_s": _quantiles_or_none(runs["completion_time"][done]),
+        "along_track_speed_mean_mps": _quantiles_or_none(runs["along_track_speed_mean"][done]),
+        "path_by_current_speed": by_speed,
+    }
+
+
+HS_BINS = 4  # equal bins of the drawn significant wave height
+
+
+def wave_summary(runs: dict, hs_range, bins: int = HS_BINS) -> dict:
+    """A campaign's figures in waves for one controller: the quantiles of the LF and total
+    errors and of the actuator activity after 30 s, overall and in `bins` equal bins of H_s."""
+    keys = {"position_error_lf_mean_after_30s_m": "error_mean_after_30s",
+            "position_error_total_mean_after_30s_m": "total_error_mean_after_30s",
+            "actuator_activity_rms_after_30s": "actuator_activity_rms_after_30s"}  # fmt: skip
+    edges = np.linspace(hs_range[0], hs_range[1], bins + 1)
+    row = np.clip(np.searchsorted(edges, runs["Hs"], side="right") - 1, 0, bins - 1)
+    by_height = []
+    for i in range(bins):
+        inside = row == i
+        by_height.append({
+            "Hs_m": [float(edges[i]), float(edges[i + 1])], "runs": int(inside.sum()),
+            **{out: _quantiles_or_none(_censored(runs, key, inside)) for out, key in keys.items()},
+            "lost": int(runs["lost"][inside].sum()),
+            "nonfinite_runs": int(runs["nonfinite"][inside].sum()),
+        })  # fmt: skip
+    return {**{out: _quantiles(_censored(runs, key)) for out, key in keys.items()},
+            "by_wave_height": by_height}  # fmt: skip
 
 
 def speed_figure(summary: dict):
@@ -370,6 +513,80 @@ def table_rows(summary: dict) -> list[dict]:
             "fallbacks": s["fallbacks"]["shifted"] + s["fallbacks"]["trim"],
             "iterations_mean": s["iterations_mean"],
         })  # fmt: skip
+    return rows
+
+
+PATH_COLUMNS = ["controller", "runs", "xte mean q50", "xte mean q95", "xte mean q99",
+                "xte max q50", "xte max q95", "xte max q99", "completed", "lost", "nonfinite",
+                "completion q50 [s]", "along-track speed q50"]  # fmt: skip
+
+
+def _percent(count: int, fraction: float) -> str:
+    return f"{count} ({100 * fraction:.2f} %)"
+
+
+def path_table_rows(summary: dict) -> list[dict]:
+    """Per controller: the cross-track error after 30 s (mean, max: q50/q95/q99 [m]), the
+    completed, lost and non-finite runs, the median completion time and along-track speed."""
+    rows = []
+    for name, s in summary.items():
+        me, mx = s["cross_track_error_mean_after_30s_m"], s["cross_track_error_max_after_30s_m"]
+        t, v = s["completion_time_s"], s["along_track_speed_mean_mps"]
+        rows.append({
+            "controller": name, "runs": s["runs"], "xte mean q50": me["q50"],
+            "xte mean q95": me["q95"], "xte mean q99": me["q99"], "xte max q50": mx["q50"],
+            "xte max q95": mx["q95"], "xte max q99": mx["q99"],
+            "completed": _percent(s["completed"], s["completed_fraction"]),
+            "lost": _percent(s["lost"], s["lost_fraction"]), "nonfinite": s["nonfinite_runs"],
+            "completion q50 [s]": None if t is None else t["q50"],
+            "along-track speed q50": None if v is None else v["q50"],
+        })  # fmt: skip
+    return rows
+
+
+PATH_SPEED_COLUMNS = ["controller", "current speed [m/s]", "runs", "xte mean q50",
+                      "xte mean q95", "completed", "lost", "nonfinite"]  # fmt: skip
+
+
+def path_speed_rows(summary: dict) -> list[dict]:
+    """Per controller and current speed bin: the cross-track error after 30 s (mean: q50,
+    q95 [m]) and the completed and lost fractions."""
+    rows = []
+    for name, s in summary.items():
+        for b in s["path_by_current_speed"]:
+            q, n = b["cross_track_error_mean_after_30s_m"], b["runs"]
+            rows.append({
+                "controller": name, "current speed [m/s]": "{:.2f}–{:.2f}".format(*b["speed_m_s"]),
+                "runs": n, "xte mean q50": None if q is None else q["q50"],
+                "xte mean q95": None if q is None else q["q95"],
+                "completed": None if not n else f"{100 * b['completed_fraction']:.1f} %",
+                "lost": None if not n else f"{100 * b['lost_fraction']:.1f} %",
+                "nonfinite": b["nonfinite_runs"],
+            })  # fmt: skip
+    return rows
+
+
+WAVE_COLUMNS = ["controller", "Hs [m]", "runs", "LF q50", "LF q95", "total q50", "total q95",
+                "activity q50", "activity q95", "lost", "nonfinite"]  # fmt: skip
+
+
+def wave_rows(summary: dict) -> list[dict]:
+    """Per controller and H_s bin: the LF and total position error after 30 s (mean: q50, q95
+    [m]), the actuator activity after 30 s (q50, q95 [rad/s per sample]), lost and non-finite
+    runs."""
+    rows = []
+    for name, s in summary.items():
+        for b in s["by_wave_height"]:
+            q = lambda key, level, b=b: None if b[key] is None else b[key][level]  # noqa: E731
+            lf, tot = "position_error_lf_mean_after_30s_m", "position_error_total_mean_after_30s_m"
+            act = "actuator_activity_rms_after_30s"
+            rows.append({
+                "controller": name, "Hs [m]": "{:.2f}–{:.2f}".format(*b["Hs_m"]),
+                "runs": b["runs"], "LF q50": q(lf, "q50"), "LF q95": q(lf, "q95"),
+                "total q50": q(tot, "q50"), "total q95": q(tot, "q95"),
+                "activity q50": q(act, "q50"), "activity q95": q(act, "q95"),
+                "lost": b["lost"], "nonfinite": b["nonfinite_runs"],
+            })  # fmt: skip
     return rows
 
 
