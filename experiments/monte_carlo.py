@@ -822,11 +822,12 @@ def metrics(cfg: MonteCarloConfig, s: Setup, name: str, traj, d: dict) -> dict:
     campaign's, and on a path spec §11's (`path_run_metrics`)."""
     o = cfg.monte_carlo
     vehicle = None if isinstance(s.vehicle, nj.Vehicle) else s.vehicle
+    waves = o.waves is not None
     if is_path_task(cfg):
         return path_run_metrics(traj, cfg.sample_time, o.divergence_m, s.ref.path,
-                                d["current"], vehicle=vehicle)  # fmt: skip
+                                d["current"], vehicle=vehicle, waves=waves)  # fmt: skip
     return run_metrics(traj, cfg.sample_time, o.divergence_m, d["current"], kind(name).recovery,
-                       vehicle=vehicle)  # fmt: skip
+                       vehicle=vehicle, waves=waves)  # fmt: skip
 
 
 def mine(o: MonteCarloOptions, j: int) -> bool:

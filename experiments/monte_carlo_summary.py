@@ -17,11 +17,12 @@ fallback totals and the worst runs (largest max error, lost ones first) with the
 replay commands. An infinite quantile shows as inf in summary.md and as null in metrics.json
 (JSON has no infinity).
 
-In waves (runs with `Trajectory.wave_motion`), per run also docs/waves.md's figures: the LF
-error after 30 s is `error_mean_after_30s` (the plant's state is the LF motion);
-`total_error_mean_after_30s` the same for the total pose p + p_w; `actuator_activity_rms_after_30s`
-√(mean_k ‖n_k − n_{k−1}‖²) of the applied modes over the record's steps from 30 s on; per
-controller their quantiles and a table by bins of H_s (`by_wave_height`).
+In waves (`waves=True`: runs with `Trajectory.wave_motion`), per run also docs/waves.md's
+figures: the LF error after 30 s is `error_mean_after_30s` (the plant's state is the LF
+motion); `total_error_mean_after_30s` the same for the total pose p + p_w;
+`actuator_activity_rms_after_30s` √(mean_k ‖n_k − n_{k−1}‖²) of the applied modes over the
+record's steps from 30 s on; per controller their quantiles and a table by bins of H_s
+(`by_wave_height`).
 
 On a path (`path_run_metrics`): the campaign's errors are about the target the controller
 chose, over the record up to completion (as track.py's); spec §11's metrics
@@ -67,6 +68,7 @@ def run_metrics(
     current=None,
     recovery: bool = False,
     vehicle=None,
+    waves: bool = False,
 ) -> dict:
     """Per-run metrics of a batched Trajectory (numpy leaves with a leading axis B): arrays.
     With an estimator's records (`traj.estimate`) and the runs' true currents (B, 3), also
@@ -76,7 +78,8 @@ def run_metrics(
     controller's runs (`nmpc_jax.control.supervisor`), which also get `recovery_steps`, the steps
     its recovery law was in charge (only those: the other controllers' chunk files keep their
     fields). vehicle: the craft whose `invalid_commands` count the validity violations
-    (default: the catamaran's rule |n_d| > n_c, as its own)."""
+    (default: the catamaran's rule |n_d| > n_c, as its own). waves: runs in a seaway (their
+    `wave_motion` recorded), which also get the waves metrics of the module docstring."""
     e = nj.position_error(traj)  # (B, K + 1)
     B, K = traj.stopped.shape
     stopped = np.asarray(traj.stopped, bool)  # (B, K)
@@ -114,7 +117,7 @@ def run_metrics(
         extra["estimate_updates_skipped"] = np.sum(live & np.asarray(traj.skipped), axis=1)
     if recovery:
         extra["recovery_steps"] = np.sum(live & (traj.fallback == nj.Fallback.RECOVERY), axis=1)
-    if getattr(traj, "wave_motion", None) is not None:
+    if waves:
         total = total_position_error(traj)
         total = np.where(np.isfinite(total), total, np.inf)
         extra["total_error_mean_after_30s"] = np.where(
@@ -161,7 +164,7 @@ _cross_track = jax.jit(jax.vmap(jax.vmap(nj.cross_track_error, in_axes=(None, 0)
 
 
 def path_run_metrics(traj, sample_time: float, divergence_m: float, path, current=None,
-                     vehicle=None) -> dict:  # fmt: skip
+                     vehicle=None, waves: bool = False) -> dict:  # fmt: skip
     """Per-run metrics of a batched Trajectory on `path` (module docstring): `run_metrics` over
     each run's record up to its completion, with `lost`, `stop_step` and `diverged` on the
     cross-track error, and spec §11's `cross_track_error_mean_after_30s`, `_max_after_30s`,
@@ -169,7 +172,7 @@ def path_run_metrics(traj, sample_time: float, divergence_m: float, path, curren
     `along_track_speed_mean` [m/s] (NaN where not completed)."""
     stopped = np.asarray(traj.stopped, bool)
     held = traj._replace(stopped=stopped | np.asarray(traj.completed, bool))
-    m = run_metrics(held, sample_time, divergence_m, current, vehicle=vehicle)
+    m = run_metrics(held, sample_time, divergence_m, current, vehicle=vehicle, waves=waves)
     pos = np.asarray(traj.state)[..., :2]
     spec = nj.path_metrics(pos, sample_time, path)
     e = np.asarray(_cross_track(path, jnp.asarray(pos)))
