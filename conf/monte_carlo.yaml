@@ -54,6 +54,11 @@ monte_carlo:
   replay: null             # a run index: simulate it alone (same numbers as in the campaign)
   shard: null              # [k, n]: compute only chunks j ≡ k (mod n), no summary (one process)
   shards: null             # S: with -m, S jobs shard=[k,S] into hydra.sweep.dir; the last sums up
+  # random sea states, e.g. {Hs: [0.0, 1.0], Tp: [3.0, 6.0], direction_deg: [0.0, 360.0]} (uniform
+  # per run, its own wave phases; also gamma, spreading, components); null: calm water
+  waves: null
+# task=path_following: controllers from nmpc_path, nmpc_path_estimated, alos, alos_estimated,
+# ilos, ilos_estimated (path.* and los.* as for track.py)
 seed: 0
 plots: true
 compile_cache: ${jax_compile_cache:}  # compiled programs kept between runs (null: off)

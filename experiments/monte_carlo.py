@@ -9,6 +9,12 @@ lag, sensor noise and initial errors, for the NMPC without and with integral act
         hydra.run.dir=<folder> hydra.sweep.dir=<folder>           # one shard job per core
     python experiments/monte_carlo.py -m hydra/launcher=submitit_slurm monte_carlo.shards=64 \
         hydra.run.dir=<folder> hydra.sweep.dir=<folder>           # 64 Slurm array tasks
+    python experiments/monte_carlo.py task=path_following \
+        'monte_carlo.controllers=[nmpc_path_estimated,alos_estimated]'   # path following
+    python experiments/monte_carlo.py \
+        'monte_carlo.waves={Hs:[0.0,1.0],Tp:[3.0,6.0],direction_deg:[0.0,360.0]}' \
+        estimator.waves=true sensors=gnss \
+        'monte_carlo.controllers=[lqr_estimated,nmpc_integral_estimated]'  # random sea states
 
 Run i (0 ≤ i < runs) draws everything from its own key, k_i = fold_in(PRNGKey(seed), i),
 split into a draw key and a noise key: u = uniform(k_draw, (6 + K,)) gives, with K the number
@@ -27,6 +33,28 @@ so u: (16,)):
 and the noise key seeds the Gaussian measurement noise of the whole run (fixed stds
 `monte_carlo.pose_noise`, `velocity_noise`). The draws are the same for every controller (common
 random numbers), so the controllers are compared run by run.
+
+Path following (`task=path_following`, spec §11; `path.*` and `los.*` as for
+track.py): the controllers `nmpc_path` (the path NMPC of track.py, `controller.*` and the path
+weights, blind to the current, nominal predictor), `nmpc_path_estimated` (the same fed by the
+current EKF, its window re-trimmed for the estimate, as track.py's `current.modes=[estimated]`),
+`alos` / `ilos` (the LOS baseline, `los.*` with the mode its name says, blind) and
+`alos_estimated` / `ilos_estimated` (fed by the same EKF, as track.py flies the LOS in mode
+estimated); a tracking name is refused there, and a path name with task=tracking. Run i has the
+draws of run i of the tracking campaign, its initial pose the path's start [p(0), χ(0)] plus
+the offset, and flies the path's `PathTask` (`path.time_factor` × its scheduled time, or
+`scenario.duration`); a run is held from the sample it completes the path
+(`nmpc_jax.sim.closed_loop`), and `lost_m` stops it on the cross-track error. Metrics:
+`monte_carlo_summary.path_run_metrics`.
+
+Random sea states (`monte_carlo.waves`, null by default: calm water, the campaign and its
+fingerprints as without the key): a mapping of `SeaStates`' fields; run i draws, from
+k_w = fold_in(k_i, 1) split into a draw key and a phase key, H_s, T_p and the direction the
+waves travel towards uniformly in the ranges `Hs`, `Tp`, `direction_deg`, and its plant's
+`nmpc_jax.wave_components` of that sea state (`gamma`, `spreading`, `components`) with the
+phase key; the other draws are those of calm water. `estimator.waves=true` gives each
+*_estimated run the wave filter of its own T_p (ω_0 = 2π/T_p, `estimator.wave_*`); false: the
+filter sees the total motion. `waves.name` stays none (the sea states are drawn here).
 
 Batching: the runs go in chunks of `chunk_size` through `nmpc_jax.batched_closed_loop` (the
 last chunk padded to the same length, one compiled program per controller); inside a chunk,
