@@ -71,6 +71,15 @@ def test_calm_water_keeps_the_tracking_fingerprints(mc):
     # the defaults of the sea states count as given: the same campaign, the same fingerprint
     full = typed(mc, [SEA[:-1] + ",gamma:3.3,components:64}"])
     assert mc.fingerprint(full, "lqr") == mc.fingerprint(sea, "lqr")
+    # on a path: the path's keys enter every controller's, the LOS's only the LOS's
+    path = typed(mc, ["task=path_following"])
+    longer = typed(mc, ["task=path_following", "path.time_factor=2.0"])
+    lookahead = typed(mc, ["task=path_following", "los.lookahead=12.0"])
+    for name in ("nmpc_path", "alos_estimated"):
+        assert mc.fingerprint(longer, name) != mc.fingerprint(path, name), name
+    assert mc.fingerprint(lookahead, "nmpc_path") == mc.fingerprint(path, "nmpc_path")
+    assert mc.fingerprint(lookahead, "alos") != mc.fingerprint(path, "alos")
+    assert mc.fingerprint(path, "alos") != mc.fingerprint(path, "ilos")
 
 
 def test_the_sea_states_are_drawn_per_run_in_range(mc):
