@@ -172,6 +172,11 @@ TESTS = {
 #: reason; they are still run (an entry whose mutant is killed is reported as stale) but left
 #: out of the score
 EQUIVALENT: dict[str, str] = {
+    "nmpc_jax/control/controller.py::Controller.step::default::self, state, y, ref: Reference, "
+    "k, active=True -> self, state, y, ref: Reference, k, active=False": (
+        "a default of a Protocol method's signature (its body is `...`): no call reaches it, "
+        "every controller states its own default, and runtime_checkable checks names only"
+    ),
     "nmpc_jax/ocp/error_model.py::error_step::index::eta_e[2] -> eta_e[3]": (
         "eta_e has 3 entries and JAX clamps a static out-of-range index to the last one, "
         "so eta_e[3] is eta_e[2] (checked: jnp.arange(3.)[3] == 2.0, eager and jitted)"

@@ -80,13 +80,13 @@ def test_alos_step_by_hand(arc):
 def test_ilos_step_by_hand(arc):
     vehicle, _, task, y, chi = arc
     los = LOSGuidance(vehicle, sample_time=TS, lookahead=8.0, integral_gain=0.5, mode="ilos",
-                      heading_frequency=0.4, speed_gain=0.2)  # fmt: skip
+                      heading_frequency=0.4, heading_damping=0.7, speed_gain=0.2)  # fmt: skip
     y_int = 0.3
     state = LOSState(jnp.asarray(S - 1.0), jnp.asarray(y_int), task.start_input)
     new, out = los.step(state, jnp.asarray(y), task, 0)
     lead = YE + 0.5 * y_int
     psi_d = chi - np.arctan(lead / 8.0)
-    n, _ = by_hand(vehicle, chi, psi_d, gains=(0.2, 0.4, 1.0))
+    n, _ = by_hand(vehicle, chi, psi_d, gains=(0.2, 0.4, 0.7))
     np.testing.assert_allclose(float(new.estimate), y_int + TS * 8.0 * YE / (8.0**2 + lead**2),
                                rtol=1e-9)  # fmt: skip
     np.testing.assert_allclose(np.asarray(out.decided), n, rtol=1e-6, atol=1e-6)

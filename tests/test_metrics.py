@@ -98,3 +98,12 @@ def test_a_failed_solve_is_no_budget_hit():
     traj = record(result=np.array([R.CONVERGED, R.SKIPPED, R.MAX_ITERATIONS]))
     m = nj.tracking_metrics(traj, 0.2)
     assert (m["budget_hits"], m["solve_failures"]) == (1, 0)
+
+
+def test_fallbacks_count_the_shifted_and_the_trim_codes_not_the_recovery():
+    """`fallbacks` counts codes 1 (the shifted solution) and 2 (the trims); 3 (the LQR law of
+    the recovery supervisor) is `recovery_steps`."""
+    m = nj.tracking_metrics(record(fallback=np.array([1, 2, 3])), 0.2, settle_time=0.4)
+    assert (m["fallbacks"], m["recovery_steps"]) == (2, 1)
+    m = nj.tracking_metrics(record(fallback=np.array([1, 0, 0])), 0.2, settle_time=0.4)
+    assert (m["fallbacks"], m["recovery_steps"]) == (1, 0)

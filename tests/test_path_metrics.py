@@ -88,6 +88,12 @@ def test_after_30s_and_lost():
     assert m["cross_track_error_mean_after_30s_m"] == pytest.approx(4.0 / 3, abs=1e-12)
 
 
+def test_lost_is_strictly_beyond_50_m():
+    """spec §11: lost when e_k > 50 m; exactly 50 m is not lost."""
+    assert nj.path_metrics(cruise(50.0), TS, LINE)["lost"] is False
+    assert nj.path_metrics(cruise(50.0 + 1e-9), TS, LINE)["lost"] is True
+
+
 def test_a_non_finite_position_is_lost():
     pos = cruise(0.5)
     pos[100:] = np.nan
