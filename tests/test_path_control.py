@@ -44,7 +44,8 @@ def path_nmpc(line):
 @pytest.mark.slow
 def test_on_the_line_on_schedule_no_iteration_and_completion_holds(line, path_nmpc):
     """From the path's start at its trim, the target rides with the craft (x = V t, y = 0, no
-    iteration); at s* ≥ S − 0.5 m (t = 29.5 s) the run is held: the state stays, applied 0."""
+    iteration); at s* ≥ S − 0.5 m (t = 29.5 s) the run is held: the state stays, applied 0,
+    and the target stays that of the last active sample."""
     _, path, task, plant = line
     traj = nj.closed_loop(path_nmpc, plant, task, start(plant, task, [0.0, 0.0, 0.0]))
     x = np.asarray(traj.state)
@@ -55,7 +56,9 @@ def test_on_the_line_on_schedule_no_iteration_and_completion_holds(line, path_nm
     live = slice(0, first + 1)
     np.testing.assert_allclose(x[live, 0], SPEED * t[live], atol=1e-9)
     np.testing.assert_allclose(x[live, 1:3], 0.0, atol=1e-9)
-    np.testing.assert_allclose(np.asarray(traj.progress)[live], SPEED * t[live], atol=1e-9)
+    progress = np.asarray(traj.progress)
+    np.testing.assert_allclose(progress[:first], SPEED * t[:first], atol=1e-9)
+    np.testing.assert_array_equal(progress[first:-1], progress[first - 1])
     assert np.all(np.asarray(traj.iterations)[:first] == 0)
     assert np.all(done[first:])
     np.testing.assert_array_equal(x[first + 1 :], np.broadcast_to(x[first], x[first + 1 :].shape))

@@ -383,28 +383,33 @@ def _timing_held(U, args):
 def test_an_unflyable_assignment_slows_the_target_instead_of_losing_the_path():
     """A head current of 1.6 m/s on a line assigned 1 m/s: over ground the craft makes at most
     ~0.78 m/s (top speed ~2.38 m/s through the water). From on the path at the plan's 0.7 m/s,
-    the solution keeps the target within 0.35 m of the craft and slows it below 0.9 m/s; with
-    the timing pinned to the assignment the target runs away and the cost is far higher."""
+    with a speed scale of 0.5 m/s the solution keeps the target within 0.35 m of the craft and
+    slows it below 0.9 m/s (at the default 0.25 m/s, which holds the target closer to its
+    assignment: within 0.55 m, below 0.95 m/s); with the timing pinned to the assignment the
+    target runs away and the cost is far higher (3× at 0.5 m/s, 2× at 0.25 m/s)."""
     n = 20
     line = nj.line_arc_path([300.0], [0.0], speeds=[1.0])
-    prob = nj.PathFollowingProblem(vehicle=V, path=line, horizon=n, sample_time=TS,
-                                   integral=False)  # fmt: skip
     head = jnp.asarray([-1.6, 0.0])
-    win, feasible = window(prob, plan(10.0, 0.7, n), 0.7, head)
-    assert bool(jnp.all(feasible))
     x0 = jnp.zeros(10).at[-1].set(0.7 - 1.0)
-    sol = solve_gn(prob, jnp.zeros((n, 3)), x0, win, GN_TIGHT)
-    assert int(sol.result) == nj.Result.CONVERGED
-    X = nj.rollout(prob, sol.x, x0, win)
-    v_s = X[:, -1] + win.speed
-    assert float(jnp.max(v_s)) < 0.9
-    assert float(jnp.max(jnp.linalg.norm(X[:, 3:5], axis=1))) < 0.35
-    W = prob.weights
-    pinned = prob.replace(weights=W._replace(R=W.R.at[2, 2].set(1e10)))
-    on_time = solve_gn(pinned, jnp.zeros((n, 3)), x0.at[-1].set(0.0), win, GN_TIGHT)
-    late = nj.rollout(pinned, on_time.x, x0.at[-1].set(0.0), win)
-    assert float(jnp.max(jnp.linalg.norm(late[:, 3:5], axis=1))) > 1.0
-    assert float(on_time.cost) > 3.0 * float(sol.cost)
+    for scale, top, gap, ratio in ((0.5, 0.9, 0.35, 3.0), (None, 0.95, 0.55, 2.0)):
+        weights = None if scale is None else nj.path_weights(False, speed=scale, vehicle=V,
+                                                             sample_time=TS)  # fmt: skip
+        prob = nj.PathFollowingProblem(vehicle=V, path=line, horizon=n, sample_time=TS,
+                                       integral=False, weights=weights)  # fmt: skip
+        win, feasible = window(prob, plan(10.0, 0.7, n), 0.7, head)
+        assert bool(jnp.all(feasible))
+        sol = solve_gn(prob, jnp.zeros((n, 3)), x0, win, GN_TIGHT)
+        assert int(sol.result) == nj.Result.CONVERGED
+        X = nj.rollout(prob, sol.x, x0, win)
+        v_s = X[:, -1] + win.speed
+        assert float(jnp.max(v_s)) < top, scale
+        assert float(jnp.max(jnp.linalg.norm(X[:, 3:5], axis=1))) < gap, scale
+        W = prob.weights
+        pinned = prob.replace(weights=W._replace(R=W.R.at[2, 2].set(1e10)))
+        on_time = solve_gn(pinned, jnp.zeros((n, 3)), x0.at[-1].set(0.0), win, GN_TIGHT)
+        late = nj.rollout(pinned, on_time.x, x0.at[-1].set(0.0), win)
+        assert float(jnp.max(jnp.linalg.norm(late[:, 3:5], axis=1))) > 1.0, scale
+        assert float(on_time.cost) > ratio * float(sol.cost), scale
 
 
 # ---- batches, padding, recompilation ----------------------------------------------------
