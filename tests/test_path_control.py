@@ -134,6 +134,25 @@ def test_controller_and_task_must_fit(line, path_nmpc):
         PathNMPC(path_nmpc.problem, frozen=True)
 
 
+def test_a_step_stores_the_plan_of_its_timing_law(line, path_nmpc):
+    """After a step from 1 m off the line at 0.8 m/s (so that the solution moves a_s), the stored
+    plan is the path states' dynamics on the chosen a_s column: v_0 the target's speed at this
+    sample, v_{i+1} = v_i + 0.01 T_s a_s,i, s_{i+1} = s_i + T_s v_i; a skipped step keeps it."""
+    _, _, task, _ = line
+    state = path_nmpc.init(task)
+    y = jnp.asarray([2.0, 1.0, 0.1, 0.8, 0.0, 0.0])
+    new, out = path_nmpc.step(state, y, task, 0)
+    a_s = np.asarray(new.commands)[:, 2]
+    assert np.max(np.abs(a_s)) > 1e-3  # the timing law is used
+    v, s = np.asarray(new.speed), np.asarray(new.progress)
+    np.testing.assert_allclose(v[1:], v[0] + 0.01 * TS * np.cumsum(a_s), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(s[1:], s[0] + TS * np.cumsum(v[:-1]), rtol=1e-12, atol=1e-12)
+    assert float(s[0]) == pytest.approx(float(out.target.progress[0]), abs=1e-12)
+    held, _ = path_nmpc.step(new, y, task, 1, active=False)
+    for a, b in zip(held, new):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def compose_track(*overrides):
     import importlib
     import pathlib
