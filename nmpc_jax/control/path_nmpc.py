@@ -30,7 +30,7 @@ V̂_f: zero for a blind controller, the estimate where an estimator runs):
    s_{i+1} = s_i + T_s v_i (the path states' dynamics, exactly: `path_model`). A skipped step
    (active=False: the run stopped or the path completed) keeps the state as it was, plan
    included, and takes its window at the stored plan unshifted, so that a held run's target
-   and trim stay those of its last active sample.
+   stays that of its last active sample.
 
 `ControlOutput.target` reports the target at stages 0 and 1 (pose [p(s), χ(s) − δ], trim, s,
 and whether stage 0's trim was flown without projection), which the closed loop records as the
