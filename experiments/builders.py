@@ -21,6 +21,7 @@ import nmpc_jax as nj
 from nmpc_jax.extend import is_number
 from nmpc_jax.extend import require as need
 from nmpc_jax.ocp.cost import check_spd
+from nmpc_jax.ocp.problem import BRYSON_SCALES
 
 if typing.TYPE_CHECKING:
     from experiments.config import Case, TrackConfig, VehicleConfig
@@ -431,24 +432,50 @@ def build_path_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
     c, path = cfg.controller, build_path(cfg, vehicle)
     out = {}
     if c.kind == "nmpc":
-        scale = {} if cfg.path.speed_scale is None else {"speed": cfg.path.speed_scale}
-        with named({"speed": "path.speed_scale"}):
-            weights = nj.path_weights(c.integral, vehicle=vehicle, sample_time=cfg.sample_time,
-                                      **scale)  # fmt: skip
-        prob = nj.PathFollowingProblem(vehicle, path, horizon=c.horizon, weights=weights,
-                                       sample_time=cfg.sample_time,
-                                       integral=c.integral)  # fmt: skip
-        out["nmpc"] = nj.PathNMPC(prob, build_options(cfg), gradient=c.gradient, tail=c.tail,
-                                  keep_hessian=c.keep_hessian, integral_limit=c.integral_limit,
-                                  integral_gate=c.integral_gate)  # fmt: skip
+        out["nmpc"] = build_path_nmpc(cfg, vehicle, path)
+    out[cfg.los.mode] = build_los(cfg, vehicle)
+    return out
+
+
+def build_path_nmpc(cfg: TrackConfig, vehicle, path, scale: float = 1.0, horizon=None):
+    """The path NMPC of `build_path_controllers` on `path`; `scale` s multiplies the state
+    weights of Q by s (every Bryson state scale divided by √s; R unchanged, P the Riccati
+    solution for the scaled Q), `horizon` (default controller.horizon) with its stages beyond
+    `active` masked when given as (padded, active)."""
+    c = cfg.controller
+    scales = {} if cfg.path.speed_scale is None else {"speed": cfg.path.speed_scale}
+    if scale != 1.0:
+        r = 1.0 / math.sqrt(scale)
+        defaults = BRYSON_SCALES
+        scales = dict(
+            nu=[v * r for v in defaults["nu"]], eta=[v * r for v in defaults["eta"]],
+            integral_scale=[v * r for v in defaults["integral_scale"]],
+            delay=[v * r for v in defaults["delay"]],
+            progress=nj.PATH_SCALES["progress"] * r,
+            speed=scales.get("speed", nj.PATH_SCALES["speed"]) * r,
+        )  # fmt: skip
+    with named({"speed": "path.speed_scale"}):
+        weights = nj.path_weights(c.integral, vehicle=vehicle, sample_time=cfg.sample_time,
+                                  **scales)  # fmt: skip
+    padded, active = (c.horizon, None) if horizon is None else horizon
+    prob = nj.PathFollowingProblem(vehicle, path, horizon=padded, weights=weights,
+                                   sample_time=cfg.sample_time, integral=c.integral)  # fmt: skip
+    if active is not None:
+        prob = prob.replace(active_horizon=jnp.asarray(active, jnp.int32))
+    return nj.PathNMPC(prob, build_options(cfg), gradient=c.gradient, tail=c.tail,
+                       keep_hessian=c.keep_hessian, integral_limit=c.integral_limit,
+                       integral_gate=c.integral_gate)  # fmt: skip
+
+
+def build_los(cfg: TrackConfig, vehicle):
+    """The LOS baseline of `los` (`nmpc_jax.LOSGuidance`)."""
     lo = cfg.los
     with named({f"controller.{k}": f"los.{k}" for k in dataclasses.asdict(lo)}):
         los = nj.LOSGuidance(vehicle, sample_time=cfg.sample_time, lookahead=lo.lookahead,
                              adaptation=lo.adaptation, integral_gain=lo.integral_gain,
                              heading_frequency=lo.heading_frequency, speed_gain=lo.speed_gain,
                              speed=cfg.path.speed, mode=lo.mode)  # fmt: skip
-    out[lo.mode] = los
-    return out
+    return los
 
 
 def path_steps(cfg: TrackConfig, task) -> int:

@@ -16,6 +16,14 @@ devices. Outputs in the run folder: sweep.csv / sweep.md (one row per run and co
 metrics.json, heatmaps of the mean and max position error against current speed and
 direction (NMPC and LQR side by side, at the first weight scale, pose and horizon), and the
 wall time per closed-loop run.
+
+With `task=path_following` (docs/path_following.md) the grid flies the path (`path.*`): the
+path NMPC (`nmpc_jax.PathNMPC`, its state weights scaled by s, the path's horizons padded and
+masked alike) and, with `sweep.lqr`, the LOS baseline of `los` in place of the LQR, on one
+`PathTask` (the predictor blind to the current); every row gets spec §11's metrics too, and
+the heatmaps are of the cross-track error after 30 s.
+
+    python experiments/sweep.py task=path_following current.grid_speeds=[0.2,0.4,0.6]
 """
 
 from __future__ import annotations
@@ -51,7 +59,7 @@ class SweepOptions:
     horizons: list[int] = dataclasses.field(default_factory=list)  # empty: controller.horizon
     chunk_size: int = 64  # runs per jitted call
     devices: str | None = None  # null: the default device; all: shard over jax.devices()
-    lqr: bool = True  # also sweep the LQR baseline
+    lqr: bool = True  # also sweep the baseline: the LQR (on a path, the LOS of `los`)
 
 
 @dataclasses.dataclass
@@ -74,9 +82,6 @@ def validate(cfg: SweepConfig) -> None:
     """`config.validate` plus the sweep's own keys; the library checks the horizons (the
     problem's) and the batched loop's options. ValueError naming the key."""
     prob = config.validate(cfg)["problem"]
-    need(cfg.task == "tracking", "task", "the batched sweep runs trajectory tracking "
-         "(task=tracking); a path-following run: experiments/track.py task=path_following",
-         cfg.task)  # fmt: skip
     s = cfg.sweep
     ok = len(s.weight_scales) > 0 and all(v > 0 for v in s.weight_scales)
     need(ok, "sweep.weight_scales", "a non-empty list of numbers > 0", s.weight_scales)
@@ -87,6 +92,8 @@ def validate(cfg: SweepConfig) -> None:
         for horizon in s.horizons:
             prob.replace(horizon=horizon)
         check_batch_arguments(s.chunk_size, s.devices)
+    if cfg.task == "path_following":
+        builders.build_path(cfg, builders.build_vehicle(cfg.vehicle))
     need(all(c.mode == "blind" for c in config.cases(cfg)), "current.modes",
          "the batched sweep shares one reference, so only [blind]", cfg.current.modes)  # fmt: skip
 
@@ -111,8 +118,38 @@ def grid(cfg: SweepConfig) -> list[Run]:
     ]
 
 
+def build_path_batch(cfg: SweepConfig, runs: list[Run], kind: str):
+    """`build_batch` on the path: (controllers, plants, s0) batched over the runs, and the
+    shared `PathTask`."""
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    path = builders.build_path(cfg, vehicle)
+    task = builders.build_path_task(cfg, vehicle, runs[0].case)
+    n_max = max(r.horizon for r in runs) or cfg.controller.horizon
+    padded = kind == "nmpc" and len({r.horizon for r in runs}) > 1
+    cache, controllers, plants, states = {}, [], [], []
+    for r in runs:
+        key = (r.scale, r.horizon)
+        if key not in cache:
+            if kind == "nmpc":
+                cache[key] = builders.build_path_nmpc(
+                    cfg, vehicle, path, r.scale, (n_max, r.horizon) if padded else None
+                )
+            else:
+                cache[key] = builders.build_los(cfg, vehicle)
+        controllers.append(cache[key])
+        plant = builders.build_plant(cfg, vehicle, r.case)
+        plants.append(plant)
+        pose = jnp.asarray([r.pose[0], r.pose[1], math.radians(r.pose[2])])
+        states.append(nj.plant_initial_state(plant, pose, jnp.asarray(cfg.scenario.initial.nu),
+                                             task.start_input))  # fmt: skip
+    return nj.stack_pytrees(controllers), nj.stack_pytrees(plants), jnp.stack(states), task
+
+
 def build_batch(cfg: SweepConfig, runs: list[Run], kind: str):
-    """(controllers, plants, s0) batched over the runs, and the shared reference."""
+    """(controllers, plants, s0) batched over the runs, and the shared reference (on a path:
+    `build_path_batch`)."""
+    if cfg.task == "path_following":
+        return build_path_batch(cfg, runs, kind)
     vehicle = builders.build_vehicle(cfg.vehicle)
     n_max = max(r.horizon for r in runs) or cfg.controller.horizon  # the LQR's runs carry 0
     base = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, horizon=n_max))
@@ -148,7 +185,11 @@ def sweep(cfg: SweepConfig, runs: list[Run], kind: str) -> tuple[list[dict], flo
     base = dataclasses.replace(
         cfg.controller, horizon=max(r.horizon for r in runs) or cfg.controller.horizon
     )
-    steps = config.steps(dataclasses.replace(cfg, controller=base), ref)
+    on_path = cfg.task == "path_following"
+    if on_path:
+        steps = builders.path_steps(cfg, ref)
+    else:
+        steps = config.steps(dataclasses.replace(cfg, controller=base), ref)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), len(runs))
 
     def progress(done, total, seconds):
@@ -164,8 +205,14 @@ def sweep(cfg: SweepConfig, runs: list[Run], kind: str) -> tuple[list[dict], flo
     rows = []
     for k, r in enumerate(runs):
         one = jax.tree_util.tree_map(lambda a, k=k: a[k], traj)
-        m = nj.tracking_metrics(one, cfg.sample_time, solver=kind == "nmpc", vehicle=vehicle,
-                                fixed_iterations=fixed)  # fmt: skip
+        if on_path:  # the tracking metrics over the record up to completion, as track.py's
+            held = one._replace(stopped=one.stopped | one.completed)
+            m = nj.tracking_metrics(held, cfg.sample_time, solver=kind == "nmpc",
+                                    vehicle=vehicle, fixed_iterations=fixed)  # fmt: skip
+            m |= nj.path_metrics(one.state[:, :2], cfg.sample_time, ref.path)
+        else:
+            m = nj.tracking_metrics(one, cfg.sample_time, solver=kind == "nmpc",
+                                    vehicle=vehicle, fixed_iterations=fixed)  # fmt: skip
         vx, vy = r.case.current[0], r.case.current[1]
         rows.append({
             "controller": kind, "case": r.case.name, "current_speed": math.hypot(vx, vy),
@@ -188,7 +235,10 @@ def heatmaps(cfg: SweepConfig, rows: list[dict], outdir) -> None:
             and (r["x0"], r["y0"], r["psi0_deg"]) == (first["x0"], first["y0"], first["psi0_deg"])
             and r["horizon"] in (None, first["horizon"])]  # fmt: skip
     kinds = sorted({r["controller"] for r in pick}, key=lambda k: k != "nmpc")
-    for metric in ("position_error_mean_m", "position_error_max_m"):
+    metrics = (("cross_track_error_mean_after_30s_m", "cross_track_error_max_after_30s_m")
+               if cfg.task == "path_following" else
+               ("position_error_mean_m", "position_error_max_m"))  # fmt: skip
+    for metric in metrics:
         grids = {}
         for kind in kinds:
             z = np.full((len(speeds), len(dirs)), np.nan)
@@ -209,6 +259,9 @@ def heatmaps(cfg: SweepConfig, rows: list[dict], outdir) -> None:
 COLUMNS = ["controller", "case", "current_speed", "current_direction_deg", "weight_scale",
            "psi0_deg", "horizon", "position_error_mean_m", "position_error_max_m",
            "validity_violations", "control_effort", "iterations_mean", "budget_hits"]  # fmt: skip
+PATH_COLUMNS = [*COLUMNS[:7], "cross_track_error_mean_after_30s_m",
+                "cross_track_error_max_after_30s_m", "completion_time_s", "lost",
+                *COLUMNS[9:]]  # fmt: skip
 
 
 def run(cfg: SweepConfig) -> dict:
@@ -217,7 +270,8 @@ def run(cfg: SweepConfig) -> dict:
     outdir = common.output_dir()
     runs = grid(cfg)
     log.info("%d runs per controller", len(runs))
-    kinds = ["nmpc"] + (["lqr"] if cfg.sweep.lqr else [])
+    baseline = cfg.los.mode if cfg.task == "path_following" else "lqr"
+    kinds = ["nmpc"] + ([baseline] if cfg.sweep.lqr else [])
     rows, timing = [], {}
     for kind in kinds:
         kind_runs = (
@@ -241,7 +295,7 @@ def run(cfg: SweepConfig) -> dict:
         )
     metrics = {"timing": timing, "runs": rows}
     common.write_json(outdir / "metrics.json", metrics)
-    columns = COLUMNS
+    columns = PATH_COLUMNS if cfg.task == "path_following" else COLUMNS
     md = common.write_table(rows, outdir / "sweep.csv", outdir / "sweep.md", columns)
     if cfg.plots:
         heatmaps(cfg, rows, outdir)

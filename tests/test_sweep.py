@@ -6,6 +6,7 @@ import json
 import pathlib
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
@@ -69,13 +70,61 @@ def test_batched_sweep_matches_runs_one_at_a_time(sweep, monkeypatch, tmp_path):
             np.testing.assert_allclose(row[metric], alone[metric], rtol=1e-6, err_msg=metric)
 
 
+@pytest.mark.slow
+def test_batched_path_sweep_matches_runs_one_at_a_time(sweep, monkeypatch, tmp_path):
+    """task=path_following: the path NMPC (horizons padded and masked) and the ALOS over the
+    grid equal the same runs flown alone by track.py's controllers, spec §11's metrics too."""
+    cfg = typed(sweep, [*TINY, "task=path_following", "sweep.weight_scales=[1,2]"])
+    monkeypatch.chdir(tmp_path)
+    rows = sweep.run(cfg)["runs"]
+    assert [r["controller"] for r in rows] == ["nmpc"] * 8 + ["alos"] * 4
+    assert (tmp_path / "heatmap_cross_track_error_mean_after_30s_m.png").stat().st_size > 0
+    builders = sweep.builders
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    path = builders.build_path(cfg, vehicle)
+    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), 8)
+    for k, (row, run) in enumerate(zip(rows[:8], sweep.grid(cfg))):
+        assert (row["case"], row["horizon"], row["weight_scale"]) == (
+            run.case.name, run.horizon, run.scale)  # fmt: skip
+        one = dataclasses.replace(
+            cfg, controller=dataclasses.replace(cfg.controller, horizon=run.horizon)
+        )
+        task = builders.build_path_task(one, vehicle, run.case)
+        plant = builders.build_plant(one, vehicle, run.case)
+        pose = jnp.asarray([run.pose[0], run.pose[1], np.radians(run.pose[2])])
+        s0 = nj.plant_initial_state(plant, pose, jnp.asarray(cfg.scenario.initial.nu),
+                                    task.start_input)  # fmt: skip
+        nmpc = builders.build_path_nmpc(one, vehicle, path, run.scale)
+        traj = nj.closed_loop(nmpc, plant, task, s0, keys[k], steps=builders.path_steps(one, task))
+        alone = nj.path_metrics(traj.state[:, :2], cfg.sample_time, path)
+        for metric in ("cross_track_error_mean_after_30s_m", "cross_track_error_max_after_30s_m"):
+            # padded and masked, the tight solves agree to their tolerance, not bitwise
+            np.testing.assert_allclose(row[metric], alone[metric], rtol=1e-4, err_msg=metric)
+    # the weight scale acts: s = 2 flies differently from s = 1
+    assert rows[0]["control_effort"] != rows[2]["control_effort"]
+    # the ALOS rows are the track.py baseline's runs
+    los = builders.build_los(cfg, vehicle)
+    row, run = rows[8], sweep.grid(cfg)[0]
+    task = builders.build_path_task(cfg, vehicle, run.case)
+    plant = builders.build_plant(cfg, vehicle, run.case)
+    pose = jnp.asarray([run.pose[0], run.pose[1], np.radians(run.pose[2])])
+    s0 = nj.plant_initial_state(plant, pose, jnp.asarray(cfg.scenario.initial.nu),
+                                task.start_input)  # fmt: skip
+    lkeys = jax.random.split(jax.random.PRNGKey(cfg.seed), 4)
+    traj = nj.closed_loop(los, plant, task, s0, lkeys[0], steps=builders.path_steps(cfg, task))
+    alone = nj.path_metrics(traj.state[:, :2], cfg.sample_time, path)
+    np.testing.assert_allclose(row["cross_track_error_mean_after_30s_m"],
+                               alone["cross_track_error_mean_after_30s_m"], rtol=1e-9)  # fmt: skip
+
+
 def test_bad_sweep_values_are_named(sweep):
     for override, key in [
         ("sweep.weight_scales=[0]", "sweep.weight_scales"),
         ("sweep.horizons=[0]", "sweep.horizons"),
         ("sweep.chunk_size=0", "sweep.chunk_size"),
         ("current.modes=[aware]", "current.modes"),
-        ("task=path_following", "task"),
     ]:
         with pytest.raises(ValueError, match=f"^{key}"):
             sweep.validate(typed(sweep, [override]))
+    with pytest.raises(ValueError, match="^path.speed"):
+        sweep.validate(typed(sweep, ["task=path_following", "path.kind=waypoints"]))
