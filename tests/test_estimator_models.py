@@ -63,3 +63,19 @@ def test_the_process_model_clips_the_actuators(vehicle):
     )
     gap = np.abs(np.asarray(unclipped(z, command)) - np.asarray(transition(z, command)))
     assert gap[3:6].max() > 1e-3
+
+
+def test_the_filter_defaults_are_the_paper_sample_and_the_documented_options(vehicle):
+    """CurrentEKF(vehicle) alone: T_s = 0.2 s (the paper's sample), the paper suite, one RK4
+    step, no waves, no gate, a zero current guess and a 1e-3 measurement floor; its prediction
+    equals the one of a filter given those values."""
+    ekf = nj.CurrentEKF(vehicle)
+    assert (ekf.sample_time, ekf.suite, ekf.substeps, ekf.waves, ekf.gate) == (
+        0.2, "paper", 1, None, None)  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(ekf.initial_current), [0.0, 0.0])
+    np.testing.assert_array_equal(np.asarray(ekf.measurement_noise), np.full(6, 1e-3))
+    given = nj.CurrentEKF(vehicle, 0.2, suite="paper", substeps=1)
+    z = jnp.asarray([1.0, 2.0, 0.3, 1.1, 0.05, 0.01, 0.1, -0.2])
+    n = jnp.asarray([50.0, 3.0])
+    np.testing.assert_array_equal(np.asarray(ekf.transition(z, n)),
+                                  np.asarray(given.transition(z, n)))  # fmt: skip
