@@ -79,3 +79,26 @@ def test_the_filter_defaults_are_the_paper_sample_and_the_documented_options(veh
     n = jnp.asarray([50.0, 3.0])
     np.testing.assert_array_equal(np.asarray(ekf.transition(z, n)),
                                   np.asarray(given.transition(z, n)))  # fmt: skip
+
+
+def test_the_state_dimension_counts_the_wave_states(vehicle):
+    """8 (pose, velocity through the water, current) + 6 wave states (x, y, ψ), + 2 for the
+    force bias, + 1 for an online ω_0; and the prior has that many entries."""
+    for kwargs, n in ((None, 8), ({}, 14), ({"drift": "force"}, 16), ({"online": True}, 15),
+                      ({"drift": "force", "online": True}, 17)):  # fmt: skip
+        waves = None if kwargs is None else nj.WaveModel(1.5, **kwargs)
+        ekf = nj.CurrentEKF(vehicle, suite="gnss", measurement_noise=jnp.full(6, 0.1),
+                            waves=waves)  # fmt: skip
+        assert ekf.state_dim == n, kwargs
+        prior = ekf.init(jnp.asarray([0.0, 0.0, 0.1, 1.0, 0.0, 0.0]))
+        assert prior.mean.shape == (n,) and prior.cov.shape == (n, n), kwargs
+
+
+@pytest.mark.parametrize("name", ["measurement_noise", "process_noise", "initial_std"])
+def test_a_zero_noise_or_prior_std_is_refused_naming_the_key(vehicle, name):
+    """The filter's R, Q and P_0 need every std > 0 (a zero would make S singular); the
+    initial current may be anything finite."""
+    size = 6 if name == "measurement_noise" else 8
+    with pytest.raises(ValueError, match=f"^estimator.{name}: expected {size} finite numbers > 0"):
+        nj.CurrentEKF(vehicle, **{name: jnp.zeros(size)})
+    nj.CurrentEKF(vehicle, initial_current=jnp.zeros(2))
