@@ -115,6 +115,19 @@ def test_bad_thresholds_name_the_field(setup, enter, leave, key):
         nj.RecoverySupervisor(sup.primary, sup.recovery, enter=enter, leave=leave)
 
 
+def test_thresholds_are_compared_only_when_both_are_numbers(setup):
+    """A batch of supervisors that differ in `enter` only stacks `enter` and shares `leave`, so
+    one threshold can be a tracer beside a number: the leave < enter rule is then not checked
+    (and raises nothing); two numbers are checked."""
+    sup = setup[0]
+    enter = jax.jit(lambda e: nj.RecoverySupervisor(sup.primary, sup.recovery, enter=e,
+                                                    leave=LEAVE).enter)(4.0)  # fmt: skip
+    assert float(enter) == 4.0
+    leave = jax.jit(lambda le: nj.RecoverySupervisor(sup.primary, sup.recovery, enter=ENTER,
+                                                     leave=le).leave)(0.5)  # fmt: skip
+    assert float(leave) == 0.5
+
+
 def test_a_nan_measurement_keeps_the_mode(setup, step):
     sup, _, ref, _, _ = setup
     state = sup.init(ref)._replace(mode=jnp.asarray(nj.Mode.RECOVER, jnp.int32))
