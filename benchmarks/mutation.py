@@ -172,6 +172,10 @@ TESTS = {
 #: reason; they are still run (an entry whose mutant is killed is reported as stale) but left
 #: out of the score
 EQUIVALENT: dict[str, str] = {
+    "nmpc_jax/estimation/estimator.py::CurrentEKF.init::index::y[5] -> y[6]": (
+        "y has 6 entries and JAX clamps a static out-of-range index to the last one, so y[6] "
+        "is y[5] (as eta_e[3] below)"
+    ),
     "nmpc_jax/control/controller.py::Controller.step::default::self, state, y, ref: Reference, "
     "k, active=True -> self, state, y, ref: Reference, k, active=False": (
         "a default of a Protocol method's signature (its body is `...`): no call reaches it, "

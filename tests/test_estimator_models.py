@@ -102,3 +102,20 @@ def test_a_zero_noise_or_prior_std_is_refused_naming_the_key(vehicle, name):
     with pytest.raises(ValueError, match=f"^estimator.{name}: expected {size} finite numbers > 0"):
         nj.CurrentEKF(vehicle, **{name: jnp.zeros(size)})
     nj.CurrentEKF(vehicle, initial_current=jnp.zeros(2))
+
+
+def test_the_random_walks_of_the_force_bias_and_the_online_frequency(vehicle):
+    """b and ω_0 are random walks (their rows of the process model are the identity), so one
+    prediction adds exactly their noise variance to their prior variance: force_noise² on each
+    entry of b, frequency_noise² on ω_0; their prior is diag(force_std², frequency_std²)."""
+    w = nj.WaveModel(1.5, drift="force", online=True)
+    ekf = nj.CurrentEKF(vehicle, suite="gnss", measurement_noise=jnp.full(6, 0.1), waves=w)
+    prior = ekf.init(jnp.asarray([0.0, 0.0, 0.1, 1.0, 0.0, 0.0]))
+    P0 = np.asarray(prior.cov)
+    np.testing.assert_allclose(np.diag(P0)[14:16], float(w.force_std) ** 2, rtol=1e-12)
+    np.testing.assert_allclose(P0[16, 16], float(w.frequency_std) ** 2, rtol=1e-12)
+    assert float(prior.mean[16]) == 1.5
+    P1 = np.asarray(ekf.predict(prior, jnp.asarray([50.0, 2.0])).cov)
+    np.testing.assert_allclose(np.diag(P1)[14:16] - np.diag(P0)[14:16],
+                               float(w.force_noise) ** 2, rtol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(P1[16, 16] - P0[16, 16], float(w.frequency_noise) ** 2, rtol=1e-9)
