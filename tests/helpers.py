@@ -66,3 +66,17 @@ def active_bounds(nx, lateral):
 
 def stage(ref, i):
     return jax.tree_util.tree_map(lambda a: a[i], ref)
+
+
+def path_bounds(nx, lateral, speed, progress):
+    """F_S bounds of a path-following problem of nx states: the lateral error within ±lateral
+    [m] (weight 10), the absolute path speed v_s in speed = [low, high] [m/s] (weight 50), the
+    progress s ≤ progress [m] (weight 1), the inputs within ±[8, 3, 20] (weights 0.02, 0.05,
+    1e-4)."""
+    lower, upper, weight = np.full(nx, -np.inf), np.full(nx, np.inf), np.zeros(nx)
+    lower[4], upper[4], weight[4] = -lateral, lateral, 10.0
+    upper[nx - 2], weight[nx - 2] = progress, 1.0
+    lower[nx - 1], upper[nx - 1], weight[nx - 1] = speed[0], speed[1], 50.0
+    return nj.Bounds(jnp.asarray(lower), jnp.asarray(upper), jnp.asarray(weight),
+                     jnp.asarray([-8.0, -3.0, -20.0]), jnp.asarray([8.0, 3.0, 20.0]),
+                     jnp.asarray([0.02, 0.05, 1e-4]))  # fmt: skip

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import path_bounds
 
 import nmpc_jax as nj
 from nmpc_jax.estimation.online_reference import current_aware_stages
@@ -58,22 +59,16 @@ def random_inputs(seed, nx, horizon=N):
     return U, jax.random.normal(k3, (nx,)) * jnp.asarray(scale)
 
 
-def path_bounds(nx):
+def case_bounds(nx):
     """Bounds that the random cases violate: the lateral error within ±0.3 m, the path speed
     v_s in [0.95, 1] m/s and the progress s ≤ 200 m (absolute), the inputs within ±[8, 3, 20]."""
-    lower, upper, weight = np.full(nx, -np.inf), np.full(nx, np.inf), np.zeros(nx)
-    lower[4], upper[4], weight[4] = -0.3, 0.3, 10.0
-    upper[nx - 2], weight[nx - 2] = 200.0, 1.0
-    lower[nx - 1], upper[nx - 1], weight[nx - 1] = 0.95, 1.0, 50.0
-    return nj.Bounds(jnp.asarray(lower), jnp.asarray(upper), jnp.asarray(weight),
-                     jnp.asarray([-8.0, -3.0, -20.0]), jnp.asarray([8.0, 3.0, 20.0]),
-                     jnp.asarray([0.02, 0.05, 1e-4]))  # fmt: skip
+    return path_bounds(nx, 0.3, (0.95, 1.0), 200.0)
 
 
 def case(place, integral=True, bounds=False, seed=0, speed=1.2):
     """(problem, U, x0, window) on the paper's path at PLACES[place], with the current."""
     nx = nj.path_state_dim(integral)
-    prob = problem(integral, path_bounds(nx) if bounds else None)
+    prob = problem(integral, case_bounds(nx) if bounds else None)
     win, _ = window(prob, plan(PLACES[place], speed), speed, CURRENT)
     U, x0 = random_inputs(seed, nx)
     return prob, U, x0, win

@@ -10,7 +10,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import active_bounds
+from helpers import active_bounds, path_bounds
 
 import nmpc_jax as nj
 from nmpc_jax.ocp.reference import horizon_window
@@ -138,13 +138,7 @@ PAPER_PATH = nj.path_from_sections(nj.paper_sections(), nj.delfimx())
 def _path_bounds(nx):
     """Bounds that the random cases violate: the lateral error within ±0.2 m, the absolute
     path speed v_s in [0.9, 1.1] m/s and progress s ≤ 100 m, the inputs within ±[8, 3, 20]."""
-    lower, upper, weight = np.full(nx, -np.inf), np.full(nx, np.inf), np.zeros(nx)
-    lower[4], upper[4], weight[4] = -0.2, 0.2, 10.0
-    upper[nx - 2], weight[nx - 2] = 100.0, 1.0
-    lower[nx - 1], upper[nx - 1], weight[nx - 1] = 0.9, 1.1, 50.0
-    return nj.Bounds(jnp.asarray(lower), jnp.asarray(upper), jnp.asarray(weight),
-                     jnp.asarray([-8.0, -3.0, -20.0]), jnp.asarray([8.0, 3.0, 20.0]),
-                     jnp.asarray([0.02, 0.05, 1e-4]))  # fmt: skip
+    return path_bounds(nx, 0.2, (0.9, 1.1), 100.0)
 
 
 def _path_case(integral, penalties, start, speed, seed):
