@@ -172,6 +172,12 @@ TESTS = {
 #: reason; they are still run (an entry whose mutant is killed is reported as stale) but left
 #: out of the score
 EQUIVALENT: dict[str, str] = {
+    "nmpc_jax/model/catamaran/saturation.py::_clip_common::compare::nc < low -> nc <= low": (
+        "differs only at nc == low exactly, where both select low; the flag (or the branch "
+        "AD follows) then zeroes a slope that is already zero to rounding: the smooth "
+        "saturation reaches low only on its flat piece, or within rounding of it, where its "
+        "slope is of the order of sqrt(ulp(low) / eps) at most (3e-8 for the catamaran)"
+    ),
     "nmpc_jax/estimation/estimator.py::CurrentEKF.init::index::y[5] -> y[6]": (
         "y has 6 entries and JAX clamps a static out-of-range index to the last one, so y[6] "
         "is y[5] (as eta_e[3] below)"

@@ -218,3 +218,84 @@ def test_bad_options_are_rejected():
 def test_unrolled_and_implicit_options_check_their_fields(options, key):
     with pytest.raises(ValueError, match=f"^{key}: .*, got "):
         options()
+
+
+# Fast checks of the unrolled solver on a closed-form problem, of the implicit derivative
+# against a dense solve of the implicit-function theorem, and of a stopped unrolled step.
+
+A_QUAD = jnp.array([[4.0, 1.0, 0.0], [1.0, 3.0, 0.5], [0.0, 0.5, 0.2]])  # SPD, κ ≈ 30
+B_QUAD = jnp.array([1.0, -2.0, 0.5])
+
+
+def quadratic(x, args):
+    """f = ½ xᵀAx − bᵀx, ∇f = Ax − b: minimiser A⁻¹b."""
+    A, b = args
+    return 0.5 * x @ (A @ x) - b @ x, A @ x - b
+
+
+def quadratic_value(x, args):
+    return quadratic(x, args)[0]
+
+
+def test_unrolled_run_reaches_the_minimiser_of_a_quadratic():
+    """From x = 0, unrolled iterations land on A⁻¹b with ‖g‖∞ < 1e-8 (x to ‖A⁻¹‖ 1e-8 ≈ 7e-8)
+    and report CONVERGED. (Tighter, f ≈ −4.8 no longer decreases in float64 before the
+    gradient test is met, and the search fails, as it should.)"""
+    args = (A_QUAD, B_QUAD)
+    s0 = bfgs_init(quadratic, jnp.zeros(3), args)
+    out = unrolled_run(quadratic, quadratic_value, s0, args, UnrolledOptions(30, grad_tol=1e-8))
+    np.testing.assert_allclose(out.x, jnp.linalg.solve(A_QUAD, B_QUAD), rtol=0, atol=7e-8)
+    assert float(jnp.max(jnp.abs(out.g))) < 1e-8
+    assert int(out.result) == int(nj.Result.CONVERGED)
+    assert bool(out.done)
+    assert 0 < int(out.iteration) < 30  # frozen once converged
+
+
+def test_unrolled_run_freezes_a_stationary_start():
+    """At x = 0 with b = 0 the gradient is exactly 0: with the gradient test off (grad_tol = 0)
+    the iteration is still frozen (g = 0), so no evaluation is spent."""
+    args = (A_QUAD, jnp.zeros(3))
+    s0 = bfgs_init(quadratic, jnp.zeros(3), args)
+    out = unrolled_run(
+        quadratic, quadratic_value, s0, args, UnrolledOptions(iterations=5, grad_tol=0.0)
+    )
+    assert int(out.iteration) == int(s0.iteration)
+    assert int(out.evaluations) == int(s0.evaluations)
+    np.testing.assert_array_equal(out.x, s0.x)
+
+
+def test_implicit_solution_vjp_is_the_dense_implicit_function_theorem():
+    """d(c·U*)/dx0 = −(∂²J̄/∂x0∂U)ᵀ (∇²_UU J̄)⁻¹ c at the minimiser U* (N = 3, 6 decisions),
+    formed densely, against `implicit_solution`'s CG with its default options."""
+    prob, _, x0, ref = random_case(1, 3, False)
+    x0 = 0.3 * x0
+    U = nj.bfgs_solve(prob, jnp.zeros((3, 2)), x0, ref, TIGHT).x
+    c = jax.random.normal(jax.random.PRNGKey(5), U.shape)
+    grad_u = jax.grad(cost_unchecked, argnums=1)
+    H = jax.hessian(cost_unchecked, argnums=1)(prob, U, x0, ref).reshape(6, 6)
+    assert np.min(np.linalg.eigvalsh(np.asarray(H))) > 0  # the theorem's condition
+    J = jax.jacobian(lambda x: grad_u(prob, U, x, ref))(x0).reshape(6, -1)  # (6, nx)
+    expected = -J.T @ jnp.linalg.solve(H, c.reshape(-1))
+    got = jax.grad(lambda x: jnp.sum(c * implicit_solution((prob, x, ref), U)))(x0)
+    np.testing.assert_allclose(
+        got, expected, rtol=1e-7, atol=1e-9 * float(jnp.max(jnp.abs(expected)))
+    )
+    # U* itself gets no cotangent, and the forward value is U* as is
+    np.testing.assert_array_equal(implicit_solution((prob, x0, ref), U), U)
+    assert float(jnp.max(jnp.abs(jax.grad(
+        lambda u: jnp.sum(c * implicit_solution((prob, x0, ref), u)))(U)))) == 0.0  # fmt: skip
+
+
+def test_a_stopped_unrolled_step_keeps_the_warm_start():
+    """active=False: the unrolled controller's state is the NMPC's own stopped step's (the
+    solver state is not advanced)."""
+    nmpc, _, ref, _ = short_loop(horizon=3)
+    unrolled = DifferentiableNMPC(nmpc, "unrolled", UnrolledOptions(iterations=3))
+    y = jnp.asarray([0.0, -1.0, -0.3, 0.8, 0.0, 0.0])
+    state = nmpc.init(ref)
+    moved, _ = unrolled.step(state, y, ref, 0)
+    stopped, _ = unrolled.step(state, y, ref, 0, active=False)
+    reference, _ = nmpc.step(state, y, ref, 0, active=False)
+    for a, b in zip(jax.tree_util.tree_leaves(stopped), jax.tree_util.tree_leaves(reference)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert not np.array_equal(np.asarray(moved.commands), np.asarray(stopped.commands))

@@ -34,6 +34,15 @@ def test_params_reproduce_the_weights(default, cholesky):
     assert (params.lower_q is not None) == cholesky
 
 
+def test_the_default_parameters_are_the_ldl_diagonals(default):
+    """weight_params' default tunes the log-diagonals of the LDL factors only (L fixed): one
+    parameter per diagonal entry of Q, R and P."""
+    params, _ = weight_params(default)
+    assert params.lower_q is None and params.lower_r is None and params.lower_p is None
+    sizes = [a.size for a in jax.tree_util.tree_leaves(params)]
+    assert sizes == [len(default.Q), len(default.R), len(default.P)]
+
+
 def test_ldl_factors_are_unit_lower_triangular(default):
     L, d = ldl_factors(default.P)
     np.testing.assert_allclose(jnp.diag(L), 1.0)

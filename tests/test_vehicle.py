@@ -46,6 +46,10 @@ def test_bad_vehicle_fields_are_named():
         nj.vehicle_from_mapping({**good, "Y_v": 5.0})
     with pytest.raises(ValueError, match="missing"):
         nj.vehicle_from_mapping({k: x for k, x in good.items() if k != "l"})
+    span = good["n_c_max"] - good["n_c_min"]  # ε fits twice in the common range, no more
+    with pytest.raises(ValueError, match=r"vehicle\.eps: must be in \(0, \(n_c_max − n_c_min\)/2"):
+        nj.vehicle_from_mapping({**good, "eps": 0.51 * span})
+    assert nj.vehicle_from_mapping({**good, "eps": 0.5 * span}).eps == 0.5 * span
     with pytest.raises(ValueError, match="unknown vehicle 'delfim_x'"):
         nj.load_vehicle("delfim_x")
     assert nj.load_vehicle("delfimx") == nj.delfimx()
