@@ -130,6 +130,7 @@ from nmpc_jax.ocp.path_problem import (
     PATH_SCALES,
     PathFollowingProblem,
     default_path_weights,
+    path_speed_scale,
     path_weights,
 )
 from nmpc_jax.ocp.path_task import PathTask, path_task, schedule_progress, scheduled_time
@@ -286,6 +287,7 @@ __all__ = [
     "path_input_jacobian",
     "path_metrics",
     "path_records",
+    "path_speed_scale",
     "path_state_dim",
     "path_step",
     "path_step_jacobian",

@@ -492,3 +492,19 @@ def test_implicit_gradient_matches_finite_differences():
             down = [a - h * e if j == k else a for j, a in enumerate(args)]
             fd = (f(*up) - f(*down)) / (2 * h)
             np.testing.assert_allclose(jnp.sum(g * e), fd, rtol=1e-5, atol=1e-9)
+
+
+def test_the_default_speed_scale_follows_the_horizon():
+    """min(0.25 m/s, 1.8 m / (N T_s)): 0.25 up to N = 36 at T_s = 0.2 s, then the lag rule; the
+    problem's default weights use its own horizon."""
+    assert nj.path_speed_scale(30, 0.2) == 0.25 and nj.path_speed_scale(36, 0.2) == 0.25
+    assert nj.path_speed_scale(50, 0.2) == pytest.approx(1.8 / 10.0, rel=1e-15)
+    assert nj.path_speed_scale(100, 0.1) == pytest.approx(0.18, rel=1e-15)
+    long = nj.PathFollowingProblem(vehicle=V, path=nj.line_arc_path([50.0], [0.0], speeds=[1.0]),
+                                   horizon=60, sample_time=0.2)  # fmt: skip
+    assert float(long.weights.Q[11, 11]) == pytest.approx(1.0 / 0.15**2, rel=1e-12)
+    for bad, key in ((0, "horizon"), (2.5, "horizon"), (True, "horizon")):
+        with pytest.raises(ValueError, match=f"^{key}: must be an integer ≥ 1"):
+            nj.path_speed_scale(bad, 0.2)
+    with pytest.raises(ValueError, match="^sample_time: must be a finite number > 0 s"):
+        nj.path_speed_scale(30, -0.2)

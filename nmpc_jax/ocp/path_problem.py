@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax._util.checks import is_concrete, is_number, require
+from nmpc_jax._util.checks import is_concrete, is_int, is_number, require
 from nmpc_jax._util.pytree import frozen_pytree, static
 from nmpc_jax.model.craft import Craft
 from nmpc_jax.model.craft import trim as make_trim
@@ -55,22 +55,41 @@ from nmpc_jax.ocp.problem import (
 )
 
 # Bryson-style scales of the path terms (Q_jj = 1/scale², R_ll = 1/scale²): s_e [m] (the
-# departure from the planned progress), v_e [m/s] (the speed assignment), a_s [cm/s²].
-PATH_SCALES = dict(progress=50.0, speed=0.25, acceleration=50.0)
+# departure from the planned progress), v_e [m/s] (the speed assignment: at most `speed`,
+# and `lag` [m] over the horizon's time, `path_speed_scale`), a_s [cm/s²].
+PATH_SCALES = dict(progress=50.0, speed=0.25, lag=1.8, acceleration=50.0)
 PATH_TERMINALS = ("riccati", "scaled")
 _UNITS = dict(progress="m", speed="m/s", acceleration="cm/s²")
+
+
+def path_speed_scale(horizon: int = 30, sample_time: float = 0.2) -> float:
+    """The default scale of the speed assignment's error v_e [m/s]:
+
+        min(PATH_SCALES["speed"], PATH_SCALES["lag"] / (N T_s)) = min(0.25, 1.8 m / (N T_s)),
+
+    the speed error that, held over the horizon's N T_s seconds, leaves the target 1.8 m
+    behind its assignment, capped at 0.25 m/s (N T_s ≤ 7.2 s: N ≤ 36 at T_s = 0.2 s). A
+    weaker assignment lets the optimiser stop the target instead of turning the craft, the
+    more so the longer the horizon; a much stronger one, in a strong current, holds the craft
+    at the floor of its common input (docs/design.md, path following: the measured windows).
+    """
+    require(is_int(horizon) and horizon >= 1, "horizon", "must be an integer ≥ 1", horizon)
+    require(is_number(sample_time) and sample_time > 0, "sample_time",
+            "must be a finite number > 0 s", sample_time)  # fmt: skip
+    return min(PATH_SCALES["speed"], PATH_SCALES["lag"] / (horizon * sample_time))
 
 
 def path_weights(
     integral: bool = True,
     *,
     progress=PATH_SCALES["progress"],
-    speed=PATH_SCALES["speed"],
+    speed=None,
     acceleration=PATH_SCALES["acceleration"],
     terminal: str = "riccati",
     terminal_factor: float = 10.0,
     vehicle: Craft | None = None,
     sample_time: float = 0.2,
+    horizon: int = 30,
     trim=None,
     **craft_scales,
 ) -> Weights:
@@ -78,12 +97,15 @@ def path_weights(
 
     The craft's block is `bryson_weights(integral, **craft_scales)`'s (nu, eta,
     integral_scale, delay, input_scale, BRYSON_SCALES by default); progress, speed,
-    acceleration: the scales of s_e [m], v_e [m/s] and a_s [cm/s²] (finite, > 0).
+    acceleration: the scales of s_e [m], v_e [m/s] and a_s [cm/s²] (finite, > 0; speed None:
+    `path_speed_scale(horizon, sample_time)`, so the weights are meant for that horizon N).
     terminal="riccati": P solves the discrete algebraic Riccati equation of the path error
     model linearised about `trim` (default: the 1 m/s straight line) on the path of that
     trim's curvature, on schedule, without current (needs the vehicle); "scaled": P =
     terminal_factor · Q.
     """
+    if speed is None:
+        speed = path_speed_scale(horizon, sample_time)
     scales = dict(progress=progress, speed=speed, acceleration=acceleration)
     for key, value in scales.items():
         require(is_number(value) and value > 0, key,
@@ -123,12 +145,15 @@ def _linearised(vehicle, sample_time, integral, trim):
     return A, path_input_jacobian(sample_time, nx, nu.dtype)
 
 
-def default_path_weights(integral: bool = True, vehicle=None, sample_time=0.2) -> Weights:
-    """`path_weights` with the default scales and the Riccati terminal weight at the 1 m/s
-    straight line (P = 10 Q if no vehicle is given)."""
+def default_path_weights(
+    integral: bool = True, vehicle=None, sample_time=0.2, horizon: int = 30
+) -> Weights:
+    """`path_weights` with the default scales for the horizon N = `horizon` and the Riccati
+    terminal weight at the 1 m/s straight line (P = 10 Q if no vehicle is given)."""
     if vehicle is None:
-        return path_weights(integral, terminal="scaled")
-    return path_weights(integral, vehicle=vehicle, sample_time=sample_time)
+        return path_weights(integral, terminal="scaled", sample_time=sample_time,
+                            horizon=horizon)  # fmt: skip
+    return path_weights(integral, vehicle=vehicle, sample_time=sample_time, horizon=horizon)
 
 
 @frozen_pytree
@@ -161,7 +186,8 @@ class PathFollowingProblem:
                 "path_from_sections, waypoint_path)", type(self.path))  # fmt: skip
         if self.weights is None:
             vehicle = self.vehicle if is_concrete(self.vehicle) else None
-            weights = default_path_weights(self.integral, vehicle, float(self.sample_time))
+            weights = default_path_weights(self.integral, vehicle, float(self.sample_time),
+                                           self.horizon)  # fmt: skip
             object.__setattr__(self, "weights", weights)
         if not is_concrete(self):
             return
