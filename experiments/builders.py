@@ -427,13 +427,15 @@ def build_path_task(cfg: TrackConfig, vehicle, case: Case):
 
 def build_path_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
     """{"nmpc": PathNMPC, "alos": LOSGuidance} on the path (controller.kind=lqr: the LOS
-    alone): the path NMPC with the `controller` and `solver` settings and the default path
-    weights but the speed scale `path.speed_scale`; the LOS of `los`."""
+    alone; controller.baseline=false: the path NMPC alone): the path NMPC with the
+    `controller` and `solver` settings and the default path weights but the speed scale
+    `path.speed_scale`; the LOS of `los`."""
     c, path = cfg.controller, build_path(cfg, vehicle)
     out = {}
     if c.kind == "nmpc":
         out["nmpc"] = build_path_nmpc(cfg, vehicle, path)
-    out[cfg.los.mode] = build_los(cfg, vehicle)
+    if c.kind == "lqr" or c.baseline:
+        out[cfg.los.mode] = build_los(cfg, vehicle)
     return out
 
 
@@ -441,9 +443,13 @@ def build_path_nmpc(cfg: TrackConfig, vehicle, path, scale: float = 1.0, horizon
     """The path NMPC of `build_path_controllers` on `path`; `scale` s multiplies the state
     weights of Q by s (every Bryson state scale divided by √s; R unchanged, P the Riccati
     solution for the scaled Q), `horizon` (default controller.horizon) with its stages beyond
-    `active` masked when given as (padded, active)."""
+    `active` masked when given as (padded, active); the default speed scale is the active
+    horizon's (`nj.path_speed_scale`)."""
     c = cfg.controller
-    scales = {} if cfg.path.speed_scale is None else {"speed": cfg.path.speed_scale}
+    padded, active = (c.horizon, None) if horizon is None else horizon
+    n = padded if active is None else int(active)
+    speed = cfg.path.speed_scale
+    scales = dict(speed=nj.path_speed_scale(n, cfg.sample_time) if speed is None else speed)
     if scale != 1.0:
         r = 1.0 / math.sqrt(scale)
         defaults = BRYSON_SCALES
@@ -452,12 +458,11 @@ def build_path_nmpc(cfg: TrackConfig, vehicle, path, scale: float = 1.0, horizon
             integral_scale=[v * r for v in defaults["integral_scale"]],
             delay=[v * r for v in defaults["delay"]],
             progress=nj.PATH_SCALES["progress"] * r,
-            speed=scales.get("speed", nj.PATH_SCALES["speed"]) * r,
+            speed=scales["speed"] * r,
         )  # fmt: skip
     with named({"speed": "path.speed_scale"}):
         weights = nj.path_weights(c.integral, vehicle=vehicle, sample_time=cfg.sample_time,
-                                  **scales)  # fmt: skip
-    padded, active = (c.horizon, None) if horizon is None else horizon
+                                  horizon=n, **scales)  # fmt: skip
     prob = nj.PathFollowingProblem(vehicle, path, horizon=padded, weights=weights,
                                    sample_time=cfg.sample_time, integral=c.integral)  # fmt: skip
     if active is not None:

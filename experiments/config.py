@@ -142,7 +142,9 @@ class ControllerConfig:
     chunk: int = 2  # BFGS iterations per jitted call of the wall-clock runner
     abort_policy: str = DEFAULT_ABORT_POLICY  # command on a budget abort: iterate|keep_once|keep
     slowdown: float = 1.0  # the runner's measured times × slowdown (simulates a slower computer)
-    baseline: bool = True  # with kind=nmpc: also run the LQR baseline (same Q, R)
+    # with kind=nmpc: also run the baselines: the LQR (same Q, R); on a path, the LOS and, on
+    # the paper path, the trajectory-tracking NMPC and LQR
+    baseline: bool = True
     # the NMPC hands over to the LQR law while far off (nmpc_jax.control.supervisor)
     recovery: RecoveryConfig = dataclasses.field(default_factory=RecoveryConfig)
 
@@ -309,7 +311,7 @@ class PathConfig:
     turn_radius: float = 10.0  # [m]
     speed: float | None = None  # [m/s]; null: the sections' speeds
     time_factor: float = 1.5  # the run lasts this many times the scheduled time
-    # the path NMPC's Bryson scale of v_e [m/s] (null: nj.PATH_SCALES["speed"]; docs/design.md)
+    # the path NMPC's Bryson scale of v_e [m/s] (null: nj.path_speed_scale(N, T_s); design.md)
     speed_scale: float | None = None
 
 

@@ -3,6 +3,7 @@
     python experiments/sea_trial.py                                # N = 50, the whole reference
     python experiments/sea_trial.py scenario.duration=60 scenario.plant.mismatch=0.2
     python experiments/sea_trial.py -m seed=0,1,2                  # a Hydra multirun
+    python experiments/sea_trial.py task=path_following            # the path NMPC instead
 
 On the paper's trajectory, under the paper's current ν_f = [−0.1, 0.2, 0] m/s (the predictor
 blind to it), a plant that differs from the model (`scenario.plant.mismatch`, via
@@ -13,12 +14,20 @@ unless `controller.realtime=false`. The config is a `TrackConfig` (experiments/c
 with the defaults of conf/sea_trial.yaml; each run is `track.simulate` on it with
 `controller.integral` replaced.
 
+With `task=path_following` the same trial flies the path NMPC (`nmpc_jax.PathNMPC`, the
+`path` group: the paper path by default) instead, with and without its integral action (error
+state 12 and 10), until it completes the path or the task's time limit (`scenario.duration`
+caps it); η_e is then the error to the target the controller chose. Both tasks report spec
+§11's path metrics where there is a path (`track.measured`).
+
 Outputs in the run folder: metrics.json ({"integral": {...}, "no_integral": {...}}, the
 `nmpc_jax.tracking_metrics` of each run plus the body-frame error statistics, the run's wall
-time and the paper's numbers for reference), summary.md / summary.csv (also printed),
-trajectories.npz, and the figures of Fig. 3: <scenario>_trajectory.png (a),
-<scenario>_eta_error.png (b, η_e = J(ψ)ᵀ(η − η_c), heading wrapped), <scenario>_actuation.png
-(c, with the validity region |n_d| ≤ n_c) and <scenario>_solve_time.png (d, with 1.25 T_s).
+time and the paper's (trajectory-tracking) numbers for reference), summary.md / summary.csv
+(also printed), trajectories.npz, and the figures of Fig. 3: <scenario>_trajectory.png (a;
+with the path on a path), <scenario>_eta_error.png (b, η_e = J(ψ)ᵀ(η − η_c), heading wrapped),
+<scenario>_actuation.png (c, with the validity region |n_d| ≤ n_c) and
+<scenario>_solve_time.png (d, with 1.25 T_s); on a path also <scenario>_path_following.png
+(the cross-track error, the progress against the schedule, the speed along the path).
 """
 
 from __future__ import annotations
@@ -68,16 +77,19 @@ COLUMNS = [
     "solve_time_max_ms",
     "run_wall_time_s",
 ]
+# and, where there is a path (the paper's sections, or a path task), spec §11's metrics
+PATH_COLUMNS = [
+    "cross_track_error_mean_after_30s_m",
+    "cross_track_error_max_after_30s_m",
+    "completion_time_s",
+    "along_track_speed_mean_mps",
+    "lost",
+]
 
 
 def check(cfg: config.TrackConfig) -> None:
     """`config.validate` plus this job's own rules; raises ValueError naming the key."""
     config.validate(cfg)
-    if cfg.task != "tracking":
-        raise ValueError(
-            f"task: the sea trial flies the paper's timed reference (task=tracking), got "
-            f"{cfg.task!r}; a path-following run: experiments/track.py task=path_following"
-        )
     if cfg.controller.baseline or cfg.controller.kind != "nmpc":
         raise ValueError(
             "controller.baseline: the sea trial compares the NMPC with and without integral "
@@ -117,15 +129,20 @@ def with_integral(cfg: config.TrackConfig, integral: bool) -> config.TrackConfig
 
 
 def figures(cfg: config.TrackConfig, scenario, trajs: dict, errors: dict) -> dict:
-    """name → Figure of the paper's Fig. 3 panels (d only where solve times were measured)."""
-    from experiments import sea_trial_plots
+    """name → Figure of the paper's Fig. 3 panels (d only where solve times were measured);
+    on a path, the path in (a) and the path-following figure."""
+    from experiments import builders, sea_trial_plots
     from nmpc_jax.analysis import plotting
 
     runs = {LABELS[name]: traj for name, traj in trajs.items()}
     title = f"{scenario.name.replace('_', ' ')}, N = {cfg.controller.horizon}"
     first = next(iter(trajs.values()))
+    path_xy, path_figures = None, {}
+    if cfg.task == "path_following":
+        path = builders.build_path(cfg, builders.build_vehicle(cfg.vehicle))
+        path_xy, path_figures = track.path_following_figures(cfg, path, runs, title)
     out = {
-        "trajectory": plotting.trajectories_figure(runs, f"(a) 2-D trajectory — {title}"),
+        "trajectory": plotting.trajectories_figure(runs, f"(a) 2-D trajectory — {title}", path_xy),
         "eta_error": sea_trial_plots.eta_error_figure(
             first.time,
             {LABELS[name]: e for name, e in errors.items()},
@@ -137,7 +154,7 @@ def figures(cfg: config.TrackConfig, scenario, trajs: dict, errors: dict) -> dic
         out["solve_time"] = sea_trial_plots.solve_times_figure(
             runs, cfg.sample_time, f"(d) solve time per step — {title}"
         )
-    return out
+    return out | path_figures
 
 
 def run(cfg: config.TrackConfig) -> dict:
@@ -152,11 +169,12 @@ def run(cfg: config.TrackConfig) -> dict:
     metrics, rows, arrays, trajs, errors = {}, [], {}, {}, {}
     for name, integral in RUNS.items():
         t0 = time.perf_counter()
-        traj, m = track.simulate(with_integral(cfg, integral), case)["nmpc"]
+        traj, m = track.measured(with_integral(cfg, integral), case)["nmpc"]
         wall = time.perf_counter() - t0
         eta_e = generalized_error(traj)
+        dim = nj.path_state_dim if cfg.task == "path_following" else nj.state_dim
         m = {
-            "state_dim": nj.state_dim(integral),
+            "state_dim": dim(integral),
             **m,
             **body_error_metrics(eta_e),
             "run_wall_time_s": wall,
@@ -165,9 +183,11 @@ def run(cfg: config.TrackConfig) -> dict:
         log.info("%s: %.1f s (with compiles)", name, wall)
         metrics[name], trajs[name], errors[name] = m, traj, eta_e
         rows.append(track.summary_row(m, run=name))
-        fields = ("time", "state", "eta_ref", "command", "applied", "solve_time", "iterations")
+        fields = ("time", "state", "eta_ref", "command", "applied", "solve_time", "iterations",
+                  "progress", "completed")  # fmt: skip
         for field in fields:
-            arrays[f"{name}/{field}"] = np.asarray(getattr(traj, field))
+            if getattr(traj, field) is not None:
+                arrays[f"{name}/{field}"] = np.asarray(getattr(traj, field))
         arrays[f"{name}/eta_error"] = eta_e
         common.write_json(outdir / "metrics.json", metrics)  # after each run: nothing lost
     np.savez_compressed(outdir / "trajectories.npz", **arrays)
@@ -177,7 +197,8 @@ def run(cfg: config.TrackConfig) -> dict:
         for fname, fig in figures(cfg, scenario, trajs, errors).items():
             common.write_figure(outdir / f"{scenario.name}_{fname}.png", fig, dpi=120)
             plotting.plt.close(fig)
-    md = common.write_table(rows, outdir / "summary.csv", outdir / "summary.md", COLUMNS)
+    columns = COLUMNS + [c for c in PATH_COLUMNS if c in metrics["integral"]]
+    md = common.write_table(rows, outdir / "summary.csv", outdir / "summary.md", columns)
     print(md)
     log.info("results in %s", outdir)
     return metrics

@@ -89,7 +89,8 @@ def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
     "ilos") on the path's `PathTask`, and on the paper path the trajectory-tracking runs of
     `task=tracking` ("nmpc_tracking", "lqr") on its timed reference, all measured with spec
     §11's metrics (`nmpc_jax.path_metrics`) besides the tracking metrics (about the reference
-    or, on a path, the target the controller chose)."""
+    or, on a path, the target the controller chose). `controller.baseline=false` (with
+    kind=nmpc): the path NMPC alone."""
     vehicle = builders.build_vehicle(cfg.vehicle)
     task = builders.build_path_task(cfg, vehicle, case)
     plant = builders.build_plant(cfg, vehicle, case)
@@ -114,12 +115,21 @@ def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
         )
         out[name] = (traj, metrics | nj.path_metrics(traj.state[:, :2], cfg.sample_time,
                                                      task.path))  # fmt: skip
-    if cfg.path.kind == "paper":
+    if cfg.path.kind == "paper" and (cfg.controller.kind == "lqr" or cfg.controller.baseline):
         tracking = dataclasses.replace(cfg, task="tracking")
         for name, (traj, metrics) in with_path_metrics(cfg, simulate(tracking, case)).items():
             key_name = "nmpc_tracking" if name == "nmpc" else name
             out[key_name] = (traj, metrics)
     return out
+
+
+def measured(cfg: config.TrackConfig, case: config.Case) -> dict:
+    """`simulate`'s results, every run with spec §11's path metrics where there is a path (a
+    path task, or a tracking run on the paper's sections)."""
+    results = simulate(cfg, case)
+    if cfg.task == "tracking" and cfg.path.kind == "paper":
+        results = with_path_metrics(cfg, results)
+    return results
 
 
 def with_path_metrics(cfg: config.TrackConfig, results: dict) -> dict:
@@ -157,9 +167,7 @@ def run(cfg: config.TrackConfig) -> dict:
     outdir = common.output_dir()
     metrics, rows, arrays = {}, [], {}
     for case in config.cases(cfg):
-        results = simulate(cfg, case)
-        if cfg.task == "tracking" and cfg.path.kind == "paper":
-            results = with_path_metrics(cfg, results)
+        results = measured(cfg, case)
         metrics[case.name] = {name: m for name, (_, m) in results.items()}
         for name, (traj, m) in results.items():
             rows.append(summary_row(m, case=case.name, controller=name))

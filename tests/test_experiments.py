@@ -123,6 +123,7 @@ def test_sea_trial_tiny_run(modules, monkeypatch, tmp_path):
     for m in saved.values():
         check_nmpc(m, timed=True)
         assert m["x_e_max_abs_m"] <= m["position_error_max_m"] + 1e-12
+        assert "cross_track_error_max_after_30s_m" in m  # spec §11's, on the paper's path
     # η_e = J(ψ)ᵀ(η − η_c) keeps the distance: ‖(x_e, y_e)‖ is the position error
     data = np.load(tmp_path / "trajectories.npz")
     eta_e, state, ref = data["integral/eta_error"], data["integral/state"], data["integral/eta_ref"]
@@ -192,5 +193,29 @@ def test_sea_trial_rules(modules):
         sea_trial.check(typed_config("sea_trial", ["controller.baseline=true"]))
     with pytest.raises(ValueError, match="^current:"):
         sea_trial.check(typed_config("sea_trial", ["current=paper_pair"]))
-    with pytest.raises(ValueError, match="^task:"):
-        sea_trial.check(typed_config("sea_trial", ["task=path_following"]))
+    sea_trial.check(typed_config("sea_trial", ["task=path_following"]))  # the path NMPC
+    with pytest.raises(ValueError, match="^controller.baseline:"):
+        sea_trial.check(typed_config("sea_trial", ["task=path_following", "controller.kind=lqr"]))
+
+
+@pytest.mark.slow
+def test_sea_trial_on_the_path_tiny_run(modules, monkeypatch, tmp_path):
+    """task=path_following: the path NMPC with and without integral action (error states 12
+    and 10), spec §11's metrics in each run's, the path figure written, no LOS or tracking run."""
+    sea_trial = modules("sea_trial")
+    cfg = typed_config("sea_trial", [*TINY, "task=path_following", "controller.realtime=true"])
+    monkeypatch.chdir(tmp_path)
+    saved = sea_trial.run(cfg)
+    assert sorted(saved) == ["integral", "no_integral"]
+    assert saved["integral"]["state_dim"] == 12 and saved["no_integral"]["state_dim"] == 10
+    for m in saved.values():
+        check_nmpc(m, timed=True)
+        for key in ("cross_track_error_max_after_30s_m", "completion_time_s", "lost"):
+            assert key in m, key
+        assert m["lost"] is False
+    names = [f"sea_trial_{f}.png" for f in ("trajectory", "path_following", "solve_time")]
+    for name in names:
+        assert (tmp_path / name).stat().st_size > 0, name
+    arrays = np.load(tmp_path / "trajectories.npz")
+    assert "integral/progress" in arrays and "integral/completed" in arrays
+    assert "cross_track_error_mean_after_30s_m" in (tmp_path / "summary.md").read_text()

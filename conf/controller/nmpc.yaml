@@ -16,7 +16,7 @@ abort_policy: iterate     # command sent when the budget aborts a solve: iterate
                           # iterate's) | keep_once (keep on the first abort in a row) | keep
                           # (the previous command, the paper's rule); docs/realtime.md
 slowdown: 1.0             # the runner's measured times × slowdown: simulates a slower computer
-baseline: true            # also run the LQR gain-switching baseline
+baseline: true            # also run the baselines (the LQR; on a path the LOS and tracking runs)
 recovery:                 # hand over to the LQR law while far off (nmpc_jax.control.supervisor)
   enabled: false
   enter: 3.0              # [m] position error above which the LQR law takes over
