@@ -41,16 +41,16 @@ from nmpc_jax.learning.differentiable import (
     unrolled_run,
 )
 from nmpc_jax.learning.identification import fit, model_controller, model_plant, prediction_error
+from nmpc_jax.learning.losses import LossWeights, path_loss, tracking_loss
 from nmpc_jax.learning.tuning import (
-    LossWeights,
     Scenarios,
     WeightBasis,
     WeightParams,
     check_weights,
     closed_loop_objective,
-    tracking_loss,
     weight_params,
     weights_from_params,
+    with_path,
     with_weights,
 )
 from nmpc_jax.model.catamaran.dynamics import propeller_modes, propeller_speeds
@@ -284,6 +284,7 @@ __all__ = [
     "path_error",
     "path_from_sections",
     "path_input_jacobian",
+    "path_loss",
     "path_metrics",
     "path_records",
     "path_state_dim",
@@ -339,6 +340,7 @@ __all__ = [
     "waypoint_path",
     "weight_params",
     "weights_from_params",
+    "with_path",
     "with_weights",
     "wrap_angle",
 ]

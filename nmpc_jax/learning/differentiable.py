@@ -287,7 +287,9 @@ def _stop_float(tree):
 @frozen_pytree
 @dataclasses.dataclass(frozen=True)
 class DifferentiableNMPC:
-    """The NMPC (`nmpc_jax.NMPC`) with a solve that reverse-mode AD can differentiate.
+    """The NMPC (`nmpc_jax.NMPC`, or the path-following `nmpc_jax.PathNMPC`, whose plan and
+    window then come from its own `prepare`) with a solve that reverse-mode AD can
+    differentiate.
 
     nmpc: the controller whose problem, warm start, integral rule and `finish` are used;
     mode (static): "implicit" (the NMPC's own solve to its tolerance, any solver — BFGS or

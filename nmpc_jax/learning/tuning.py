@@ -18,17 +18,12 @@ weights spans six decades, so an optimiser's uniform first step in unscaled fact
 violent). For a diagonal A the two are the same (the log-diagonals scale A_jj by exp(δ)).
 
 Closed-loop objective over B scenarios (a current ν_f,b, an initial plant state s_0,b and
-optionally a reference of its own), each a closed loop of K samples, batched with `vmap`:
-
-    ℓ_b = (1/(K+1−k_0)) Σ_{k≥k_0} (ρ(p_k − p_c,k) + w_ψ wrap(ψ_k − ψ_c,k)²)
-          + w_u (1/K) Σ_k ‖n_cmd,k − n_c,k+1‖²,       ℓ = (1/B) Σ_b ℓ_b,
-
-the mean position term [m² or m] and squared heading error [rad²] from the settle sample
-k_0 on, plus an actuation-effort term (the commands' distance from the trim input they act
-on, [rad²/s²]). The position term ρ is ‖e‖² ("squared", the default) or the smoothed norm
-√(‖e‖² + δ²) − δ, δ = 1 mm ("norm": the mean position error that `tracking_metrics`
-reports, less dominated by the largest transients). Differentiate it through a
-`DifferentiableNMPC` (or any controller pytree whose step is differentiable, e.g. the LQR).
+optionally a reference or path task of its own), each a closed loop of K samples, batched with
+`vmap`: ℓ = (1/B) Σ_b ℓ_b, ℓ_b the loss of run b (`nmpc_jax.learning.losses`): on a timed
+`Reference` the tracking loss (position, heading and effort terms), on a `PathTask` the path
+loss (cross-track error to the path, heading against its tangent, effort and the lag behind
+the schedule). Differentiate it through a `DifferentiableNMPC` (or any controller pytree
+whose step is differentiable, e.g. the LQR).
 """
 
 from __future__ import annotations
@@ -40,13 +35,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nmpc_jax._util.checks import is_int, is_real, require
 from nmpc_jax.learning.identification import replace_leaves
+from nmpc_jax.learning.losses import LossWeights, path_loss, tracking_loss
 from nmpc_jax.ocp.cost import Weights, check_spd
-from nmpc_jax.ocp.error_model import wrap_angle
+from nmpc_jax.ocp.path_task import PathTask
 from nmpc_jax.ocp.reference import Reference
-from nmpc_jax.sim.closed_loop import Trajectory, closed_loop_unchecked
+from nmpc_jax.sim.closed_loop import closed_loop_unchecked
 from nmpc_jax.sim.plant import Plant
+from nmpc_jax.sim.sample import is_path
 
 __all__ = [
     "LossWeights",
@@ -58,9 +54,11 @@ __all__ = [
     "ldl_factors",
     "spd_from_factors",
     "stack_references",
+    "stack_tasks",
     "tracking_loss",
     "weight_params",
     "weights_from_params",
+    "with_path",
     "with_weights",
 ]
 
@@ -134,59 +132,46 @@ def weights_from_params(params: WeightParams, basis: WeightBasis) -> Weights:
     )
 
 
-def check_weights(weights: Weights, state_dim: int) -> None:
-    """`cost.check_spd` of Q, R and P (concrete values); raises ValueError naming the one
-    that is not symmetric positive definite."""
+def check_weights(weights: Weights, state_dim: int, input_dim: int = 2) -> None:
+    """`cost.check_spd` of Q, R and P (concrete values; R: (input_dim, input_dim), 3 for the
+    path-following problem); raises ValueError naming the one that is not symmetric positive
+    definite."""
     check_spd("weights.Q", weights.Q, state_dim)
-    check_spd("weights.R", weights.R, 2)
+    check_spd("weights.R", weights.R, input_dim)
     check_spd("weights.P", weights.P, state_dim)
+
+
+def _with_problem(controller, **changes):
+    """A copy of an NMPC (or PathNMPC), DifferentiableNMPC or LQRSwitching-like controller
+    whose problem has these fields changed (no validation under tracing)."""
+    if hasattr(controller, "nmpc"):
+        return dataclasses.replace(controller, nmpc=_with_problem(controller.nmpc, **changes))
+    return dataclasses.replace(controller, problem=controller.problem.replace(**changes))
 
 
 def with_weights(controller, weights: Weights):
     """A copy of an NMPC, DifferentiableNMPC or LQRSwitching-like controller whose problem has
     these weights (no validation under tracing, so it can be used inside `grad`)."""
-    if hasattr(controller, "nmpc"):
-        return dataclasses.replace(controller, nmpc=with_weights(controller.nmpc, weights))
-    return dataclasses.replace(controller, problem=controller.problem.replace(weights=weights))
+    return _with_problem(controller, weights=weights)
 
 
-POSITION_TERMS = ("squared", "norm")
-_NORM_SMOOTHING = 1e-3  # δ [m] of the smoothed norm
-
-
-@dataclasses.dataclass(frozen=True)
-class LossWeights:
-    """heading: w_ψ [m²/rad²] ≥ 0; effort: w_u [m²/(rad/s)²] ≥ 0 of the actuation-effort term;
-    settle: k_0 ≥ 0, the samples at the start left out of the tracking terms; position: the
-    position term ρ, "squared" or "norm" (module docstring). Python numbers (static, hashable);
-    ValueError naming `loss.<field>` for a value out of range."""
-
-    heading: float = 1.0
-    effort: float = 1e-4
-    settle: int = 0
-    position: str = "squared"
-
-    def __post_init__(self):
-        for name in ("heading", "effort"):
-            value = getattr(self, name)
-            ok = is_real(value) and value >= 0
-            require(ok, f"loss.{name}", "must be a finite number ≥ 0", value)
-        ok = is_int(self.settle) and self.settle >= 0
-        require(ok, "loss.settle", "must be an integer ≥ 0 (samples)", self.settle)
-        allowed = f"unknown option, allowed: {list(POSITION_TERMS)}"
-        require(self.position in POSITION_TERMS, "loss.position", allowed, self.position)
+def with_path(controller, path):
+    """A copy of a path-following controller (PathNMPC, or a DifferentiableNMPC of one) whose
+    problem flies `path` (a `nmpc_jax.Path` with as many sections: no recompilation)."""
+    return _with_problem(controller, path=path)
 
 
 class Scenarios(NamedTuple):
     """A batch of B closed-loop scenarios: current: (B, 3) the plant's current ν_f [m/s];
-    s0: (B, 8) initial plant states; ref: None (every scenario flies the reference given to
-    `closed_loop_objective`) or a `Reference` whose arrays have a leading axis B (each
+    s0: (B, 8) initial plant states; ref: None (every scenario flies the reference or task
+    given to `closed_loop_objective`), a `Reference` whose arrays have a leading axis B (each
     scenario its own sections, of a common number of samples S ≥ K + N + 1; e.g.
-    `stack_references`)."""
+    `stack_references`) or a `PathTask` whose leaves have a leading axis B (each scenario its
+    own path, of a common number of sections, and its own told current; `stack_tasks`)."""
 
     current: jax.Array
     s0: jax.Array
-    ref: Reference | None = None
+    ref: Reference | PathTask | None = None
 
 
 def stack_references(refs, samples: int) -> Reference:
@@ -200,20 +185,21 @@ def stack_references(refs, samples: int) -> Reference:
     return Reference(*(jnp.stack([a[:samples] for a in arrays]) for arrays in zip(*refs)))
 
 
-def tracking_loss(traj: Trajectory, loss: LossWeights = LossWeights()):
-    """ℓ of one trajectory (module docstring): () — differentiable in the trajectory."""
-    k0 = loss.settle
-    pos = traj.state[k0:, :2] - traj.eta_ref[k0:, :2]
-    head = wrap_angle(traj.state[k0:, 2] - traj.eta_ref[k0:, 2])
-    squared = jnp.sum(pos**2, axis=1)
-    if loss.position == "norm":
-        d = _NORM_SMOOTHING
-        position = jnp.sqrt(squared + d**2) - d
-    else:
-        position = squared
-    track = jnp.mean(position + loss.heading * head**2)
-    effort = jnp.mean(jnp.sum((traj.command - traj.trim_n[1:]) ** 2, axis=1))
-    return track + loss.effort * effort
+def stack_tasks(tasks, samples: int) -> PathTask:
+    """B path tasks cut to their first `samples` sample times and stacked: leaves (B, …).
+    Raises ValueError naming the first task that is shorter or whose path has another number
+    of sections (or speeds where the first has none) than the first's."""
+    first = jax.tree_util.tree_structure(tasks[0].path), tasks[0].path.lengths.shape
+    for i, t in enumerate(tasks):
+        if t.time.shape[0] < samples:
+            raise ValueError(f"tasks[{i}]: has {t.time.shape[0]} samples, fewer than {samples}")
+        if (jax.tree_util.tree_structure(t.path), t.path.lengths.shape) != first:
+            raise ValueError(
+                f"tasks[{i}]: its path has {t.path.lengths.shape[0]} sections, the first's "
+                f"{first[1][0]}: a batch of paths needs one section count"
+            )
+    cut = [t._replace(time=t.time[:samples]) for t in tasks]
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *cut)
 
 
 def closed_loop_objective(
@@ -229,7 +215,9 @@ def closed_loop_objective(
 
     Each scenario runs `closed_loop`'s core (`closed_loop_unchecked`, a `lax.scan` of `steps`
     samples) with `plant`'s current replaced by the scenario's, on `ref` or on the scenario's own
-    reference (`Scenarios.ref`); the runs are batched with `jax.vmap`.
+    reference or task (`Scenarios.ref`); the runs are batched with `jax.vmap`. On a `PathTask`
+    the controller flies the task's path (`with_path`) and the run scores `path_loss`, on a
+    `Reference` `tracking_loss`.
     Differentiable with respect to every float leaf of controller, plant, ref and scenarios
     wherever the controller's step is (use `DifferentiableNMPC` for the NMPC). Not jitted:
     jit the caller (`steps` static).
@@ -239,6 +227,10 @@ def closed_loop_objective(
 
     def one(current, s0, r):
         p = replace_leaves(plant, current=current)
+        if is_path(r):
+            traj = closed_loop_unchecked(with_path(controller, r.path), p, r, s0, key, steps,
+                                         sample_time)  # fmt: skip
+            return path_loss(traj, r.path, loss)
         traj = closed_loop_unchecked(controller, p, r, s0, key, steps, sample_time)
         return tracking_loss(traj, loss)
 
