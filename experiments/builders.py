@@ -21,6 +21,7 @@ import nmpc_jax as nj
 from nmpc_jax.extend import is_number
 from nmpc_jax.extend import require as need
 from nmpc_jax.ocp.cost import check_spd
+from nmpc_jax.ocp.path_model import INPUT_DIM as PATH_INPUT_DIM
 from nmpc_jax.ocp.problem import BRYSON_SCALES
 
 if typing.TYPE_CHECKING:
@@ -90,10 +91,11 @@ def build_vehicle(vcfg: VehicleConfig):
         return nj.Otter(**fields)
 
 
-def load_weights_file(path, state_dim: int):
-    """`nmpc_jax.Weights` from a JSON file with keys "Q" (state_dim × state_dim), "R" (2 × 2)
-    and "P" (state_dim × state_dim), each a nested list of numbers (other keys are ignored;
-    experiments/tune.py writes such files). Raises ValueError naming `weights.file` and the
+def load_weights_file(path, state_dim: int, input_dim: int = 2):
+    """`nmpc_jax.Weights` from a JSON file with keys "Q" (state_dim × state_dim), "R"
+    (input_dim × input_dim: 2, or 3 for the path NMPC) and "P" (state_dim × state_dim), each
+    a nested list of numbers (other keys are ignored; experiments/tune.py writes such files).
+    Raises ValueError naming `weights.file` and the
     problem: no path, a missing or unreadable file, a missing key, a wrong shape, a matrix
     that is not finite symmetric positive definite (`cost.check_spd`)."""
     if not isinstance(path, str) or not path:
@@ -108,7 +110,7 @@ def load_weights_file(path, state_dim: int):
     if not isinstance(data, dict):
         raise ValueError(f"weights.file: {path} must hold a JSON object with Q, R, P")
     matrices = {}
-    for key, size in (("Q", state_dim), ("R", 2), ("P", state_dim)):
+    for key, size in (("Q", state_dim), ("R", input_dim), ("P", state_dim)):
         if key not in data:
             raise ValueError(f"weights.file: {path} has no key {key!r} (needs Q, R, P)")
         try:
@@ -129,6 +131,15 @@ def load_weights_file(path, state_dim: int):
             raise ValueError(f"weights.file: {path}: {err}") from None
         matrices[key] = jnp.asarray(a)
     return nj.Weights(**matrices)
+
+
+def tracking_weights(cfg: TrackConfig) -> TrackConfig:
+    """The config whose `weights` the tracking problem reads: `cfg`, except that with
+    task=path_following a weights file is the path NMPC's (`build_path_nmpc`), so the
+    tracking runs beside it take the default weights (a fresh `weights` group)."""
+    if cfg.task == "path_following" and cfg.weights.source == "file":
+        return dataclasses.replace(cfg, weights=type(cfg.weights)())
+    return cfg
 
 
 def build_weights(cfg: TrackConfig, vehicle, trim):
@@ -428,7 +439,8 @@ def build_path_task(cfg: TrackConfig, vehicle, case: Case):
 def build_path_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
     """{"nmpc": PathNMPC, "alos": LOSGuidance} on the path (controller.kind=lqr: the LOS
     alone): the path NMPC with the `controller` and `solver` settings and the default path
-    weights but the speed scale `path.speed_scale`; the LOS of `los`."""
+    weights but the speed scale `path.speed_scale` (or, with `weights=from_file`, the file's);
+    the LOS of `los`."""
     c, path = cfg.controller, build_path(cfg, vehicle)
     out = {}
     if c.kind == "nmpc":
@@ -438,10 +450,12 @@ def build_path_controllers(cfg: TrackConfig, vehicle, case: Case) -> dict:
 
 
 def build_path_nmpc(cfg: TrackConfig, vehicle, path, scale: float = 1.0, horizon=None):
-    """The path NMPC of `build_path_controllers` on `path`; `scale` s multiplies the state
-    weights of Q by s (every Bryson state scale divided by √s; R unchanged, P the Riccati
-    solution for the scaled Q), `horizon` (default controller.horizon) with its stages beyond
-    `active` masked when given as (padded, active)."""
+    """The path NMPC of `build_path_controllers` on `path` (with `weights=from_file`, Q, R
+    and P from the file: Q, P (n_x, n_x), n_x = `nj.path_state_dim`, R (3, 3)); `scale` s
+    multiplies the state weights of Q by s (every Bryson state scale divided by √s; R
+    unchanged, P the Riccati solution for the scaled Q), `horizon` (default
+    controller.horizon) with its stages beyond `active` masked when given as (padded,
+    active)."""
     c = cfg.controller
     scales = {} if cfg.path.speed_scale is None else {"speed": cfg.path.speed_scale}
     if scale != 1.0:
@@ -454,9 +468,15 @@ def build_path_nmpc(cfg: TrackConfig, vehicle, path, scale: float = 1.0, horizon
             progress=nj.PATH_SCALES["progress"] * r,
             speed=scales.get("speed", nj.PATH_SCALES["speed"]) * r,
         )  # fmt: skip
-    with named({"speed": "path.speed_scale"}):
-        weights = nj.path_weights(c.integral, vehicle=vehicle, sample_time=cfg.sample_time,
-                                  **scales)  # fmt: skip
+    if cfg.weights.source == "file":  # e.g. experiments/tune.py task=path_following's
+        need(scale == 1.0, "weights.source", "a weights file is used as it is (weight scale 1)",
+             scale)  # fmt: skip
+        state_dim = nj.path_state_dim(c.integral)
+        weights = load_weights_file(cfg.weights.file, state_dim, PATH_INPUT_DIM)
+    else:
+        with named({"speed": "path.speed_scale"}):
+            weights = nj.path_weights(c.integral, vehicle=vehicle, sample_time=cfg.sample_time,
+                                      **scales)  # fmt: skip
     padded, active = (c.horizon, None) if horizon is None else horizon
     prob = nj.PathFollowingProblem(vehicle, path, horizon=padded, weights=weights,
                                    sample_time=cfg.sample_time, integral=c.integral)  # fmt: skip

@@ -42,6 +42,7 @@ from experiments.builders import (
     named,
     nmpc_alone,
     sensor_noise,
+    tracking_weights,
 )
 from nmpc_jax.estimation.estimator import DEFAULT_INITIAL_STD, DEFAULT_PROCESS_NOISE
 from nmpc_jax.extend import is_int, is_number
@@ -520,7 +521,7 @@ def check_library(cfg: TrackConfig) -> dict:
                    faults=build_faults(cfg))  # fmt: skip
         build_estimator(cfg, vehicle, Case("", (0.0, 0.0, 0.0), "estimated"))
         build_wave_model(cfg)
-        prob = build_problem(cfg, vehicle, blind, trims)  # before the reference: its horizon
+        prob = build_problem(tracking_weights(cfg), vehicle, blind, trims)  # before the ref
         nj.RecoverySupervisor(nmpc_alone(cfg, prob), build_lqr(cfg, prob, trims),
                               enter=c.recovery.enter, leave=c.recovery.leave)  # fmt: skip
         build_initial_state(cfg, plant, build_reference(cfg, vehicle, blind))

@@ -115,7 +115,7 @@ def simulate_path(cfg: config.TrackConfig, case: config.Case) -> dict:
         out[name] = (traj, metrics | nj.path_metrics(traj.state[:, :2], cfg.sample_time,
                                                      task.path))  # fmt: skip
     if cfg.path.kind == "paper":
-        tracking = dataclasses.replace(cfg, task="tracking")
+        tracking = dataclasses.replace(builders.tracking_weights(cfg), task="tracking")
         for name, (traj, metrics) in with_path_metrics(cfg, simulate(tracking, case)).items():
             key_name = "nmpc_tracking" if name == "nmpc" else name
             out[key_name] = (traj, metrics)

@@ -5,6 +5,7 @@
     python experiments/tune.py optimizer._target_=optax.sgd optimizer.learning_rate=0.02
     python experiments/tune.py study=short_horizon                 # conf/study/short_horizon.yaml
     python experiments/tune.py study=short_horizon hydra.run.dir=D # rerun: resumes from D
+    python experiments/tune.py study=path_following                # the path-following NMPC
 
 θ: the log-diagonals of the LDLᵀ factors of Q, R and P (and with `cholesky=true` the strictly
 lower entries of the unit factors, with `scaled=true` of the scaled matrices;
@@ -30,6 +31,17 @@ Held-out evaluation: `heldout` (scenarios flown in-process, as training) and/or 
 each a run of experiments/track.py as a subprocess, in <run folder>/track/<name>, with the
 arguments given, `{weights}` replaced by the path of weights_after.json; their metrics are
 gathered into heldout_track.md/.json and position_error_joins.png.
+
+Path following (`task=path_following`): the controller is the path NMPC (`nj.PathNMPC`, built
+as track.py builds it: `builders.build_path_nmpc`, the default path weights with
+`path.speed_scale`, or `weights=from_file`), each scenario flies the path of its sections
+(`path.kind=paper`; in mode `aware` told the current), the objective is the path loss
+(`nj.path_loss`: cross-track error, heading against the path's tangent, effort, and
+`loss.progress` × the squared relative lag behind the schedule), and the held-out
+evaluation reports spec §11's metrics (`nj.path_metrics`) of the path NMPC and of the LOS
+baseline (`los` defaults; the same before and after: it has no weights) in place of the LQR.
+track_runs then take track.py's `task=path_following` arguments (its `weights=from_file`
+loads the path NMPC's weights; heldout_track.* gathers the path NMPC's path metrics).
 
 Training uses the chosen gradient's controller (`DifferentiableNMPC`: in implicit mode its
 forward pass is the NMPC's own; in unrolled mode it is the unrolled solver); the held-out
@@ -73,16 +85,17 @@ from experiments.checkpoints import TrainState
 from nmpc_jax.analysis import plotting
 from nmpc_jax.extend import require as need
 from nmpc_jax.learning.differentiable import DifferentiableNMPC, UnrolledOptions
+from nmpc_jax.learning.losses import LossWeights, path_loss, tracking_loss
 from nmpc_jax.learning.tuning import (
-    LossWeights,
     Scenarios,
     check_weights,
     closed_loop_objective,
     spd_report,
     stack_references,
-    tracking_loss,
+    stack_tasks,
     weight_params,
     weights_from_params,
+    with_path,
     with_weights,
 )
 
@@ -120,6 +133,7 @@ class LossConfig:
     effort: float = 1e-4  # w_u [m²/(rad/s)²]
     settle: float = 0.0  # [s] left out of the tracking terms at the start of each loop
     position: str = "squared"  # squared: ‖e‖² | norm: ‖e‖ (smoothed), the reported metric
+    progress: float = 0.0  # w_s of the squared relative schedule lag (task=path_following)
 
 
 @dataclasses.dataclass
@@ -163,6 +177,8 @@ class TuneConfig:
     plots: bool = True
     # JAX's persistent compilation cache (common.compile_cache; conf: ${jax_compile_cache:})
     compile_cache: str | None = None
+    task: str = "tracking"  # tracking | path_following (the path NMPC on its sections' paths)
+    path: config.PathConfig = dataclasses.field(default_factory=config.PathConfig)
 
 
 ConfigStore.instance().store(name="tune_schema", node=TuneConfig)
@@ -177,6 +193,16 @@ def validate(cfg: TuneConfig) -> None:
     here; the library checks the rest as it builds the NMPC, its differentiable form, the loss
     and each scenario's plant and initial state (`config.named` maps its keys to these)."""
     config.check_types(cfg, TuneConfig)
+    need(cfg.task in config.TASKS, "task", f"unknown option, allowed: {list(config.TASKS)}",
+         cfg.task)  # fmt: skip
+    if cfg.task == "tracking":
+        need(cfg.loss.progress == 0, "loss.progress", "only task=path_following reads it (the "
+             "lag behind a path's schedule)", cfg.loss.progress)  # fmt: skip
+        need(cfg.path == config.PathConfig(), "path", "only task=path_following reads it",
+             dataclasses.asdict(cfg.path))  # fmt: skip
+    else:
+        need(cfg.path.kind == "paper", "path.kind", "tune.py flies the path of each "
+             "scenario's sections: only 'paper'", cfg.path.kind)  # fmt: skip
     need(cfg.samples >= 1, "samples", "must be an integer ≥ 1", cfg.samples)
     need(cfg.steps >= 1, "steps", "must be an integer ≥ 1", cfg.steps)
     need(cfg.clip > 0, "clip", "must be > 0", cfg.clip)
@@ -211,10 +237,13 @@ def validate(cfg: TuneConfig) -> None:
     with config.named(keys):
         vehicle = builders.build_vehicle(cfg.vehicle)
         trims = nj.section_trims(vehicle, builders.build_sections(tc))
-        nmpc = builders.build_nmpc(tc, builders.build_problem(tc, vehicle, case, trims))
+        if cfg.task == "path_following":
+            nmpc = builders.build_path_nmpc(tc, vehicle, builders.build_path(tc, vehicle))
+        else:
+            nmpc = builders.build_nmpc(tc, builders.build_problem(tc, vehicle, case, trims))
         unrolled = UnrolledOptions(cfg.unrolled.iterations, cfg.unrolled.trials)
         DifferentiableNMPC(nmpc, cfg.gradient, unrolled)
-        LossWeights(cfg.loss.heading, cfg.loss.effort, 0, cfg.loss.position)
+        loss_weights(cfg)
     need(0 <= cfg.loss.settle < cfg.samples * cfg.sample_time, "loss.settle",
          f"must be in [0, samples × sample_time = {cfg.samples * cfg.sample_time:g} s)",
          cfg.loss.settle)  # fmt: skip
@@ -237,7 +266,15 @@ def _track_view(cfg: TuneConfig, sections=None) -> config.TrackConfig:
     tc.weights = cfg.weights
     tc.solver = cfg.solver
     tc.scenario = config.ScenarioConfig(name="tune", sections=sections or cfg.sections)
+    tc.task, tc.path = cfg.task, cfg.path
     return tc
+
+
+def loss_weights(cfg: TuneConfig) -> LossWeights:
+    """The loss's weights, `loss.settle` in samples."""
+    settle = int(round(cfg.loss.settle / cfg.sample_time))
+    return LossWeights(cfg.loss.heading, cfg.loss.effort, settle, cfg.loss.position,
+                       cfg.loss.progress)  # fmt: skip
 
 
 def build(cfg: TuneConfig) -> dict:
@@ -245,7 +282,10 @@ def build(cfg: TuneConfig) -> dict:
 
     The initial weights (their Riccati P) and the NMPC come from the top-level `sections`;
     each scenario flies its own sections (or those) and, in mode aware, their current-aware
-    reference. The references are cut to a common K + N + 1 samples and stacked."""
+    reference. The references are cut to a common K + N + 1 samples and stacked. With
+    task=path_following, `build_path`'s."""
+    if cfg.task == "path_following":
+        return build_path(cfg)
     tc = _track_view(cfg)
     vehicle = builders.build_vehicle(cfg.vehicle)
     trims = nj.section_trims(vehicle, builders.build_sections(tc))
@@ -288,14 +328,58 @@ def build(cfg: TuneConfig) -> dict:
                 track=tc)  # fmt: skip
 
 
-def weights_json(weights, integral: bool | None = None, inputs=("n_c", "n_d")) -> dict:
+def build_path(cfg: TuneConfig) -> dict:
+    """`build`'s parts for task=path_following: the path NMPC on the top-level sections' path
+    (its weights the starting point), and each scenario's `PathTask` on its own sections'
+    path (told the current in mode aware), cut to K + 1 sample times and stacked (the paths
+    must have one section count); the LOS baseline of the held-out evaluation."""
+    tc = _track_view(cfg)
+    vehicle = builders.build_vehicle(cfg.vehicle)
+    blind = config.Case("tune", (0.0, 0.0, 0.0), "blind")
+    task = builders.build_path_task(tc, vehicle, blind)
+    nmpc = builders.build_path_nmpc(tc, vehicle, task.path)
+    plant = nj.Plant(vehicle)
+
+    def scenarios(group, specs):
+        tasks = []
+        for i, s in enumerate(specs):
+            view = _track_view(cfg, s.sections)
+            try:
+                t = builders.build_path_task(view, vehicle, config.Case(f"{group}[{i}]",
+                                             tuple(s.current), s.mode))  # fmt: skip
+            except ValueError as err:
+                raise ValueError(f"{group}[{i}].sections: {err}") from None
+            available = t.time.shape[0] - 1
+            if cfg.samples > available:
+                raise ValueError(f"samples: must be ≤ {available} for the path of "
+                                 f"{group}[{i}], got {cfg.samples}")  # fmt: skip
+            tasks.append(t)
+        s0 = [nj.plant_initial_state(plant, jnp.asarray(s.eta, float), jnp.asarray(s.nu, float),
+                                     t.start_input) for s, t in zip(specs, tasks)]  # fmt: skip
+        try:
+            stacked = stack_tasks(tasks, cfg.samples + 1)
+        except ValueError as err:
+            raise ValueError(f"{group}{str(err).removeprefix('tasks')}") from None
+        currents = jnp.asarray([s.current for s in specs], dtype=float)
+        return Scenarios(currents, jnp.stack(s0), stacked)
+
+    heldout = scenarios("heldout", cfg.heldout) if cfg.heldout else None
+    return dict(vehicle=vehicle, ref=task, weights=nmpc.problem.weights, nmpc=nmpc,
+                plant=plant, train=scenarios("train", cfg.train), heldout=heldout, track=tc,
+                baseline=builders.build_los(tc, vehicle))  # fmt: skip
+
+
+def weights_json(weights, integral: bool | None = None, inputs=("n_c", "n_d"),
+                 path: bool = False) -> dict:  # fmt: skip
     """Q, R, P, their SPD report and (integral given) the state order; the delay states are
-    named after the craft's `inputs` (the catamaran's n_c, n_d; the Otter's n_port, n_stbd)."""
+    named after the craft's `inputs` (the catamaran's n_c, n_d; the Otter's n_port, n_stbd);
+    `path`: the path-following problem's, with s_e and v_e last."""
     out = {name: np.asarray(w) for name, w in zip(("Q", "R", "P"), weights)}
     if integral is not None:
         integral_states = ["x_i x", "x_i y"] if integral else []
         out["state_order"] = ["nu_e u", "nu_e v", "nu_e r", "eta_e x", "eta_e y", "eta_e psi",
-                              *integral_states, *(f"x_n {n}" for n in inputs)]  # fmt: skip
+                              *integral_states, *(f"x_n {n}" for n in inputs),
+                              *(["s_e", "v_e"] if path else [])]  # fmt: skip
     return out | {"spd": spd_report(weights)}
 
 
@@ -356,6 +440,10 @@ def fingerprint(cfg: TuneConfig) -> str:
     d = dataclasses.asdict(cfg)
     for key in ("steps", "plots", "resume", "track_runs", "compile_cache"):
         d.pop(key)
+    if cfg.task == "tracking":  # the tracking runs keep their fingerprints
+        for key in ("task", "path"):
+            d.pop(key)
+        d["loss"].pop("progress")
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -368,7 +456,10 @@ def _unstack(tree, i):
 
 def evaluate(parts: dict, weights, cfg: TuneConfig, loss: LossWeights) -> dict:
     """Held-out closed loops of the NMPC and the LQR with `weights`: per controller the mean
-    objective and the mean of each tracking metric over the scenarios."""
+    objective and the mean of each tracking metric over the scenarios (task=path_following:
+    `evaluate_path`'s)."""
+    if cfg.task == "path_following":
+        return evaluate_path(parts, weights, cfg, loss)
     nmpc = with_weights(parts["nmpc"], weights)
     out = {}
     sc = parts["heldout"]
@@ -395,14 +486,54 @@ def evaluate(parts: dict, weights, cfg: TuneConfig, loss: LossWeights) -> dict:
     return out
 
 
+def evaluate_path(parts: dict, weights, cfg: TuneConfig, loss: LossWeights) -> dict:
+    """Held-out closed loops on the scenarios' paths of the path NMPC with `weights` and of
+    the LOS baseline: per controller the mean path objective and the mean over the scenarios
+    of each number of `nj.tracking_metrics` (about the chosen target) and `nj.path_metrics`
+    (spec §11; a completion time only where every run completed)."""
+    nmpc = with_weights(parts["nmpc"], weights)
+    sc, out = parts["heldout"], {}
+    for name in ("nmpc", "alos"):
+        objectives, metrics = [], []
+        for i, (current, s0) in enumerate(zip(sc.current, sc.s0)):
+            task = _unstack(sc.ref, i)
+            ctrl = with_path(nmpc, task.path) if name == "nmpc" else parts["baseline"]
+            plant = dataclasses.replace(parts["plant"], current=current)
+            traj = nj.closed_loop(ctrl, plant, task, s0, steps=cfg.samples)
+            objectives.append(float(path_loss(traj, task.path, loss)))
+            tracking = nj.tracking_metrics(
+                traj,
+                cfg.sample_time,
+                solver=name == "nmpc",
+                vehicle=parts["vehicle"],
+                fixed_iterations=nmpc.options.fixed_iterations,
+            )
+            metrics.append(tracking | nj.path_metrics(traj.state[:, :2], cfg.sample_time,
+                                                      task.path))  # fmt: skip
+        keys = [k for k in metrics[0] if all(isinstance(m[k], (int, float)) for m in metrics)]
+        out[name] = {"objective": float(np.mean(objectives)), "objectives": objectives,
+                     **{k: float(np.mean([m[k] for m in metrics])) for k in keys}}  # fmt: skip
+    return out
+
+
 TRACK_COLUMNS = ["run", "case", "position_error_mean_after_30s_m", "position_error_mean_m",
                  "position_error_max_m", "validity_violations", "iterations_mean",
                  "solve_time_median_s", "solve_time_p99_s"]  # fmt: skip
+PATH_TRACK_COLUMNS = ["run", "case", "cross_track_error_mean_after_30s_m",
+                      "cross_track_error_max_after_30s_m", "completion_time_s",
+                      "along_track_speed_mean_mps", "lost", "validity_violations",
+                      "iterations_mean", "solve_time_median_s"]  # fmt: skip
+HELDOUT_COLUMNS = {
+    "tracking": ["position_error_mean_m", "heading_error_mean_rad", "control_effort"],
+    "path_following": ["cross_track_error_mean_after_30s_m", "cross_track_error_max_after_30s_m",
+                       "heading_error_mean_rad", "control_effort"],
+}  # fmt: skip
 
 
 def run_track(cfg: TuneConfig, outdir: pathlib.Path, weights_file: pathlib.Path) -> list:
     """Each of `track_runs` as `python experiments/track.py <args>` in outdir/track/<name>;
-    returns one row per (run, case) of the NMPC's metrics. A run is skipped if its folder
+    returns one row per (run, case) of the NMPC's metrics (with task=path_following arguments
+    the path NMPC's, spec §11's among them). A run is skipped if its folder
     holds a complete run of the same arguments and the same weights file contents
     (track/runs.json records them), so that a rerun of a finished study does not redo it."""
     rows = []
@@ -448,10 +579,10 @@ def run(cfg: TuneConfig) -> dict:
     t_job = time.perf_counter()
     parts = build(cfg)
     inputs = parts["vehicle"].input_names  # names the delay states in the weights files
-    settle = int(round(cfg.loss.settle / cfg.sample_time))
-    loss = LossWeights(cfg.loss.heading, cfg.loss.effort, settle, cfg.loss.position)
-    nx = parts["nmpc"].problem.state_dim
-    check_weights(parts["weights"], nx)
+    loss = loss_weights(cfg)
+    on_path = cfg.task == "path_following"
+    nx, nu = parts["nmpc"].problem.state_dim, parts["nmpc"].problem.input_dim
+    check_weights(parts["weights"], nx, nu)
     params, basis = weight_params(parts["weights"], cholesky=cfg.cholesky, scaled=cfg.scaled)
     ctrl = DifferentiableNMPC(
         parts["nmpc"], cfg.gradient, UnrolledOptions(cfg.unrolled.iterations, cfg.unrolled.trials)
@@ -464,7 +595,7 @@ def run(cfg: TuneConfig) -> dict:
     optimizer = optax.chain(
         optax.clip_by_global_norm(cfg.clip), hydra.utils.instantiate(dict(cfg.optimizer))
     )
-    before = weights_json(parts["weights"], cfg.integral, inputs)
+    before = weights_json(parts["weights"], cfg.integral, inputs, on_path)
     common.write_json(outdir / "weights_before.json", before)
 
     fprint = fingerprint(cfg)
@@ -479,12 +610,12 @@ def run(cfg: TuneConfig) -> dict:
 
     def on_step(step, p, value, gnorm):
         weights = weights_from_params(p, basis)
-        check_weights(weights, nx)  # SPD at every step (by construction; checked anyway)
+        check_weights(weights, nx, nu)  # SPD at every step (by construction; checked anyway)
         spd = spd_report(weights)
         pending.update({f"min_eig_{k}": v["min_eigenvalue"] for k, v in spd.items()})
         common.write_json(outdir / "weights_last_good.json",
                           {"step": step, "train_loss": value,
-                           **weights_json(weights, cfg.integral, inputs)})  # fmt: skip
+                           **weights_json(weights, cfg.integral, inputs, on_path)})  # fmt: skip
 
     t_loop = time.perf_counter()
 
@@ -507,11 +638,12 @@ def run(cfg: TuneConfig) -> dict:
     wall = wall_before + time.perf_counter() - t_loop
     common.write_table(rows, outdir / "loss_curve.csv", None)
     after = weights_from_params(best, basis)
-    check_weights(after, nx)
+    check_weights(after, nx, nu)
     after_file = common.write_json(
         outdir / "weights_after.json",
         {"train_loss": best_loss, "horizon": cfg.horizon, "integral": cfg.integral,
-         **weights_json(after, cfg.integral, inputs)},
+         **({"task": cfg.task} if on_path else {}),
+         **weights_json(after, cfg.integral, inputs, on_path)},
     )  # fmt: skip
 
     summary = {
@@ -532,31 +664,31 @@ def run(cfg: TuneConfig) -> dict:
     if parts["heldout"] is not None:
         heldout = {"before": evaluate(parts, parts["weights"], cfg, loss),
                    "after": evaluate(parts, after, cfg, loss)}  # fmt: skip
+        columns = HELDOUT_COLUMNS[cfg.task]
         table = [{"weights": when, "controller": name, "objective": m["objective"],
-                  "position_error_mean_m": m["position_error_mean_m"],
-                  "heading_error_mean_rad": m["heading_error_mean_rad"],
-                  "control_effort": m["control_effort"]}
+                  **{k: m.get(k) for k in columns}}
                  for when, per in heldout.items() for name, m in per.items()]  # fmt: skip
         print(common.write_table(table, None, outdir / "heldout.md"))
         common.write_json(outdir / "heldout.json", heldout)
-        summary.update(
-            heldout_nmpc_before=heldout["before"]["nmpc"]["objective"],
-            heldout_nmpc_after=heldout["after"]["nmpc"]["objective"],
-            heldout_lqr_before=heldout["before"]["lqr"]["objective"],
-            heldout_lqr_after=heldout["after"]["lqr"]["objective"],
-        )
+        for when, per in heldout.items():  # heldout_nmpc_before, heldout_lqr_after, …
+            summary |= {f"heldout_{name}_{when}": m["objective"] for name, m in per.items()}
+        if on_path:
+            key = "cross_track_error_mean_after_30s_m"
+            summary |= {f"heldout_nmpc_{key}_{when}": per["nmpc"][key]
+                        for when, per in heldout.items()}  # fmt: skip
     if cfg.track_runs:
         t0 = time.perf_counter()
         track_rows = run_track(cfg, outdir, after_file)
         common.write_json(outdir / "heldout_track.json", track_rows)
+        columns = PATH_TRACK_COLUMNS if on_path else TRACK_COLUMNS
         print(common.write_table(track_rows, outdir / "heldout_track.csv",
-                                 outdir / "heldout_track.md", TRACK_COLUMNS))  # fmt: skip
+                                 outdir / "heldout_track.md", columns))  # fmt: skip
         summary["track_runs_wall_time_s"] = time.perf_counter() - t0
-        keys = TRACK_COLUMNS[2:]
+        keys = columns[2:]
         summary["heldout_track"] = {
             f"{r['run']}/{r['case']}": {k: r.get(k) for k in keys} for r in track_rows
         }
-        if cfg.plots:
+        if cfg.plots and not on_path:  # the paper's section joins in time: a tracking figure
             fig = tune_plots.joins_figure(outdir, [r.name for r in cfg.track_runs if r.plot])
             if fig is not None:
                 common.write_figure(outdir / "position_error_joins.png", fig, dpi=120)
@@ -564,13 +696,14 @@ def run(cfg: TuneConfig) -> dict:
     summary["job_wall_time_s"] = time.perf_counter() - t_job
     common.write_json(outdir / "summary.json", summary)
     if cfg.plots:
+        what = "the path NMPC's " if on_path else ""
         fig = tune_plots.loss_figure(
-            rows, f"Tuning Q, R, P ({cfg.gradient} gradient, N = {cfg.horizon})"
+            rows, f"Tuning {what}Q, R, P ({cfg.gradient} gradient, N = {cfg.horizon})"
         )
         common.write_figure(outdir / "loss_curve.png", fig, dpi=120)
         plotting.plt.close(fig)
         fig = tune_plots.weights_figure(
-            parts["weights"], after, weights_json(after, cfg.integral, inputs)
+            parts["weights"], after, weights_json(after, cfg.integral, inputs, on_path)
         )
         common.write_figure(outdir / "weights_change.png", fig, dpi=120)
         plotting.plt.close(fig)
