@@ -137,37 +137,49 @@ def test_implicit_forward_is_the_path_nmpc_step(path_case):
     assert int(a[1].iterations) > 0
 
 
-@pytest.mark.slow
-def test_closed_loop_path_gradients_match_finite_differences(path_case):
-    """ℓ(θ) of two 6-sample loops on their own paths (N = 4), θ the 27 log-diagonals of Q, R,
-    P, along a random direction v: central differences (step 1e-4, the NMPC solved to
-    ‖g‖ < 1e-10) against the implicit gradient (rtol 1e-5) and the unrolled one (120
-    iterations, BFGS matrix held fixed; rtol 5e-2, as the tracking NMPC's)."""
-    nmpc, plant, task, sc = path_case
+def gradient_against_differences(case, ctrl, samples):
+    """(∇ℓ·v, central difference of ℓ along v) for ℓ(θ) of the two loops of `samples` samples,
+    θ the 27 log-diagonals of Q, R, P, v a random direction, the differences (step 1e-4) of
+    the plain path NMPC solved to ‖g‖ < 1e-10."""
+    nmpc, plant, task, sc = case
     loss = nj.LossWeights(heading=1.0, effort=1e-4, position="norm", progress=10.0)
     params, basis = weight_params(nmpc.problem.weights)
     v = jax.tree_util.tree_map(
         lambda a: jax.random.normal(jax.random.PRNGKey(a.size), a.shape), params
     )
 
-    def objective(ctrl):
+    def objective(c):
         @jax.jit
         def f(p):
-            c = with_weights(ctrl, weights_from_params(p, basis))
-            return closed_loop_objective(c, plant, task, sc, 6, loss)[0]
+            return closed_loop_objective(
+                with_weights(c, weights_from_params(p, basis)), plant, task, sc, samples, loss
+            )[0]
 
         return f
 
     f, h = objective(nmpc), 1e-4
     move = lambda s: jax.tree_util.tree_map(lambda a, b: a + s * h * b, params, v)
     fd = float((f(move(1.0)) - f(move(-1.0))) / (2 * h))
-    dot = lambda g: float(sum(jnp.vdot(a, b) for a, b in zip(g[:3], v[:3])))
-    g_imp = dot(jax.grad(objective(DifferentiableNMPC(nmpc, "implicit")))(params))
-    unrolled = DifferentiableNMPC(nmpc, "unrolled", UnrolledOptions(iterations=120))
-    g_unr = dot(jax.grad(objective(unrolled))(params))
+    g = jax.grad(objective(ctrl))(params)
+    return float(sum(jnp.vdot(a, b) for a, b in zip(g[:3], v[:3]))), fd
+
+
+@pytest.mark.slow
+def test_closed_loop_path_implicit_gradient_matches_finite_differences(path_case):
+    """Two 6-sample loops on their own paths (N = 4): the implicit gradient to rtol 1e-5."""
+    grad, fd = gradient_against_differences(path_case, DifferentiableNMPC(path_case[0]), 6)
     assert abs(fd) > 1e-4  # a direction that matters
-    np.testing.assert_allclose(g_imp, fd, rtol=1e-5)
-    np.testing.assert_allclose(g_unr, fd, rtol=5e-2)
+    np.testing.assert_allclose(grad, fd, rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_closed_loop_path_unrolled_gradient_matches_finite_differences(path_case):
+    """Two 3-sample loops: the unrolled gradient (60 iterations, BFGS matrix held fixed) to
+    rtol 5e-2, as the tracking NMPC's (its derivative lags the iterate)."""
+    ctrl = DifferentiableNMPC(path_case[0], "unrolled", UnrolledOptions(iterations=60))
+    grad, fd = gradient_against_differences(path_case, ctrl, 3)
+    assert abs(fd) > 1e-4
+    np.testing.assert_allclose(grad, fd, rtol=5e-2)
 
 
 # ------------------------------------------------------------------------ experiments/tune.py

@@ -7,14 +7,16 @@
 # sections each (lines and arcs at 0.8–1.3 m/s, ±1.5–2.5 deg/s: every loop crosses a join),
 # three without current and three under a current the controller is told (`mode: aware`:
 # the window's trims through the water recomputed for it), from initial errors of up to 1.5 m
-# and 0.5 rad. Held out: 3 other loops in-process (path NMPC and ALOS, spec §11's metrics),
-# and the paper's path flown by track.py with the default and the tuned weights.
+# and 0.8 rad: two loops start 45° off the path's course, as the paper's run does (weights
+# tuned without such starts need not join a path from one: docs/tuning.md). Held out: 3 other
+# loops in-process (path NMPC and ALOS, spec §11's metrics), and the paper's path flown by
+# track.py with the default and the tuned weights.
 task: path_following
 horizon: 10
 gradient: implicit
 optimizer:
   _target_: optax.adam
-  learning_rate: 0.05
+  learning_rate: 0.02
 clip: 1.0
 steps: 10
 samples: 200                # K: 40 s per loop
@@ -30,7 +32,7 @@ train:
   - {current: [0.0, 0.0, 0.0], eta: [0.0, 1.5, 0.5], nu: [0.8, 0.0, 0.0], sections: [
       {speed: 1.2, yaw_rate_deg: 0.0, duration: 15.0, start: [0.0, 0.0, 0.0]},
       {speed: 1.2, yaw_rate_deg: 2.5, duration: 20.0}, {speed: 0.8, yaw_rate_deg: 0.0, duration: 30.0}]}
-  - {current: [0.0, 0.0, 0.0], eta: [0.0, -1.5, -0.5], nu: [0.6, 0.0, 0.0], sections: [
+  - {current: [0.0, 0.0, 0.0], eta: [0.0, -1.0, -0.8], nu: [0.6, 0.0, 0.0], sections: [
       {speed: 0.8, yaw_rate_deg: 0.0, duration: 12.0, start: [0.0, 0.0, 0.0]},
       {speed: 1.3, yaw_rate_deg: -2.5, duration: 20.0}, {speed: 0.9, yaw_rate_deg: 2.0, duration: 30.0}]}
   - {current: [0.0, 0.0, 0.0], eta: [0.5, 0.8, -0.3], nu: [0.9, 0.0, 0.0], sections: [
@@ -39,7 +41,7 @@ train:
   - {current: [0.1, -0.15, 0.0], mode: aware, eta: [-1.0, -0.5, -0.4], nu: [0.7, 0.0, 0.0], sections: [
       {speed: 1.2, yaw_rate_deg: 0.0, duration: 15.0, start: [0.0, 0.0, 0.0]},
       {speed: 1.2, yaw_rate_deg: 2.5, duration: 20.0}, {speed: 0.8, yaw_rate_deg: 0.0, duration: 30.0}]}
-  - {current: [-0.15, 0.05, 0.0], mode: aware, eta: [0.0, 1.0, 0.3], nu: [0.9, 0.0, 0.0], sections: [
+  - {current: [-0.15, 0.05, 0.0], mode: aware, eta: [0.0, 1.0, 0.8], nu: [0.6, 0.0, 0.0], sections: [
       {speed: 0.8, yaw_rate_deg: 0.0, duration: 12.0, start: [0.0, 0.0, 0.0]},
       {speed: 1.3, yaw_rate_deg: -2.5, duration: 20.0}, {speed: 0.9, yaw_rate_deg: 2.0, duration: 30.0}]}
   - {current: [0.05, 0.15, 0.0], mode: aware, eta: [0.0, -0.5, 0.2], nu: [1.0, 0.0, 0.0], sections: [
