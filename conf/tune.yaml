@@ -12,6 +12,8 @@ defaults:
   - _self_
   - optional study: null    # a preset of the whole study (conf/study/<name>.yaml)
 
+task: tracking              # tracking | path_following (the path NMPC on its sections' paths;
+                            # conf/study/path_following.yaml, docs/tuning.md)
 sample_time: 0.2
 horizon: 10                 # N
 integral: true
@@ -45,6 +47,7 @@ loss:
   effort: 1.0e-4            # w_u [m²/(rad/s)²]
   settle: 0.0               # [s] left out of the tracking terms at the start of each loop
   position: squared         # squared: ‖e‖² | norm: ‖e‖ (smoothed; the metric track.py reports)
+  progress: 0.0             # w_s of the relative lag behind a path's schedule (path_following)
 # Scenarios: current [m/s], initial pose [x, y, ψ] / velocity [u, v, r]; optionally their own
 # `sections` (default: the ones above) and `mode` (blind | aware: the current-aware reference).
 train:
