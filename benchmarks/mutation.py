@@ -172,6 +172,11 @@ TESTS = {
 #: reason; they are still run (an entry whose mutant is killed is reported as stale) but left
 #: out of the score
 EQUIVALENT: dict[str, str] = {
+    "nmpc_jax/learning/differentiable.py::_unrolled_iteration::compare::gnorm > 0 -> gnorm >= 0": (
+        "the comparison is there for NaN (NaN > 0 and NaN >= 0 are both false); at gnorm == 0, "
+        "the only point where > and >= differ, gradient_converged (its g = 0 clause) already "
+        "freezes the iterate"
+    ),
     "nmpc_jax/model/catamaran/saturation.py::_clip_common::compare::nc < low -> nc <= low": (
         "differs only at nc == low exactly, where both select low; the flag (or the branch "
         "AD follows) then zeroes a slope that is already zero to rounding: the smooth "
