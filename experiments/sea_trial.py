@@ -11,7 +11,7 @@ blind to it), a plant that differs from the model (`scenario.plant.mismatch`, vi
 it runs the NMPC twice from the same initial state and noise, with integral action
 (`integral`, error state of 10) and without (`no_integral`, 8), using the wall-clock runner
 unless `controller.realtime=false`. The config is a `TrackConfig` (experiments/config.py)
-with the defaults of conf/sea_trial.yaml; each run is `track.simulate` on it with
+with the defaults of conf/sea_trial.yaml; each run is `track.measured` on it with
 `controller.integral` replaced.
 
 With `task=path_following` the same trial flies the path NMPC (`nmpc_jax.PathNMPC`, the
