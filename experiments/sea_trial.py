@@ -77,14 +77,6 @@ COLUMNS = [
     "solve_time_max_ms",
     "run_wall_time_s",
 ]
-# and, where there is a path (the paper's sections, or a path task), spec §11's metrics
-PATH_COLUMNS = [
-    "cross_track_error_mean_after_30s_m",
-    "cross_track_error_max_after_30s_m",
-    "completion_time_s",
-    "along_track_speed_mean_mps",
-    "lost",
-]
 
 
 def check(cfg: config.TrackConfig) -> None:
@@ -197,7 +189,8 @@ def run(cfg: config.TrackConfig) -> dict:
         for fname, fig in figures(cfg, scenario, trajs, errors).items():
             common.write_figure(outdir / f"{scenario.name}_{fname}.png", fig, dpi=120)
             plotting.plt.close(fig)
-    columns = COLUMNS + [c for c in PATH_COLUMNS if c in metrics["integral"]]
+    # and, where there is a path (the paper's sections, or a path task), spec §11's metrics
+    columns = COLUMNS + [c for c in track.PATH_COLUMNS if c in metrics["integral"]]
     md = common.write_table(rows, outdir / "summary.csv", outdir / "summary.md", columns)
     print(md)
     log.info("results in %s", outdir)

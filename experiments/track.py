@@ -140,6 +140,9 @@ def with_path_metrics(cfg: config.TrackConfig, results: dict) -> dict:
             for name, (traj, m) in results.items()}  # fmt: skip
 
 
+# spec §11's path metrics, the last columns of every summary that has them (sea_trial.py too)
+PATH_COLUMNS = ["cross_track_error_mean_after_30s_m", "cross_track_error_max_after_30s_m",
+                "completion_time_s", "along_track_speed_mean_mps", "lost"]  # fmt: skip
 COLUMNS = ["case", "controller", "position_error_mean_m", "position_error_max_m",
            "position_error_mean_after_30s_m", "heading_error_mean_rad", "validity_violations",
            "control_effort", "iterations_mean", "iterations_max", "budget_hits",
@@ -147,8 +150,7 @@ COLUMNS = ["case", "controller", "position_error_mean_m", "position_error_max_m"
            "aborts_kept", "solve_time_median_ms", "solve_time_p99_ms",
            "solve_time_max_ms", "current_estimate_error_rms_after_30s_mps",
            "position_error_total_mean_after_30s_m", "actuator_activity_rms_after_30s",
-           "cross_track_error_mean_after_30s_m", "cross_track_error_max_after_30s_m",
-           "completion_time_s", "along_track_speed_mean_mps", "lost"]  # fmt: skip
+           *PATH_COLUMNS]  # fmt: skip
 # the summary table's solve times in milliseconds (metrics.json keeps seconds, as its keys say)
 MS_FIELDS = ("solve_time_mean_s", "solve_time_median_s", "solve_time_p99_s", "solve_time_max_s")
 
