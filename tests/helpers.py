@@ -80,3 +80,40 @@ def path_bounds(nx, lateral, speed, progress):
     return nj.Bounds(jnp.asarray(lower), jnp.asarray(upper), jnp.asarray(weight),
                      jnp.asarray([-8.0, -3.0, -20.0]), jnp.asarray([8.0, 3.0, 20.0]),
                      jnp.asarray([0.02, 0.05, 1e-4]))  # fmt: skip
+
+
+def closed_loop_directional(nmpc, plant, ref, scenarios, samples, loss=None, h=1e-4):
+    """(fd, along) for ℓ(θ) = `closed_loop_objective` over `samples` samples, θ the
+    log-diagonals of Q, R, P (`weight_params` of nmpc's weights), v a fixed random direction:
+    fd the central difference of ℓ along v (step h) with the plain `nmpc`, along(ctrl) the
+    directional derivative ∇ℓ·v by reverse-mode AD through `ctrl` (e.g. a DifferentiableNMPC)."""
+    from nmpc_jax.learning.tuning import (
+        closed_loop_objective,
+        weight_params,
+        weights_from_params,
+        with_weights,
+    )
+
+    loss = nj.LossWeights() if loss is None else loss
+    params, basis = weight_params(nmpc.problem.weights)
+    v = jax.tree_util.tree_map(
+        lambda a: jax.random.normal(jax.random.PRNGKey(a.size), a.shape), params
+    )
+
+    def objective(ctrl):
+        @jax.jit
+        def f(p):
+            c = with_weights(ctrl, weights_from_params(p, basis))
+            return closed_loop_objective(c, plant, ref, scenarios, samples, loss)[0]
+
+        return f
+
+    f = objective(nmpc)
+    move = lambda s: jax.tree_util.tree_map(lambda a, b: a + s * h * b, params, v)
+    fd = float((f(move(1.0)) - f(move(-1.0))) / (2 * h))
+
+    def along(ctrl):
+        g = jax.grad(objective(ctrl))(params)
+        return float(sum(jnp.vdot(a, b) for a, b in zip(g[:3], v[:3])))
+
+    return fd, along

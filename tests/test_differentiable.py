@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import random_case
+from helpers import closed_loop_directional, random_case
 
 import nmpc_jax as nj
 from nmpc_jax.learning.differentiable import (
@@ -19,10 +19,6 @@ from nmpc_jax.learning.differentiable import (
 )
 from nmpc_jax.learning.tuning import (
     Scenarios,
-    closed_loop_objective,
-    weight_params,
-    weights_from_params,
-    with_weights,
 )
 from nmpc_jax.ocp.objective import OBJECTIVES
 from nmpc_jax.ocp.rollout import cost_unchecked
@@ -165,28 +161,9 @@ def test_closed_loop_gradients_match_finite_differences():
     solve is stationary to ~1e-10); unrolled (120 iterations, BFGS matrix held fixed): rtol
     5e-2 (its derivative lags the iterate; measured ~1e-2, see compare_tuning_gradients)."""
     nmpc, plant, ref, sc = short_loop()
-    params, basis = weight_params(nmpc.problem.weights)
-    v = jax.tree_util.tree_map(
-        lambda a: jax.random.normal(jax.random.PRNGKey(a.size), a.shape), params
-    )
-
-    def objective(ctrl):
-        @jax.jit
-        def f(p):
-            c = with_weights(ctrl, weights_from_params(p, basis))
-            return closed_loop_objective(c, plant, ref, sc, 6)[0]
-
-        return f
-
-    f = objective(nmpc)
-    h = 1e-4
-    move = lambda s: jax.tree_util.tree_map(lambda a, b: a + s * h * b, params, v)
-    fd = float((f(move(1.0)) - f(move(-1.0))) / (2 * h))
-    dot = lambda g: float(sum(jnp.vdot(a, b) for a, b in zip(g[:3], v[:3])))
-    implicit = DifferentiableNMPC(nmpc, "implicit")
-    unrolled = DifferentiableNMPC(nmpc, "unrolled", UnrolledOptions(iterations=120))
-    g_imp = dot(jax.grad(objective(implicit))(params))
-    g_unr = dot(jax.grad(objective(unrolled))(params))
+    fd, along = closed_loop_directional(nmpc, plant, ref, sc, 6)
+    g_imp = along(DifferentiableNMPC(nmpc, "implicit"))
+    g_unr = along(DifferentiableNMPC(nmpc, "unrolled", UnrolledOptions(iterations=120)))
     assert abs(fd) > 1e-4  # a direction that matters
     np.testing.assert_allclose(g_imp, fd, rtol=1e-4)
     np.testing.assert_allclose(g_unr, fd, rtol=5e-2)

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import closed_loop_directional
 from hydra import compose, initialize_config_dir
 
 import nmpc_jax as nj
@@ -19,11 +20,7 @@ from nmpc_jax.control.path_nmpc import PathNMPC
 from nmpc_jax.learning.differentiable import DifferentiableNMPC, UnrolledOptions
 from nmpc_jax.learning.tuning import (
     Scenarios,
-    closed_loop_objective,
     stack_tasks,
-    weight_params,
-    weights_from_params,
-    with_weights,
 )
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -143,25 +140,8 @@ def gradient_against_differences(case, ctrl, samples):
     the plain path NMPC solved to ‖g‖ < 1e-10."""
     nmpc, plant, task, sc = case
     loss = nj.LossWeights(heading=1.0, effort=1e-4, position="norm", progress=10.0)
-    params, basis = weight_params(nmpc.problem.weights)
-    v = jax.tree_util.tree_map(
-        lambda a: jax.random.normal(jax.random.PRNGKey(a.size), a.shape), params
-    )
-
-    def objective(c):
-        @jax.jit
-        def f(p):
-            return closed_loop_objective(
-                with_weights(c, weights_from_params(p, basis)), plant, task, sc, samples, loss
-            )[0]
-
-        return f
-
-    f, h = objective(nmpc), 1e-4
-    move = lambda s: jax.tree_util.tree_map(lambda a, b: a + s * h * b, params, v)
-    fd = float((f(move(1.0)) - f(move(-1.0))) / (2 * h))
-    g = jax.grad(objective(ctrl))(params)
-    return float(sum(jnp.vdot(a, b) for a, b in zip(g[:3], v[:3]))), fd
+    fd, along = closed_loop_directional(nmpc, plant, task, sc, samples, loss)
+    return along(ctrl), fd
 
 
 @pytest.mark.slow
